@@ -1,0 +1,104 @@
+"""``swarm-mj``: the command-line front door.
+
+Commands that need the learning code (pretrain, train, evaluate) import ``training``
+inside the command, so the library stays importable without it; they parse their own
+arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+import numpy as np
+
+# command -> module whose main(argv) runs it
+DELEGATED = {
+    "pretrain": "training.pretrain",
+    "train": "training.train",
+    "evaluate": "training.evaluate",
+}
+
+
+class UserError(Exception):
+    """A problem the user can fix; printed as one line, exit code 2."""
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    import mujoco
+    import torch
+
+    import swarm_mj
+    from swarm_mj.robots import builtin_robots
+    from swarm_mj.tasks import TASKS
+
+    print(f"swarm-mj {swarm_mj.__version__}")
+    print(f"mujoco   {mujoco.__version__}")
+    print(f"torch    {torch.__version__}")
+    print("tasks:")
+    for name, cls in sorted(TASKS.items()):
+        summary = (sys.modules[cls.__module__].__doc__ or "").strip().splitlines()[0]
+        print(f"  {name:<10} {summary}")
+    print(f"robots:  {', '.join(builtin_robots())}")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """Random-policy episodes of every task (or one), with a summary per task."""
+    from swarm_mj import make_env
+
+    tasks = [args.task] if args.task else ["flocking", "discovery", "pursuit"]
+    for task in tasks:
+        env = make_env(task, num_envs=args.num_envs, n_agents=args.n_agents,
+                       robot=args.robot, seed=args.seed)
+        rng = np.random.default_rng(args.seed)
+        env.reset(seed=args.seed)
+        returns, events = [], {}
+        for _ in range(env.config.max_steps * args.episodes):
+            low, high = env.action_space.low, env.action_space.high
+            actions = rng.uniform(low, high, size=(env.num_envs, env.n_agents, env.act_dim))
+            _, _, terminated, truncated, info = env.step(actions.astype(np.float32))
+            for k, v in info["events"].items():
+                events[k] = events.get(k, 0) + int(np.sum(v))
+            done = terminated | truncated
+            returns.extend(info["episode_return"][done].tolist())
+        counts = ", ".join(f"{k} {v / len(returns):.2f}" for k, v in events.items())
+        print(f"{task:<10} {len(returns)} random episodes: return {np.mean(returns):.3f} "
+              f"+- {np.std(returns):.3f}; per episode: {counts}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="swarm-mj", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    sub.add_parser("info", help="tasks, robot models and versions").set_defaults(fn=cmd_info)
+    run = sub.add_parser("run", help="random-policy episodes per task, with a summary")
+    run.add_argument("--task", default=None, help="one task (default: all three)")
+    run.add_argument("--episodes", type=int, default=1, help="episodes per world")
+    run.add_argument("--num-envs", type=int, default=8)
+    run.add_argument("--n-agents", type=int, default=4)
+    run.add_argument("--robot", default="disc", help="built-in robot name or MJCF path")
+    run.add_argument("--seed", type=int, default=0)
+    run.set_defaults(fn=cmd_run)
+    for name, module in DELEGATED.items():
+        sub.add_parser(name, add_help=False, help=f"see `swarm-mj {name} --help` ({module})")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in DELEGATED:
+        module = importlib.import_module(DELEGATED[argv[0]])
+        return module.main(argv[1:]) or 0
+    args = build_parser().parse_args(argv)
+    try:
+        return args.fn(args)
+    except (UserError, ValueError, TypeError) as err:
+        # bad input (unknown task, robot, config key): one line, no traceback
+        print(f"swarm-mj {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,283 @@
+"""The batched env: ``reset`` / ``step`` over ``[num_envs, n_agents, ...]`` arrays.
+
+Observation of every agent, every task (the layout the paper shares across tasks)::
+
+    [pos (2), vel (2), task slot (2), lidar (n_rays)]     float32, world frame
+
+Rewards are global: the sum of the task's named terms, shared by every agent (a
+Dec-MDP). Worlds that end reset inside the same ``step`` call (Gymnasium's
+``AutoresetMode.SAME_STEP``): the returned observation of such a world is the first of
+its new episode, and the last observation of the ended episode is in
+``info["final_obs"]``, valid where ``info["_final_obs"]`` is True.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import swarm_mj
+from swarm_mj.config import build_config, config_dict
+from swarm_mj.robots import load_robot
+from swarm_mj.scene import ARENA_HALF, build_scene
+from swarm_mj.sim import BatchSim, lidar_directions
+from swarm_mj.tasks import get_task
+
+DISCRETE_FORCES = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], dtype=np.float64)
+"""The 5 discrete actions, as the authors used: no-op, -x, +x, -y, +y (full force)."""
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Settings shared by every task; task constants live in the task's own config."""
+
+    task: str = "discovery"
+    """Registered task name."""
+    num_envs: int = 1
+    """Worlds simulated at once."""
+    n_agents: int = 4
+    """Robots per world (any number from 1; the observation size does not depend on it)."""
+    robot: str = "disc"
+    """Built-in robot name or path to an MJCF robot file."""
+    seed: int | None = None
+    """Seed of the env's random generator; None draws one from the OS."""
+    max_steps: int = 200
+    """Control steps per episode (time limit: truncation)."""
+    control_dt: float = 0.1
+    """Seconds per control step."""
+    physics_dt: float = 0.02
+    """MuJoCo timestep; control_dt / physics_dt substeps per control step."""
+    discrete_actions: bool = False
+    """Five discrete actions per agent instead of a continuous force in [-1, 1]^2."""
+    lidar_rays: int = 12
+    """Rays per robot, evenly spread, the first along +x (world frame)."""
+    lidar_range: float = 0.35
+    """Reading when a ray hits nothing within range."""
+    nthread: int | None = None
+    """Physics threads; None uses every core (capped at num_envs)."""
+
+    def __post_init__(self):
+        if self.num_envs < 1 or self.n_agents < 1:
+            raise ValueError("num_envs and n_agents must be at least 1")
+        if self.max_steps < 1:
+            raise ValueError("max_steps must be at least 1")
+        ratio = self.control_dt / self.physics_dt
+        if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(
+                f"control_dt ({self.control_dt}) must be a whole multiple of physics_dt "
+                f"({self.physics_dt})"
+            )
+
+    @property
+    def substeps(self) -> int:
+        return round(self.control_dt / self.physics_dt)
+
+
+class SwarmEnv:
+    """A batch of ``num_envs`` worlds of one task, each with ``n_agents`` robots."""
+
+    metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+
+    def __init__(self, config: EnvConfig, task_config: dict[str, Any] | None = None):
+        self.config = config
+        task_cls = get_task(config.task)
+        self.robot = load_robot(config.robot)
+        if self.robot.act_dim != 2 and config.discrete_actions:
+            raise ValueError("discrete_actions needs a robot with two force actuators")
+        self.task = task_cls(build_config(task_cls.Config, task_config or {},
+                                          f"{config.task} task config"),
+                             config.n_agents, self.robot.radius)
+        self.scene = build_scene(self.robot, config.n_agents, self.task.props(),
+                                 config.physics_dt)
+        self.sim = BatchSim(self.scene, config.num_envs, config.nthread)
+        self.task.bind(self.sim)
+        self._rays = lidar_directions(config.lidar_rays)
+        self._lidar_mask = self.task.lidar_mask
+
+        self.obs_fields = {"pos": slice(0, 2), "vel": slice(2, 4), "slot": slice(4, 6),
+                           "lidar": slice(6, 6 + config.lidar_rays)}
+        self.obs_dim = 6 + config.lidar_rays
+        self.act_dim = 1 if config.discrete_actions else self.robot.act_dim
+        self.observation_space = gym.spaces.Box(*self._space_bounds(), dtype=np.float32)
+        if config.discrete_actions:
+            self.action_space = gym.spaces.Discrete(len(DISCRETE_FORCES))
+        else:
+            self.action_space = gym.spaces.Box(self.robot.ctrl_low.astype(np.float32),
+                                               self.robot.ctrl_high.astype(np.float32),
+                                               dtype=np.float32)
+        self._rng = np.random.default_rng(config.seed)
+        self._step = np.zeros(config.num_envs, dtype=np.int64)
+        self._return = np.zeros(config.num_envs, dtype=np.float64)
+        self._needs_reset = True
+
+    # --- spaces and layout ----------------------------------------------------------------
+    @property
+    def num_envs(self) -> int:
+        return self.config.num_envs
+
+    @property
+    def n_agents(self) -> int:
+        return self.config.n_agents
+
+    @property
+    def top_speed(self) -> float:
+        """Terminal speed per axis at full force: force bound over the slide damping."""
+        damping = self.scene.model.dof_damping[self.sim.agent_dof[0, 0]]
+        return float(np.max(np.abs(self.robot.ctrl_high)) / damping) if damping > 0 else np.inf
+
+    def _space_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        low = np.empty(self.obs_dim, np.float32)
+        high = np.empty(self.obs_dim, np.float32)
+        f = self.obs_fields
+        low[f["pos"]], high[f["pos"]] = -ARENA_HALF, ARENA_HALF
+        # contacts can briefly push a robot past its terminal speed: no hard bound
+        low[f["vel"]], high[f["vel"]] = -np.inf, np.inf
+        low[f["slot"]], high[f["slot"]] = -self.task.slot_bound, self.task.slot_bound
+        low[f["lidar"]], high[f["lidar"]] = 0.0, self.config.lidar_range
+        return low, high
+
+    @property
+    def obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Real bounds of every observation component, for uniform reward-free sampling.
+
+        Like the observation space, but velocities are bounded by the top speed.
+        """
+        low, high = self._space_bounds()
+        v = self.obs_fields["vel"]
+        low[v], high[v] = -self.top_speed, self.top_speed
+        return low, high
+
+    def config_dict(self) -> dict[str, Any]:
+        """The resolved env and task config, for run folders and recordings."""
+        return {"env": config_dict(self.config), "task": config_dict(self.task.config),
+                "task_version": self.task.version, "robot_radius": self.robot.radius,
+                "swarm_mj": swarm_mj.__version__}
+
+    # --- the API --------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset every world; ``seed`` reseeds the env's generator."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        everything = np.arange(self.num_envs)
+        self._reset_worlds(everything)
+        self._needs_reset = False
+        return self._observe(), {}
+
+    def step(self, actions: np.ndarray):
+        """One control step of every world; see the module docstring for autoreset."""
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step()")
+        forces = self._forces(actions)
+        sim = self.sim
+        sim.ctrl[:, sim.agent_ctrl.reshape(-1)] = forces.reshape(self.num_envs, -1)
+        self.task.control(self._step, self._rng)
+        diverged = sim.step(self.config.substeps)
+
+        terms, events = self.task.reward()
+        reward = sum(terms.values()) if terms else np.zeros(self.num_envs, np.float32)
+        reward = np.where(diverged, 0.0, reward).astype(np.float32)
+        self.task.update(events, self._rng)
+        self._step += 1
+        self._return += reward
+        terminated = self.task.terminated() & ~diverged
+        truncated = (self._step >= self.config.max_steps) | diverged
+        done = terminated | truncated
+
+        obs = self._observe()
+        info: dict[str, Any] = {
+            "reward_terms": terms,
+            "events": {k: v for k, v in events.items() if not k.startswith("_")},
+            "diverged": diverged,
+            "_final_obs": done,
+            "final_obs": np.where(done[:, None, None], obs, 0.0).astype(np.float32),
+            "episode_return": np.where(done, self._return, 0.0).astype(np.float32),
+            "episode_length": np.where(done, self._step, 0),
+        }
+        if done.any():
+            ids = np.nonzero(done)[0]
+            self._reset_worlds(ids)
+            obs[ids] = self._observe()[ids]
+        rewards = np.repeat(reward[:, None], self.n_agents, axis=1)
+        return obs, rewards, terminated, truncated, info
+
+    def agent_positions(self) -> np.ndarray:
+        """[num_envs, n_agents, 2] robot positions (for communication neighbourhoods)."""
+        return self.sim.agent_pos()
+
+    def close(self) -> None:
+        """Nothing to release: the batch frees itself; kept for API familiarity."""
+
+    # --- internals ------------------------------------------------------------------------
+    def _forces(self, actions: np.ndarray) -> np.ndarray:
+        actions = np.asarray(actions)
+        if self.config.discrete_actions:
+            want = (self.num_envs, self.n_agents)
+            if actions.shape[-1:] == (1,) and actions.ndim == 3:
+                actions = actions[..., 0]
+            if actions.shape != want or not np.issubdtype(actions.dtype, np.integer):
+                raise ValueError(
+                    f"discrete actions must be integers shaped {want} (num_envs, n_agents), "
+                    f"got {actions.dtype} {actions.shape}"
+                )
+            if actions.min() < 0 or actions.max() >= len(DISCRETE_FORCES):
+                raise ValueError(f"discrete actions must be in 0..{len(DISCRETE_FORCES) - 1}")
+            return DISCRETE_FORCES[actions]
+        want = (self.num_envs, self.n_agents, self.act_dim)
+        if actions.shape != want:
+            raise ValueError(
+                f"actions must be shaped {want} (num_envs, n_agents, act_dim), got "
+                f"{actions.shape}"
+            )
+        actions = actions.astype(np.float64)
+        if not np.isfinite(actions).all():
+            bad = np.unique(np.nonzero(~np.isfinite(actions))[0])
+            raise ValueError(f"actions contain NaN or inf (worlds {bad[:5].tolist()}); "
+                             "check the policy's outputs")
+        return np.clip(actions, self.robot.ctrl_low, self.robot.ctrl_high)
+
+    def _reset_worlds(self, ids: np.ndarray) -> None:
+        self.sim.reset(ids)
+        self.task.reset(ids, self._rng)
+        self._step[ids] = 0
+        self._return[ids] = 0.0
+
+    def _observe(self) -> np.ndarray:
+        sim = self.sim
+        pos = sim.agent_pos()
+        obs = np.empty((self.num_envs, self.n_agents, self.obs_dim), dtype=np.float32)
+        f = self.obs_fields
+        obs[..., f["pos"]] = pos
+        obs[..., f["vel"]] = sim.agent_vel()
+        obs[..., f["slot"]] = self.task.slot()
+        obs[..., f["lidar"]] = sim.lidar(pos, self._rays, self._lidar_mask,
+                                         self.config.lidar_range)
+        return obs
+
+
+ENV_KEYS = {f.name for f in dataclasses.fields(EnvConfig)} - {"task", "num_envs", "n_agents",
+                                                               "robot", "seed"}
+
+
+def make_env(
+    task: str, *, num_envs: int = 1, n_agents: int = 4, robot: str = "disc",
+    seed: int | None = None, **task_config: Any,
+) -> SwarmEnv:
+    """A batched env of ``task``. Keyword arguments are EnvConfig fields (``max_steps``,
+    ``discrete_actions``, ...) or the task's own config fields (``n_targets``, ...)."""
+    get_task(task)  # the unknown-task error comes first
+    env_keys = {k: task_config.pop(k) for k in list(task_config) if k in ENV_KEYS}
+    task_cls = get_task(task)
+    valid_task = {f.name for f in dataclasses.fields(task_cls.Config)}
+    unknown = sorted(set(task_config) - valid_task)
+    if unknown:
+        raise TypeError(
+            f"unknown config key(s) {', '.join(map(repr, unknown))} for task {task!r}; env "
+            f"keys: {', '.join(sorted(ENV_KEYS))}; {task} keys: {', '.join(sorted(valid_task))}"
+        )
+    config = EnvConfig(task=task, num_envs=num_envs, n_agents=n_agents, robot=str(robot),
+                       seed=seed, **env_keys)
+    return SwarmEnv(config, task_config)

@@ -1,0 +1,75 @@
+"""A PettingZoo ``ParallelEnv`` view of one world of the batched env."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from pettingzoo import ParallelEnv
+
+from swarm_mj.env import SwarmEnv, make_env
+
+
+class SwarmParallelEnv(ParallelEnv):
+    """One world, agents ``agent_0 .. agent_{N-1}``; rewards are the shared global reward.
+
+    When the episode ends, ``agents`` empties (PettingZoo's convention) and the next call
+    must be ``reset``; the batched env's own autoreset is hidden.
+    """
+
+    metadata = {"name": "swarm_mj", "render_modes": []}
+
+    def __init__(self, task: str = "discovery", **kwargs: Any):
+        kwargs.pop("num_envs", None)
+        self.env: SwarmEnv = make_env(task, num_envs=1, **kwargs)
+        self.possible_agents = [f"agent_{k}" for k in range(self.env.n_agents)]
+        self.agents: list[str] = []
+        self.render_mode = None
+        # the same space objects on every call, as the API requires
+        self._obs_spaces = {a: self.env.observation_space for a in self.possible_agents}
+        self._act_spaces = {a: self.env.action_space for a in self.possible_agents}
+
+    def observation_space(self, agent: str):
+        return self._obs_spaces[agent]
+
+    def action_space(self, agent: str):
+        return self._act_spaces[agent]
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        obs, _ = self.env.reset(seed=seed)
+        self.agents = list(self.possible_agents)
+        return self._split(obs[0]), {a: {} for a in self.agents}
+
+    def step(self, actions: dict[str, Any]):
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"no action for {missing}; give one action per live agent")
+        if self.env.config.discrete_actions:
+            batch = np.array([[int(actions[a]) for a in self.possible_agents]])
+        else:
+            batch = np.stack([np.asarray(actions[a], np.float32) for a in self.possible_agents])
+            batch = batch[None]
+        obs, rewards, terminated, truncated, info = self.env.step(batch)
+        done = bool(terminated[0] or truncated[0])
+        if done:
+            obs = info["final_obs"]
+        terms = {k: float(v[0]) for k, v in info["reward_terms"].items()}
+        out_obs = self._split(obs[0])
+        out_rew = {a: float(rewards[0, k]) for k, a in enumerate(self.possible_agents)}
+        out_term = {a: bool(terminated[0]) for a in self.possible_agents}
+        out_trunc = {a: bool(truncated[0]) for a in self.possible_agents}
+        out_info = {a: {"reward_terms": terms} for a in self.possible_agents}
+        if done:
+            self.agents = []
+        return out_obs, out_rew, out_term, out_trunc, out_info
+
+    def _split(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        return {a: obs[k].copy() for k, a in enumerate(self.possible_agents)}
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def parallel_env(task: str = "discovery", **kwargs: Any) -> SwarmParallelEnv:
+    """A PettingZoo ParallelEnv of one world of ``task`` (kwargs as in ``make_env``)."""
+    return SwarmParallelEnv(task, **kwargs)

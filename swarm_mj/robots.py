@@ -1,0 +1,183 @@
+"""The robot-model contract: load, validate and describe an MJCF robot file.
+
+The contract itself is documented in ``assets/robots/README.md``; this module enforces it
+when a file is loaded, so that a broken robot fails with one message naming the file, the
+problem and the fix, long before a scene is compiled around it.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
+ROBOTS_DIR = ASSETS_DIR / "robots"
+
+ROOT_BODY = "base"
+# Planar root joints, by name: (type, axis). They make the robot move in the plane only.
+PLANAR_JOINTS = {
+    "x": (mujoco.mjtJoint.mjJNT_SLIDE, (1.0, 0.0, 0.0)),
+    "y": (mujoco.mjtJoint.mjJNT_SLIDE, (0.0, 1.0, 0.0)),
+    "yaw": (mujoco.mjtJoint.mjJNT_HINGE, (0.0, 0.0, 1.0)),
+}
+# Prefixes the scene gives its own elements; a robot name starting with one would clash.
+SCENE_PREFIXES = ("agent_", "arena/", "obstacle_", "target_", "evader/", "flock_target")
+
+
+class RobotContractError(ValueError):
+    """A robot file breaks the contract in ``assets/robots/README.md``."""
+
+    def __init__(self, path: Path | str, problem: str, fix: str):
+        self.path, self.problem, self.fix = str(path), problem, fix
+        super().__init__(f"robot file {path}: {problem}. Fix: {fix}")
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """A validated robot file and what the scene and the env need to know of it."""
+
+    name: str
+    """Model name: the built-in name, or the file's stem for a user file."""
+    path: Path
+    """The MJCF file."""
+    radius: float
+    """Footprint radius in metres: spawn spacing, lidar origin, contact checks."""
+    actuators: tuple[str, ...]
+    """Actuator names in file order: one action component each."""
+    ctrl_low: np.ndarray
+    """Lower control bound per actuator."""
+    ctrl_high: np.ndarray
+    """Upper control bound per actuator."""
+    xml: str
+    """The file's text, kept so that recordings can attach it."""
+
+    @property
+    def act_dim(self) -> int:
+        return len(self.actuators)
+
+    def spec(self) -> mujoco.MjSpec:
+        """A fresh MjSpec of the robot: attaching one spec twice fails, so one per robot."""
+        spec = mujoco.MjSpec.from_string(self.xml)
+        spec.modelfiledir = str(self.path.parent)
+        return spec
+
+
+def builtin_robots() -> list[str]:
+    """Names of the robot files shipped in ``assets/robots``."""
+    return sorted(p.stem for p in ROBOTS_DIR.glob("*.xml"))
+
+
+def resolve_robot_path(robot: str | Path) -> Path:
+    """A built-in robot name or a path to a user's MJCF file -> the file's path."""
+    candidate = Path(robot)
+    if candidate.suffix == ".xml" or candidate.parent != Path("."):
+        if not candidate.is_file():
+            raise RobotContractError(
+                candidate, "file not found", "pass an existing MJCF file or a built-in name "
+                f"({', '.join(builtin_robots())})"
+            )
+        return candidate.resolve()
+    path = ROBOTS_DIR / f"{robot}.xml"
+    if not path.is_file():
+        raise RobotContractError(
+            robot, "no such built-in robot",
+            f"use one of {', '.join(builtin_robots())}, or a path to an MJCF file",
+        )
+    return path
+
+
+def load_robot(robot: str | Path) -> RobotModel:
+    """Load and validate a robot by built-in name or path (see assets/robots/README.md)."""
+    path = resolve_robot_path(robot)
+    xml = path.read_text()
+    try:
+        ET.fromstring(xml)
+    except ET.ParseError as err:
+        raise RobotContractError(path, f"malformed XML ({err})", "fix the XML syntax") from None
+    try:
+        spec = mujoco.MjSpec.from_string(xml)
+        spec.modelfiledir = str(path.parent)
+        model = spec.compile()
+    except Exception as err:  # MuJoCo raises ValueError with its own message
+        raise RobotContractError(
+            path, f"MuJoCo cannot compile it ({str(err).strip()})", "fix the MJCF so it compiles"
+        ) from None
+    _check_contract(path, spec, model)
+    radius = float(model.numeric(ROOT_BODY_RADIUS).data[0])
+    actuators = tuple(model.actuator(i).name for i in range(model.nu))
+    low, high = model.actuator_ctrlrange[:, 0].copy(), model.actuator_ctrlrange[:, 1].copy()
+    name = path.stem
+    return RobotModel(name, path, radius, actuators, low, high, xml)
+
+
+ROOT_BODY_RADIUS = "radius"
+
+
+def _check_contract(path: Path, spec: mujoco.MjSpec, model: mujoco.MjModel) -> None:
+    top = [model.body(i) for i in range(1, model.nbody) if model.body_parentid[i] == 0]
+    if len(top) != 1 or top[0].name != ROOT_BODY:
+        found = ", ".join(repr(b.name) for b in top) or "none"
+        raise RobotContractError(
+            path, f"needs exactly one top-level body named {ROOT_BODY!r} (found {found})",
+            f"put the whole robot under <body name=\"{ROOT_BODY}\"> in <worldbody>",
+        )
+    root = top[0].id
+    root_joints = {model.joint(j).name: j for j in range(model.njnt) if model.jnt_bodyid[j] == root}
+    for name, (jtype, axis) in PLANAR_JOINTS.items():
+        j = root_joints.get(name)
+        if j is None or model.jnt_type[j] != jtype or not np.allclose(model.jnt_axis[j], axis):
+            kind = "slide" if jtype == mujoco.mjtJoint.mjJNT_SLIDE else "hinge"
+            raise RobotContractError(
+                path, f"not constrained to the plane: body {ROOT_BODY!r} lacks the {kind} joint "
+                f"{name!r} with axis {' '.join(str(int(a)) for a in axis)}",
+                "give the root body the joints x (slide 1 0 0), y (slide 0 1 0), "
+                "yaw (hinge 0 0 1) and no free or ball joint",
+            )
+    extra = [
+        model.joint(j).name for j in range(model.njnt)
+        if model.jnt_type[j] in (mujoco.mjtJoint.mjJNT_FREE, mujoco.mjtJoint.mjJNT_BALL)
+    ]
+    if extra:
+        raise RobotContractError(
+            path, f"free or ball joints {extra} let it leave the plane",
+            "remove them; the root's x, y, yaw joints are its only free motion",
+        )
+    if model.nu == 0:
+        raise RobotContractError(
+            path, "no actuators", "add <actuator> entries: each is one action component"
+        )
+    if not model.actuator_ctrllimited.all():
+        raise RobotContractError(
+            path, "an actuator has no ctrlrange", "give every actuator ctrlrange and "
+            "ctrllimited=\"true\": the action space is read from them",
+        )
+    try:
+        radius = model.numeric(ROOT_BODY_RADIUS).data
+    except KeyError:
+        radius = None
+    if radius is None or len(radius) != 1 or not radius[0] > 0:
+        raise RobotContractError(
+            path, "footprint radius missing", "add <custom><numeric name=\"radius\" "
+            "data=\"R\"/></custom> with R the radius of a circle enclosing the robot in the plane",
+        )
+    for kind, count in (("body", model.nbody), ("geom", model.ngeom), ("site", model.nsite),
+                        ("joint", model.njnt), ("actuator", model.nu)):
+        for i in range(count):
+            if kind == "body" and i == 0:
+                continue  # the world body
+            name = getattr(model, kind)(i).name
+            if not name:
+                raise RobotContractError(
+                    path, f"{kind} number {i} has no name",
+                    "name every body, geom, site, joint and actuator (the scene addresses them "
+                    "as agent_K/NAME)",
+                )
+            if name.startswith(SCENE_PREFIXES):
+                raise RobotContractError(
+                    path, f"{kind} name {name!r} clashes with the scene's names",
+                    f"rename it so it does not start with any of {', '.join(SCENE_PREFIXES)}",
+                )

@@ -1,0 +1,141 @@
+"""Batched physics over many worlds of one scene, and the planar lidar.
+
+``BatchSim`` wraps ``mujoco.batch.Batch``: every world is a state row, stepped in C on a
+thread pool with the GIL released. Everything here reads and writes whole
+``[num_worlds, ...]`` arrays; ids of MuJoCo objects are looked up by name once.
+"""
+
+from __future__ import annotations
+
+import os
+
+import mujoco
+import mujoco.batch
+import numpy as np
+
+from swarm_mj.scene import HEIGHT, Scene
+
+
+class BatchSim:
+    """``num_worlds`` copies of a compiled scene, with named views the tasks use."""
+
+    def __init__(self, scene: Scene, num_worlds: int, nthread: int | None = None):
+        self.scene = scene
+        self.model = scene.model
+        self.num_worlds = num_worlds
+        if nthread is None:
+            nthread = min(os.cpu_count() or 1, num_worlds)
+        self.batch = mujoco.batch.Batch(self.model, num_worlds, nthread=nthread)
+        b = self.batch
+        self.qpos, self.qvel, self.ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
+        self.mocap_pos = b.bind("mocap_pos")
+        self.time = b.bind("time")
+
+        n = scene.n_agents
+        robot = scene.robot
+        self.agent_qpos = np.array([[self._qpos_adr(f"agent_{k}/{j}") for j in ("x", "y")]
+                                    for k in range(n)], dtype=np.intp)  # [N, 2]
+        self.agent_dof = np.array([[self._dof_adr(f"agent_{k}/{j}") for j in ("x", "y")]
+                                   for k in range(n)], dtype=np.intp)
+        self.agent_yaw_qpos = np.array([self._qpos_adr(f"agent_{k}/yaw") for k in range(n)],
+                                       dtype=np.intp)
+        self.agent_ctrl = np.array(
+            [[self.model.actuator(f"agent_{k}/{a}").id for a in robot.actuators]
+             for k in range(n)], dtype=np.intp)  # [N, act_dim]
+        self.agent_bodies = np.array([self.model.body(f"agent_{k}/base").id for k in range(n)])
+        if scene.props.evader:
+            self.evader_qpos = np.array([self._qpos_adr(f"evader/{j}") for j in ("x", "y")])
+            self.evader_dof = np.array([self._dof_adr(f"evader/{j}") for j in ("x", "y")])
+            self.evader_ctrl = np.array(
+                [self.model.actuator(f"evader/{a}").id for a in robot.actuators])
+        self.obstacle_mocap = self._mocap_ids("obstacle", scene.props.n_obstacles)
+        self.target_mocap = self._mocap_ids("target", scene.props.n_targets)
+        if scene.props.flock_target:
+            self.flock_target_mocap = int(self.model.body("flock_target").mocapid[0])
+        self._warnings_seen = np.zeros(num_worlds, dtype=np.int64)
+
+    def _qpos_adr(self, joint: str) -> int:
+        return int(self.model.joint(joint).qposadr[0])
+
+    def _dof_adr(self, joint: str) -> int:
+        return int(self.model.joint(joint).dofadr[0])
+
+    def _mocap_ids(self, stem: str, count: int) -> np.ndarray:
+        return np.array([self.model.body(f"{stem}_{k}").mocapid[0] for k in range(count)],
+                        dtype=np.intp)
+
+    # --- state views (fresh arrays: callers may keep them) ---------------------------------
+    def agent_pos(self) -> np.ndarray:
+        """[W, N, 2] robot positions; the root slides start at the origin, so qpos is x, y."""
+        return self.qpos[:, self.agent_qpos]
+
+    def agent_vel(self) -> np.ndarray:
+        return self.qvel[:, self.agent_dof]
+
+    def agent_yaw(self) -> np.ndarray:
+        return self.qpos[:, self.agent_yaw_qpos]
+
+    def evader_pos(self) -> np.ndarray:
+        return self.qpos[:, self.evader_qpos]
+
+    def evader_vel(self) -> np.ndarray:
+        return self.qvel[:, self.evader_dof]
+
+    # --- stepping -------------------------------------------------------------------------
+    def step(self, nstep: int) -> np.ndarray:
+        """Advance every world by ``nstep`` substeps; return a [W] mask of diverged worlds.
+
+        A world diverged when MuJoCo raised for it, raised a warning (it then resets the
+        world itself, e.g. on a bad qacc), or left a non-finite state. Other worlds are
+        unaffected: the batch runs each world independently.
+        """
+        failed = np.zeros(self.num_worlds, dtype=bool)
+        try:
+            self.batch.step(nstep=nstep)
+        except mujoco.batch.SimulationError as err:
+            failed[err.ids] = True
+        warnings = self.batch.warning[:, :, 1].sum(axis=1)
+        failed |= warnings > self._warnings_seen
+        self._warnings_seen = warnings.astype(np.int64)
+        failed |= ~np.isfinite(self.qpos).all(axis=1) | ~np.isfinite(self.qvel).all(axis=1)
+        return failed
+
+    def reset(self, ids: np.ndarray) -> None:
+        """Back to the model's defaults; callers then write the new positions."""
+        self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        self._warnings_seen[ids] = 0
+
+    # --- lidar ----------------------------------------------------------------------------
+    def lidar(
+        self, origins: np.ndarray, directions: np.ndarray, geomgroup: np.ndarray,
+        max_range: float,
+    ) -> np.ndarray:
+        """Planar ray cast, once for all worlds and robots.
+
+        origins [W, N, 2], directions [R, 2] unit vectors in the world frame, geomgroup the
+        mask of geom groups that the rays see. Returns float32 [W, N, R]: the hit distance
+        from the origin, or ``max_range`` when nothing is hit within range.
+        """
+        w, n, _ = origins.shape
+        r = directions.shape[0]
+        pnt = np.empty((w, n, r, 3))
+        pnt[..., :2] = origins[:, :, None, :]
+        pnt[..., 2] = HEIGHT
+        vec = np.zeros((n * r, 3))
+        vec[:, :2] = np.tile(directions, (n, 1))
+        dist, _ = self.batch.ray(pnt.reshape(w, n * r, 3), vec, geomgroup=geomgroup)
+        dist = np.where((dist < 0) | (dist > max_range), max_range, dist)
+        return dist.reshape(w, n, r).astype(np.float32)
+
+
+def lidar_directions(n_rays: int) -> np.ndarray:
+    """``n_rays`` unit vectors evenly spread over the circle, the first along +x."""
+    angles = np.arange(n_rays) * (2 * np.pi / n_rays)
+    return np.stack([np.cos(angles), np.sin(angles)], axis=1)
+
+
+def group_mask(*groups: int) -> np.ndarray:
+    """The geomgroup array mujoco's ray functions take: 1 for each group seen."""
+    mask = np.zeros(mujoco.mjNGROUP, dtype=np.uint8)
+    mask[list(groups)] = 1
+    return mask

@@ -1,0 +1,136 @@
+"""The task contract: what a task file defines, and the placement every task shares.
+
+A task sees the batched physics (``BatchSim``) and works on whole ``[W, ...]`` arrays.
+The env calls, per control step::
+
+    task.control(t, rng)       # scripted props (evader, flocking target): state change
+    sim.step(...)              # physics
+    terms, events = task.reward()   # pure: the named global reward terms, [W] each
+    task.update(events, rng)   # respawns and shaping memory: state change
+    slot = task.slot()         # pure: [W, N, 2], the task slot of the observation
+
+``reset(ids, rng)`` places robots and props in the worlds ``ids``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from swarm_mj.scene import (
+    GROUP_OBSTACLE,
+    GROUP_SCRIPTED,
+    GROUP_TARGET,
+    GROUP_WALL,
+    SceneProps,
+)
+from swarm_mj.sim import BatchSim, group_mask
+from swarm_mj.spawn import grid_spawn
+
+LIDAR_GROUPS = {
+    "walls": GROUP_WALL,
+    "obstacles": GROUP_OBSTACLE,
+    "targets": GROUP_TARGET,
+    "evader": GROUP_SCRIPTED,
+}
+"""What a task's lidar may see, by name. Robots (own and teammates) are never seen."""
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """Fields every task has; task configs subclass it."""
+
+    lidar_sees: tuple[str, ...] = ()
+    """What the lidar rays hit, from LIDAR_GROUPS."""
+
+    def __post_init__(self):
+        object.__setattr__(self, "lidar_sees", tuple(self.lidar_sees))
+        bad = [s for s in self.lidar_sees if s not in LIDAR_GROUPS]
+        if bad:
+            raise ValueError(
+                f"lidar_sees: unknown {bad}; choose from {sorted(LIDAR_GROUPS)}"
+            )
+
+
+class Task:
+    """Base of every task: subclasses set the class attributes and the hooks below."""
+
+    name: ClassVar[str]
+    version: ClassVar[str]
+    Config: ClassVar[type[TaskConfig]]
+    slot_bound: float = 0.0
+    """Bound on each task-slot component, for the observation space."""
+
+    def __init__(self, config: TaskConfig, n_agents: int, robot_radius: float):
+        self.config = config
+        self.n_agents = n_agents
+        self.robot_radius = robot_radius
+        self.sim: BatchSim | None = None
+
+    @property
+    def lidar_mask(self) -> np.ndarray:
+        return group_mask(*(LIDAR_GROUPS[s] for s in self.config.lidar_sees))
+
+    # --- hooks ----------------------------------------------------------------------------
+    def props(self) -> SceneProps:
+        return SceneProps()
+
+    def bind(self, sim: BatchSim) -> None:
+        """Attach to the compiled batch; allocate per-world task state."""
+        self.sim = sim
+
+    def reset(self, ids: np.ndarray, rng: np.random.Generator) -> None:
+        self.place(ids, rng)
+
+    def control(self, t: np.ndarray, rng: np.random.Generator) -> None:
+        """Drive scripted props for the step from episode step ``t`` [W] to t + 1."""
+
+    def reward(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        raise NotImplementedError
+
+    def update(self, events: dict[str, np.ndarray], rng: np.random.Generator) -> None:
+        """Respawns and shaping memory, after the reward of a step."""
+
+    def slot(self) -> np.ndarray:
+        return np.zeros((self.sim.num_worlds, self.n_agents, 2))
+
+    def terminated(self) -> np.ndarray:
+        """No task ends early by default: episodes end at the time limit."""
+        return np.zeros(self.sim.num_worlds, dtype=bool)
+
+    # --- shared placement -----------------------------------------------------------------
+    def place(self, ids: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """Place agents, obstacles, targets and the evader without overlap in worlds ``ids``.
+
+        Returns the positions written, by kind, for subclasses that keep state from them.
+        """
+        sim, props = self.sim, self.sim.scene.props
+        kinds = [("agents", self.n_agents, self.robot_radius),
+                 ("obstacles", props.n_obstacles, props.obstacle_radius),
+                 ("targets", props.n_targets, props.target_radius),
+                 ("evader", int(props.evader), self.robot_radius)]
+        radii = np.concatenate([np.full(n, r) for _, n, r in kinds])
+        pos = grid_spawn(rng, len(ids), radii)
+        placed, start = {}, 0
+        for kind, n, _ in kinds:
+            placed[kind] = pos[:, start:start + n]
+            start += n
+        rows = ids[:, None]
+        sim.qpos[rows, sim.agent_qpos.reshape(-1)] = placed["agents"].reshape(len(ids), -1)
+        sim.qvel[rows, sim.agent_dof.reshape(-1)] = 0.0
+        if props.n_obstacles:
+            sim.mocap_pos[rows, sim.obstacle_mocap, :2] = placed["obstacles"]
+        if props.n_targets:
+            sim.mocap_pos[rows, sim.target_mocap, :2] = placed["targets"]
+        if props.evader:
+            sim.qpos[rows, sim.evader_qpos] = placed["evader"][:, 0]
+        return placed
+
+    # --- helpers the tasks share ----------------------------------------------------------
+    def agent_collisions(self, pos: np.ndarray) -> np.ndarray:
+        """[W, N] number of teammates each robot touches (centres within two radii)."""
+        gap = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)
+        touching = gap < 2 * self.robot_radius + 1e-3
+        return touching.sum(axis=2) - 1  # minus itself

@@ -1,0 +1,145 @@
+"""Pursuit-Evasion (``pursuit-v1``): find a fleeing evader and catch it together.
+
+No VMAS scenario exists; the paper derives the task from Flocking by treating the target
+as a robber. Every rule of this version:
+
+=================  ============================================================
+Props              5 static obstacles, radius 0.1 (as in Flocking); one evader:
+                   a robot built from the same robot file as the pursuers, so it
+                   has the same mass, damping and contacts
+Evader control     it senses pursuers within 0.6. When it senses any, it flees
+                   along the sum of (e - p) / |e - p|^2 over them; otherwise it
+                   wanders, its heading a random walk (std 0.5 rad per step) at
+                   half force. Walls within 0.25 push it back (inverse distance).
+                   Its force is scaled so its larger component is 1, its top
+                   speed is therefore the pursuers' in that direction: one
+                   pursuer alone can follow it but rarely closes in
+Observation slot   evader position minus own position when the evader is within
+                   the visibility radius 0.5 of the robot, else zeros
+Lidar sees         obstacles and the evader
+Catch rule         caught when at least 2 pursuers have their centre within 0.2
+                   of the evader's centre
+Reward (global)    ``catch``: +1 per catch
+Respawn            a caught evader moves, in the same step, to the best of 32
+                   uniform candidates: the one with the largest clearance from
+                   every pursuer and obstacle, at rest
+Termination        none; episodes end at the time limit
+=================  ============================================================
+
+Version history: v1, the first.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm_mj.scene import ARENA_HALF, SceneProps
+from swarm_mj.spawn import MARGIN, farthest_candidate, uniform_in_arena
+from swarm_mj.tasks.base import Task, TaskConfig
+
+N_OBSTACLES = 5
+OBSTACLE_RADIUS = 0.1
+VISIBILITY_RADIUS = 0.5
+CATCH_RADIUS = 0.2
+CATCHERS = 2
+EVADER_SENSE_RADIUS = 0.6
+WANDER_NOISE = 0.5
+WANDER_FORCE = 0.5
+WALL_MARGIN = 0.25
+RESPAWN_CANDIDATES = 32
+
+
+@dataclass(frozen=True)
+class PursuitConfig(TaskConfig):
+    """Pursuit-Evasion's constants; every field can be overridden in ``make_env``."""
+
+    lidar_sees: tuple[str, ...] = ("obstacles", "evader")
+    """What the lidar rays hit."""
+    n_obstacles: int = N_OBSTACLES
+    obstacle_radius: float = OBSTACLE_RADIUS
+    visibility_radius: float = VISIBILITY_RADIUS
+    """A pursuer sees the evader (in its slot) within this centre distance."""
+    catch_radius: float = CATCH_RADIUS
+    """Centre distance within which a pursuer counts towards a catch."""
+    catchers: int = CATCHERS
+    """Pursuers needed within the catch radius at once."""
+    evader_sense_radius: float = EVADER_SENSE_RADIUS
+    """The evader flees the pursuers within this distance."""
+    wander_noise: float = WANDER_NOISE
+    """Std of the wandering heading's random walk, radians per step."""
+    wander_force: float = WANDER_FORCE
+    """Force of the wandering evader, as a fraction of full force."""
+    wall_margin: float = WALL_MARGIN
+    """Distance from a wall within which the evader is pushed back."""
+
+
+class Pursuit(Task):
+    name = "pursuit"
+    version = "pursuit-v1"
+    Config = PursuitConfig
+
+    @property
+    def slot_bound(self) -> float:
+        return self.config.visibility_radius
+
+    def props(self) -> SceneProps:
+        c = self.config
+        return SceneProps(n_obstacles=c.n_obstacles, obstacle_radius=c.obstacle_radius,
+                          evader=True)
+
+    def bind(self, sim):
+        super().bind(sim)
+        self._heading = np.zeros(sim.num_worlds)
+
+    def reset(self, ids, rng):
+        self.place(ids, rng)
+        self.sim.qvel[ids[:, None], self.sim.evader_dof] = 0.0
+        self._heading[ids] = rng.uniform(-np.pi, np.pi, size=len(ids))
+
+    def control(self, t, rng):
+        c, sim = self.config, self.sim
+        evader = sim.evader_pos()  # [W, 2]
+        away = evader[:, None] - sim.agent_pos()  # [W, N, 2]
+        dist = np.linalg.norm(away, axis=-1, keepdims=True)
+        sensed = dist < c.evader_sense_radius
+        flee = np.where(sensed, away / np.maximum(dist, 1e-6) ** 2, 0.0).sum(axis=1)
+        fleeing = sensed.any(axis=(1, 2))
+        self._heading = self._heading + rng.normal(0.0, c.wander_noise, size=len(evader))
+        wander = c.wander_force * np.stack([np.cos(self._heading), np.sin(self._heading)], -1)
+        # walls push back within the margin, harder closer in
+        to_wall = ARENA_HALF - np.abs(evader)
+        push = np.where(to_wall < c.wall_margin,
+                        -np.sign(evader) * (1.0 / np.maximum(to_wall, 1e-3) - 1.0 / c.wall_margin),
+                        0.0)
+        flee_dir = flee / np.maximum(np.linalg.norm(flee, axis=-1, keepdims=True), 1e-9)
+        force = np.where(fleeing[:, None], flee_dir + 0.1 * push, wander + 0.1 * push)
+        # fleeing: full force along the chosen direction (larger component at 1)
+        scale = np.where(fleeing, 1.0 / np.maximum(np.abs(force).max(axis=1), 1e-9), 1.0)
+        force = np.clip(force * scale[:, None], -1.0, 1.0)
+        sim.ctrl[:, sim.evader_ctrl[:2]] = force
+
+    def reward(self):
+        gap = np.linalg.norm(self.sim.agent_pos() - self.sim.evader_pos()[:, None], axis=-1)
+        caught = (gap < self.config.catch_radius).sum(axis=1) >= self.config.catchers
+        return {"catch": caught.astype(np.float32)}, {"catches": caught.astype(np.int64)}
+
+    def update(self, events, rng):
+        worlds = np.nonzero(events["catches"])[0]
+        if len(worlds) == 0:
+            return
+        sim, c, r = self.sim, self.config, self.robot_radius
+        candidates = uniform_in_arena(rng, (len(worlds), RESPAWN_CANDIDATES), r)
+        obstacles = sim.mocap_pos[worlds][:, sim.obstacle_mocap, :2]
+        others = np.concatenate([sim.agent_pos()[worlds], obstacles], axis=1)
+        clearance = np.concatenate([np.full(self.n_agents, 2 * r + MARGIN),
+                                    np.full(c.n_obstacles, r + c.obstacle_radius + MARGIN)])
+        new = farthest_candidate(candidates, others, clearance)
+        sim.qpos[worlds[:, None], sim.evader_qpos] = new
+        sim.qvel[worlds[:, None], sim.evader_dof] = 0.0
+
+    def slot(self):
+        rel = self.sim.evader_pos()[:, None] - self.sim.agent_pos()
+        visible = np.linalg.norm(rel, axis=-1, keepdims=True) <= self.config.visibility_radius
+        return np.where(visible, rel, 0.0)

@@ -1,0 +1,307 @@
+"""The one typed configuration of an IPPO run, its presets, and its command-line flags.
+
+Every field below is a flag of ``swarm-mj train`` (``num_envs`` -> ``--num-envs``); the
+string under each field is its ``--help`` text, read from this file so the help and the
+code cannot drift apart. ``--preset paper`` is the paper's VMAS table (facts.md section 5);
+the default preset is what learns Discovery within 2M env steps on our physics. Why each
+default differs from the paper is written next to the field and collected in ``PAPER``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import inspect
+import math
+import types
+import typing
+from dataclasses import dataclass
+from functools import cache
+from typing import Any
+
+COMMS = ("none", "agnostic", "specific")
+
+
+class ConfigError(ValueError):
+    """A configuration a user can fix: one message naming the field and the fix."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that defines an IPPO run; saved to ``config.json`` in the run folder."""
+
+    # ------------------------------------------------------------------ task and env
+    task: str = "discovery"
+    """Task name from the swarm_mj task registry (discovery, flocking, pursuit)."""
+    n_agents: int = 4
+    """Robots per world; the policy is shared, so any count works with agent_id off."""
+    robot: str = "disc"
+    """Robot model name or MJCF path, passed to swarm_mj.make_env."""
+    discrete_actions: bool = False
+    """Use the 5-way discrete action set (no-op, -x, +x, -y, +y) instead of a 2-D force."""
+    max_steps: int = 200
+    """Episode length; episodes end by time-limit truncation, bootstrapped with the value."""
+    num_envs: int = 64
+    """Worlds simulated in parallel. Paper: 300 (60000 frames / 200 steps), see PAPER."""
+    rollout_steps: int = 200
+    """Control steps per world per iteration. Each iteration starts from a fresh reset seeded
+    from (seed, iteration), so iterations never depend on env carry-over and --resume is exact;
+    keep it a multiple of max_steps to train on whole episodes."""
+    steps: int = 2_000_000
+    """Total env steps (worlds x control steps, not agent steps) to train for."""
+    seed: int = 0
+    """Seeds the networks, action sampling, minibatch order and the per-iteration resets."""
+    threads: int = 2
+    """torch intra-op threads (the machines have 2 cores)."""
+
+    # ------------------------------------------------------------------ communication
+    comms: str = "none"
+    """none: zeros latent (no-comms baseline); agnostic: frozen pre-trained codec from
+    --codec; specific: without --codec, a fresh encoder trained end to end by the PPO loss
+    and saved as RUN/codec.pt; with --codec, such a task-specific codec loaded frozen."""
+    codec: str | None = None
+    """Path of a SetAutoencoder file (swarm-mj pretrain output, or RUN/codec.pt)."""
+    latent_dim: int = 72
+    """Latent size for --comms none (the zeros) and a fresh specific encoder; a loaded codec
+    brings its own."""
+    max_set_size: int = 32
+    """Largest set a fresh specific encoder can read (its one-hot position size)."""
+    comm_range: float | None = None
+    """Communication radius in metres; none = full connectivity, as in the paper."""
+    comm_dropout: float = 0.0
+    """Probability that a neighbour's message is lost at a step (own obs always kept)."""
+    codec_metrics_every: int = 10
+    """Rollout stride at which the agnostic codec's reconstruction error and OOD rate are
+    measured (decoding every step would cost as much as the policy)."""
+
+    # ------------------------------------------------------------------ networks
+    width: int = 256
+    """Hidden width of the policy and value MLPs (paper: 256 for Discovery)."""
+    depth: int = 2
+    """Hidden Tanh layers of each MLP (TAC: 2)."""
+    agent_id: bool = False
+    """Append a one-hot agent id to the policy input; off so a policy trained with 4 agents
+    runs with 5 or 10."""
+    init_log_std: float = 0.0
+    """Initial log std of the Gaussian (state-independent, learnt); actions are sampled then
+    clipped to the action space, log-probs are of the unclipped sample."""
+
+    # ------------------------------------------------------------------ PPO
+    lr: float = 3e-4
+    """Adam step size. Paper: 5e-5, which reached only 1.7 return at 0.32M steps in the
+    prototype against 17 at 0.8M with 3e-4."""
+    adam_eps: float = 1e-5
+    """Adam epsilon (CleanRL's value; RLlib's torch default is 1e-8)."""
+    gamma: float = 0.99
+    """Discount factor (paper)."""
+    gae_lambda: float = 0.9
+    """GAE lambda (paper)."""
+    clip: float = 0.2
+    """PPO ratio clip (paper)."""
+    kl_coeff: float = 0.01
+    """Initial coefficient of the KL penalty (paper); adapted RLlib-style every iteration."""
+    kl_target: float = 0.01
+    """KL target: coeff x1.5 if KL > 2 target, x0.5 if KL < target / 2 (paper)."""
+    vf_coeff: float = 1.0
+    """Value loss coefficient (paper); the value loss is the unclipped squared error."""
+    ent_coeff: float = 0.0
+    """Entropy bonus coefficient (paper)."""
+    num_epochs: int = 4
+    """Passes over each iteration's batch. Paper (TAC): 40, too slow on 2 cores for the
+    little it adds per env step at this batch size."""
+    minibatch_size: int = 1600
+    """Agent samples per gradient step. Paper: 4096 out of 240k; 1600 out of 51200 keeps
+    32 gradient steps per epoch at the smaller default batch."""
+    max_grad_norm: float = 0.5
+    """Clip the global gradient norm to this; 0 disables it (RLlib's default, the paper's
+    preset)."""
+    norm_adv: bool = True
+    """Standardise advantages over the whole batch before the update (RLlib does)."""
+
+    # ------------------------------------------------------------------ bookkeeping
+    checkpoint_every: int = 10
+    """Write RUN/checkpoint.pt every this many iterations (and always at the end)."""
+    eval_every: int = 10
+    """Run the deterministic evaluation every this many iterations (and at the end); 0 = off."""
+    eval_episodes: int = 20
+    """Evaluation episodes, one per world, on fixed seeds."""
+    eval_seed: int = 12345
+    """Seed of the evaluation worlds; fixed across training seeds so runs face the same
+    episodes."""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            kind = _base_type(f.type)
+            if value is None and _optional(f.type):
+                continue
+            if kind is float and isinstance(value, int) and not isinstance(value, bool):
+                object.__setattr__(self, f.name, float(value))
+            elif not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+                raise ConfigError(f"{f.name} must be {kind.__name__}, got {value!r}")
+        checks = [
+            (self.comms in COMMS, f"comms must be one of {', '.join(COMMS)}, got {self.comms!r}"),
+            (self.comms != "agnostic" or self.codec is not None,
+             "--comms agnostic needs --codec PATH (a codec written by swarm-mj pretrain)"),
+            (self.comms != "none" or self.codec is None,
+             "--codec is only used with --comms agnostic or specific; drop it or pick a comms"),
+        ]
+        positive = ["n_agents", "max_steps", "num_envs", "rollout_steps", "steps", "threads",
+                    "latent_dim", "max_set_size", "codec_metrics_every", "width", "depth",
+                    "num_epochs", "minibatch_size", "eval_episodes"]
+        checks += [(getattr(self, name) > 0, f"{name} must be > 0") for name in positive]
+        checks += [
+            (self.lr > 0 and math.isfinite(self.lr), "lr must be a positive number"),
+            (0 <= self.gamma <= 1, "gamma must be in [0, 1]"),
+            (0 <= self.gae_lambda <= 1, "gae_lambda must be in [0, 1]"),
+            (self.clip > 0, "clip must be > 0"),
+            (self.kl_coeff >= 0 and self.kl_target > 0, "kl_coeff >= 0 and kl_target > 0"),
+            (self.vf_coeff >= 0 and self.ent_coeff >= 0, "vf_coeff and ent_coeff must be >= 0"),
+            (self.max_grad_norm >= 0, "max_grad_norm must be >= 0 (0 disables clipping)"),
+            (self.adam_eps > 0, "adam_eps must be > 0"),
+            (0 <= self.comm_dropout < 1, "comm_dropout must be in [0, 1)"),
+            (self.comm_range is None or self.comm_range > 0, "comm_range must be > 0 or none"),
+            (self.checkpoint_every >= 0 and self.eval_every >= 0,
+             "checkpoint_every and eval_every must be >= 0"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ConfigError(message)
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def batch_env_steps(self) -> int:
+        """Env steps collected per iteration."""
+        return self.num_envs * self.rollout_steps
+
+    @property
+    def num_iterations(self) -> int:
+        """Iterations needed to reach ``steps`` (the last one may overshoot it)."""
+        return math.ceil(self.steps / self.batch_env_steps)
+
+    @property
+    def trains_codec(self) -> bool:
+        """True when this run trains a fresh task-specific encoder through the PPO loss."""
+        return self.comms == "specific" and self.codec is None
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_dict(cls, values: dict[str, Any], preset: str = "default") -> TrainConfig:
+        """Build from a preset plus overrides; unknown keys raise instead of being ignored."""
+        if preset not in PRESETS:
+            raise ConfigError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ConfigError(f"unknown config keys: {', '.join(unknown)}")
+        return cls(**{**PRESETS[preset], **values})
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+PAPER: dict[str, Any] = {
+    "lr": 5e-5,
+    "adam_eps": 1e-8,
+    "num_envs": 300,  # 60000 frames per iteration = 300 worlds x 200 steps
+    "rollout_steps": 200,
+    "num_epochs": 40,
+    "minibatch_size": 4096,
+    "max_grad_norm": 0.0,
+    "steps": 12_000_000,
+}
+"""The paper's VMAS table (TAC, RLlib) where it differs from the default preset. Shared:
+gamma 0.99, lambda 0.9, clip 0.2, KL 0.01/0.01, vf 1, entropy 0, width 256 x 2 Tanh.
+Why the default differs: lr 5e-5 learns ~10x slower per env step on our physics
+(facts.md section 5), a 60000-frame batch with 40 epochs costs hours per million steps
+on 2 cores, so the default collects 12800 frames and makes 4 passes with a 3x higher lr;
+gradient clipping (0.5) keeps that higher lr stable, and adam_eps 1e-5 follows CleanRL."""
+
+PRESETS: dict[str, dict[str, Any]] = {"default": {}, "paper": PAPER}
+
+
+# ---------------------------------------------------------------------- command line
+def _optional(tp: Any) -> bool:
+    tp = _resolved(tp)
+    return isinstance(tp, types.UnionType) and type(None) in typing.get_args(tp)
+
+
+def _base_type(tp: Any) -> type:
+    tp = _resolved(tp)
+    if isinstance(tp, types.UnionType):
+        (tp,) = [t for t in typing.get_args(tp) if t is not type(None)]
+    return tp
+
+
+def _resolved(tp: Any) -> Any:
+    """Annotations are strings under ``from __future__ import annotations``."""
+    return eval(tp, vars(typing), {}) if isinstance(tp, str) else tp
+
+
+@cache
+def field_docs() -> dict[str, str]:
+    """Field name -> the docstring written under it in this file."""
+    tree = ast.parse(inspect.getsource(TrainConfig))
+    body = tree.body[0].body
+    docs = {}
+    for node, nxt in zip(body, body[1:], strict=False):
+        if (isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)):
+            docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+def _parse_bool(text: str) -> bool:
+    lowered = text.lower()
+    if lowered in ("1", "true", "yes", "on"):
+        return True
+    if lowered in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def _parser_for(kind: type, optional: bool):
+    def parse(text: str):
+        if optional and text.lower() in ("none", "null", ""):
+            return None
+        if kind is bool:
+            return _parse_bool(text)
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
+        if kind is float and not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+        return value
+
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def add_config_arguments(parser: argparse.ArgumentParser) -> None:
+    """One flag per TrainConfig field; absent flags stay absent (argparse.SUPPRESS) so a
+    caller can tell "given" from "default" (needed by --preset and --resume)."""
+    docs = field_docs()
+    defaults = TrainConfig()
+    group = parser.add_argument_group("config (TrainConfig fields)")
+    for f in dataclasses.fields(TrainConfig):
+        tp = _resolved(f.type)
+        kind, optional = _base_type(tp), _optional(tp)
+        flag = "--" + f.name.replace("_", "-")
+        help_text = f"{docs.get(f.name, '')} (default: {getattr(defaults, f.name)})"
+        help_text = help_text.replace("%", "%%")
+        if kind is bool:
+            group.add_argument(flag, action=argparse.BooleanOptionalAction,
+                               default=argparse.SUPPRESS, help=help_text)
+        else:
+            metavar = "PATH" if f.name == "codec" else kind.__name__.upper()
+            choices = COMMS if f.name == "comms" else None
+            group.add_argument(flag, type=_parser_for(kind, optional), default=argparse.SUPPRESS,
+                               choices=choices, metavar=metavar, help=help_text)
+
+
+def config_overrides(namespace: argparse.Namespace) -> dict[str, Any]:
+    """The TrainConfig fields given on the command line."""
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    return {k: v for k, v in vars(namespace).items() if k in names}
