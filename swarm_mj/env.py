@@ -204,6 +204,34 @@ class SwarmEnv:
         rewards = np.repeat(reward[:, None], self.n_agents, axis=1)
         return obs, rewards, terminated, truncated, info
 
+    def get_state(self) -> dict[str, Any]:
+        """Everything that decides the future given the actions: physics rows of every
+        world, the random generator, episode counters and the task's memory."""
+        return {
+            "physics": self.sim.batch.state.copy(),
+            "rng": self._rng.bit_generator.state,
+            "step": self._step.copy(),
+            "return": self._return.copy(),
+            "warnings_seen": self.sim._warnings_seen.copy(),
+            "task": self.task.get_state(),
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a ``get_state`` snapshot of an env of the same config."""
+        if state["physics"].shape != self.sim.batch.state.shape:
+            raise ValueError(
+                f"state has physics rows {state['physics'].shape}, this env "
+                f"{self.sim.batch.state.shape}: make the env with the recorded config"
+            )
+        self.sim.batch.state[...] = state["physics"]
+        self._rng = np.random.default_rng()
+        self._rng.bit_generator.state = state["rng"]
+        self._step[...] = state["step"]
+        self._return[...] = state["return"]
+        self.sim._warnings_seen[...] = state["warnings_seen"]
+        self.task.set_state(state["task"])
+        self._needs_reset = False
+
     def agent_positions(self) -> np.ndarray:
         """[num_envs, n_agents, 2] robot positions (for communication neighbourhoods)."""
         return self.sim.agent_pos()

@@ -161,20 +161,20 @@ class CategoricalHead:
 class RolloutStorage:
     """Preallocated ``[T, B, N, ...]`` buffers of one iteration, flattened to samples.
 
-    ``latents`` holds a frozen encoder's output (computed once per step, not per epoch);
+    ``inputs`` holds each sample's policy input ``[latent, own obs]`` as computed at
+    rollout time, so a frozen encoder runs once per step and never again per epoch;
     ``set_x`` / ``set_mask`` hold the raw sets when the encoder is trained and must be
     re-run with gradients in the update. ``next_values[t]`` is V of the state after step t
     (the next obs, or the ended episode's final obs), used by ``gae``.
     """
 
-    def __init__(self, steps: int, num_envs: int, n_agents: int, obs_dim: int,
+    def __init__(self, steps: int, num_envs: int, n_agents: int, obs_dim: int, in_dim: int,
                  param_dim: int, action_shape: tuple[int, ...] = (),
-                 action_dtype: torch.dtype = torch.float32, latent_dim: int = 0,
-                 store_sets: bool = False):
+                 action_dtype: torch.dtype = torch.float32, store_sets: bool = False):
         T, B, N = steps, num_envs, n_agents
         self.shape = (T, B, N)
         self.obs = torch.zeros(T, B, N, obs_dim)
-        self.latents = torch.zeros(T, B, N, latent_dim) if latent_dim else None
+        self.inputs = torch.zeros(T, B, N, in_dim)
         self.set_x = torch.zeros(T, B, N, N, obs_dim) if store_sets else None
         self.set_mask = torch.zeros(T, B, N, N, dtype=torch.bool) if store_sets else None
         self.actions = torch.zeros(T, B, N, *action_shape, dtype=action_dtype)
@@ -201,7 +201,7 @@ class RolloutStorage:
     def flat(self) -> dict[str, torch.Tensor]:
         """Per-sample views ``[T*B*N, ...]``; row (t*B + b)*N + i is agent i, world b, step t."""
         n = self.num_samples
-        names = ["obs", "latents", "set_x", "set_mask", "actions", "dist_params", "logprobs",
+        names = ["obs", "inputs", "set_x", "set_mask", "actions", "dist_params", "logprobs",
                  "values", "advantages", "returns"]
         out = {}
         for name in names:

@@ -62,6 +62,9 @@ class Task:
     Config: ClassVar[type[TaskConfig]]
     slot_bound: float = 0.0
     """Bound on each task-slot component, for the observation space."""
+    state_attrs: ClassVar[tuple[str, ...]] = ()
+    """Per-world arrays a task keeps between steps (shaping memory, headings): what
+    ``get_state`` / ``set_state`` save and restore, so that replays are exact."""
 
     def __init__(self, config: TaskConfig, n_agents: int, robot_radius: float):
         self.config = config
@@ -99,6 +102,13 @@ class Task:
     def terminated(self) -> np.ndarray:
         """No task ends early by default: episodes end at the time limit."""
         return np.zeros(self.sim.num_worlds, dtype=bool)
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        return {name: getattr(self, name).copy() for name in self.state_attrs}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        for name in self.state_attrs:
+            setattr(self, name, np.array(state[name], copy=True))
 
     # --- shared placement -----------------------------------------------------------------
     def place(self, ids: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarray]:

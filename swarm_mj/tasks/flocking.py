@@ -64,6 +64,7 @@ class FlockingConfig(TaskConfig):
 class Flocking(Task):
     name = "flocking"
     version = "flocking-v1"
+    state_attrs = ("_prev_spacing", "_prev_target")
     Config = FlockingConfig
     slot_bound = 2.0  # both points lie in the [-1, 1]^2 arena
 

@@ -78,6 +78,7 @@ class PursuitConfig(TaskConfig):
 class Pursuit(Task):
     name = "pursuit"
     version = "pursuit-v1"
+    state_attrs = ("_heading",)
     Config = PursuitConfig
 
     @property
