@@ -50,8 +50,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     tasks = [args.task] if args.task else ["flocking", "discovery", "pursuit"]
     for task in tasks:
-        env = make_env(task, num_envs=args.num_envs, n_agents=args.n_agents,
-                       robot=args.robot, seed=args.seed)
+        env = make_env(
+            task, num_envs=args.num_envs, n_agents=args.n_agents, robot=args.robot, seed=args.seed
+        )
         rng = np.random.default_rng(args.seed)
         env.reset(seed=args.seed)
         returns, events = [], {}
@@ -64,8 +65,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             done = terminated | truncated
             returns.extend(info["episode_return"][done].tolist())
         counts = ", ".join(f"{k} {v / len(returns):.2f}" for k, v in events.items())
-        print(f"{task:<10} {len(returns)} random episodes: return {np.mean(returns):.3f} "
-              f"+- {np.std(returns):.3f}; per episode: {counts}")
+        print(
+            f"{task:<10} {len(returns)} random episodes: return {np.mean(returns):.3f} "
+            f"+- {np.std(returns):.3f}; per episode: {counts}"
+        )
     return 0
 
 

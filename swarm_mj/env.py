@@ -88,27 +88,34 @@ class SwarmEnv:
         self.robot = load_robot(config.robot)
         if self.robot.act_dim != 2 and config.discrete_actions:
             raise ValueError("discrete_actions needs a robot with two force actuators")
-        self.task = task_cls(build_config(task_cls.Config, task_config or {},
-                                          f"{config.task} task config"),
-                             config.n_agents, self.robot.radius)
-        self.scene = build_scene(self.robot, config.n_agents, self.task.props(),
-                                 config.physics_dt)
+        self.task = task_cls(
+            build_config(task_cls.Config, task_config or {}, f"{config.task} task config"),
+            config.n_agents,
+            self.robot.radius,
+        )
+        self.scene = build_scene(self.robot, config.n_agents, self.task.props(), config.physics_dt)
         self.sim = BatchSim(self.scene, config.num_envs, config.nthread)
         self.task.bind(self.sim)
         self._rays = lidar_directions(config.lidar_rays)
         self._lidar_mask = self.task.lidar_mask
 
-        self.obs_fields = {"pos": slice(0, 2), "vel": slice(2, 4), "slot": slice(4, 6),
-                           "lidar": slice(6, 6 + config.lidar_rays)}
+        self.obs_fields = {
+            "pos": slice(0, 2),
+            "vel": slice(2, 4),
+            "slot": slice(4, 6),
+            "lidar": slice(6, 6 + config.lidar_rays),
+        }
         self.obs_dim = 6 + config.lidar_rays
         self.act_dim = 1 if config.discrete_actions else self.robot.act_dim
         self.observation_space = gym.spaces.Box(*self._space_bounds(), dtype=np.float32)
         if config.discrete_actions:
             self.action_space = gym.spaces.Discrete(len(DISCRETE_FORCES))
         else:
-            self.action_space = gym.spaces.Box(self.robot.ctrl_low.astype(np.float32),
-                                               self.robot.ctrl_high.astype(np.float32),
-                                               dtype=np.float32)
+            self.action_space = gym.spaces.Box(
+                self.robot.ctrl_low.astype(np.float32),
+                self.robot.ctrl_high.astype(np.float32),
+                dtype=np.float32,
+            )
         self._rng = np.random.default_rng(config.seed)
         self._step = np.zeros(config.num_envs, dtype=np.int64)
         self._return = np.zeros(config.num_envs, dtype=np.float64)
@@ -125,9 +132,13 @@ class SwarmEnv:
 
     @property
     def top_speed(self) -> float:
-        """Terminal speed per axis at full force: force bound over the slide damping."""
-        damping = self.scene.model.dof_damping[self.sim.agent_dof[0, 0]]
-        return float(np.max(np.abs(self.robot.ctrl_high)) / damping) if damping > 0 else np.inf
+        """Terminal speed per axis at full force: the largest actuator force (gear times
+        control bound) over the slide damping. Exact for force actuators on the slides."""
+        model = self.scene.model
+        damping = model.dof_damping[self.sim.agent_dof[0, 0]]
+        bound = np.maximum(np.abs(self.robot.ctrl_low), np.abs(self.robot.ctrl_high))
+        force = np.max(np.abs(model.actuator_gear[self.sim.agent_ctrl[0], 0]) * bound)
+        return float(force / damping) if damping > 0 else float("inf")
 
     def _space_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         low = np.empty(self.obs_dim, np.float32)
@@ -153,9 +164,13 @@ class SwarmEnv:
 
     def config_dict(self) -> dict[str, Any]:
         """The resolved env and task config, for run folders and recordings."""
-        return {"env": config_dict(self.config), "task": config_dict(self.task.config),
-                "task_version": self.task.version, "robot_radius": self.robot.radius,
-                "swarm_mj": swarm_mj.__version__}
+        return {
+            "env": config_dict(self.config),
+            "task": config_dict(self.task.config),
+            "task_version": self.task.version,
+            "robot_radius": self.robot.radius,
+            "swarm_mj": swarm_mj.__version__,
+        }
 
     # --- the API --------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict[str, Any]]:
@@ -257,14 +272,15 @@ class SwarmEnv:
         want = (self.num_envs, self.n_agents, self.act_dim)
         if actions.shape != want:
             raise ValueError(
-                f"actions must be shaped {want} (num_envs, n_agents, act_dim), got "
-                f"{actions.shape}"
+                f"actions must be shaped {want} (num_envs, n_agents, act_dim), got {actions.shape}"
             )
         actions = actions.astype(np.float64)
         if not np.isfinite(actions).all():
             bad = np.unique(np.nonzero(~np.isfinite(actions))[0])
-            raise ValueError(f"actions contain NaN or inf (worlds {bad[:5].tolist()}); "
-                             "check the policy's outputs")
+            raise ValueError(
+                f"actions contain NaN or inf (worlds {bad[:5].tolist()}); "
+                "check the policy's outputs"
+            )
         return np.clip(actions, self.robot.ctrl_low, self.robot.ctrl_high)
 
     def _reset_worlds(self, ids: np.ndarray) -> None:
@@ -281,18 +297,27 @@ class SwarmEnv:
         obs[..., f["pos"]] = pos
         obs[..., f["vel"]] = sim.agent_vel()
         obs[..., f["slot"]] = self.task.slot()
-        obs[..., f["lidar"]] = sim.lidar(pos, self._rays, self._lidar_mask,
-                                         self.config.lidar_range)
+        obs[..., f["lidar"]] = sim.lidar(pos, self._rays, self._lidar_mask, self.config.lidar_range)
         return obs
 
 
-ENV_KEYS = {f.name for f in dataclasses.fields(EnvConfig)} - {"task", "num_envs", "n_agents",
-                                                               "robot", "seed"}
+ENV_KEYS = {f.name for f in dataclasses.fields(EnvConfig)} - {
+    "task",
+    "num_envs",
+    "n_agents",
+    "robot",
+    "seed",
+}
 
 
 def make_env(
-    task: str, *, num_envs: int = 1, n_agents: int = 4, robot: str = "disc",
-    seed: int | None = None, **task_config: Any,
+    task: str,
+    *,
+    num_envs: int = 1,
+    n_agents: int = 4,
+    robot: str = "disc",
+    seed: int | None = None,
+    **task_config: Any,
 ) -> SwarmEnv:
     """A batched env of ``task``. Keyword arguments are EnvConfig fields (``max_steps``,
     ``discrete_actions``, ...) or the task's own config fields (``n_targets``, ...)."""
@@ -306,6 +331,7 @@ def make_env(
             f"unknown config key(s) {', '.join(map(repr, unknown))} for task {task!r}; env "
             f"keys: {', '.join(sorted(ENV_KEYS))}; {task} keys: {', '.join(sorted(valid_task))}"
         )
-    config = EnvConfig(task=task, num_envs=num_envs, n_agents=n_agents, robot=str(robot),
-                       seed=seed, **env_keys)
+    config = EnvConfig(
+        task=task, num_envs=num_envs, n_agents=n_agents, robot=str(robot), seed=seed, **env_keys
+    )
     return SwarmEnv(config, task_config)

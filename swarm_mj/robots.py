@@ -18,6 +18,8 @@ ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
 ROBOTS_DIR = ASSETS_DIR / "robots"
 
 ROOT_BODY = "base"
+RADIUS_NUMERIC = "radius"
+"""The <numeric> holding the footprint radius."""
 # Planar root joints, by name: (type, axis). They make the robot move in the plane only.
 PLANAR_JOINTS = {
     "x": (mujoco.mjtJoint.mjJNT_SLIDE, (1.0, 0.0, 0.0)),
@@ -77,14 +79,16 @@ def resolve_robot_path(robot: str | Path) -> Path:
     if candidate.suffix == ".xml" or candidate.parent != Path("."):
         if not candidate.is_file():
             raise RobotContractError(
-                candidate, "file not found", "pass an existing MJCF file or a built-in name "
-                f"({', '.join(builtin_robots())})"
+                candidate,
+                "file not found",
+                f"pass an existing MJCF file or a built-in name ({', '.join(builtin_robots())})",
             )
         return candidate.resolve()
     path = ROBOTS_DIR / f"{robot}.xml"
     if not path.is_file():
         raise RobotContractError(
-            robot, "no such built-in robot",
+            robot,
+            "no such built-in robot",
             f"use one of {', '.join(builtin_robots())}, or a path to an MJCF file",
         )
     return path
@@ -107,14 +111,11 @@ def load_robot(robot: str | Path) -> RobotModel:
             path, f"MuJoCo cannot compile it ({str(err).strip()})", "fix the MJCF so it compiles"
         ) from None
     _check_contract(path, spec, model)
-    radius = float(model.numeric(ROOT_BODY_RADIUS).data[0])
+    radius = float(model.numeric(RADIUS_NUMERIC).data[0])
     actuators = tuple(model.actuator(i).name for i in range(model.nu))
     low, high = model.actuator_ctrlrange[:, 0].copy(), model.actuator_ctrlrange[:, 1].copy()
     name = path.stem
     return RobotModel(name, path, radius, actuators, low, high, xml)
-
-
-ROOT_BODY_RADIUS = "radius"
 
 
 def _check_contract(path: Path, spec: mujoco.MjSpec, model: mujoco.MjModel) -> None:
@@ -122,28 +123,32 @@ def _check_contract(path: Path, spec: mujoco.MjSpec, model: mujoco.MjModel) -> N
     if len(top) != 1 or top[0].name != ROOT_BODY:
         found = ", ".join(repr(b.name) for b in top) or "none"
         raise RobotContractError(
-            path, f"needs exactly one top-level body named {ROOT_BODY!r} (found {found})",
-            f"put the whole robot under <body name=\"{ROOT_BODY}\"> in <worldbody>",
+            path,
+            f"needs exactly one top-level body named {ROOT_BODY!r} (found {found})",
+            f'put the whole robot under <body name="{ROOT_BODY}"> in <worldbody>',
         )
     root = top[0].id
     root_joints = {model.joint(j).name: j for j in range(model.njnt) if model.jnt_bodyid[j] == root}
     for name, (jtype, axis) in PLANAR_JOINTS.items():
         j = root_joints.get(name)
-        if j is None or model.jnt_type[j] != jtype or not np.allclose(model.jnt_axis[j], axis):
+        if j is None or model.jnt_type[j] != int(jtype) or not np.allclose(model.jnt_axis[j], axis):
             kind = "slide" if jtype == mujoco.mjtJoint.mjJNT_SLIDE else "hinge"
             raise RobotContractError(
-                path, f"not constrained to the plane: body {ROOT_BODY!r} lacks the {kind} joint "
+                path,
+                f"not constrained to the plane: body {ROOT_BODY!r} lacks the {kind} joint "
                 f"{name!r} with axis {' '.join(str(int(a)) for a in axis)}",
                 "give the root body the joints x (slide 1 0 0), y (slide 0 1 0), "
                 "yaw (hinge 0 0 1) and no free or ball joint",
             )
     extra = [
-        model.joint(j).name for j in range(model.njnt)
-        if model.jnt_type[j] in (mujoco.mjtJoint.mjJNT_FREE, mujoco.mjtJoint.mjJNT_BALL)
+        model.joint(j).name
+        for j in range(model.njnt)
+        if model.jnt_type[j] in (int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL))
     ]
     if extra:
         raise RobotContractError(
-            path, f"free or ball joints {extra} let it leave the plane",
+            path,
+            f"free or ball joints {extra} let it leave the plane",
             "remove them; the root's x, y, yaw joints are its only free motion",
         )
     if model.nu == 0:
@@ -152,32 +157,43 @@ def _check_contract(path: Path, spec: mujoco.MjSpec, model: mujoco.MjModel) -> N
         )
     if not model.actuator_ctrllimited.all():
         raise RobotContractError(
-            path, "an actuator has no ctrlrange", "give every actuator ctrlrange and "
-            "ctrllimited=\"true\": the action space is read from them",
+            path,
+            "an actuator has no ctrlrange",
+            "give every actuator ctrlrange and "
+            'ctrllimited="true": the action space is read from them',
         )
     try:
-        radius = model.numeric(ROOT_BODY_RADIUS).data
+        radius = model.numeric(RADIUS_NUMERIC).data
     except KeyError:
         radius = None
     if radius is None or len(radius) != 1 or not radius[0] > 0:
         raise RobotContractError(
-            path, "footprint radius missing", "add <custom><numeric name=\"radius\" "
-            "data=\"R\"/></custom> with R the radius of a circle enclosing the robot in the plane",
+            path,
+            "footprint radius missing",
+            'add <custom><numeric name="radius" '
+            'data="R"/></custom> with R the radius of a circle enclosing the robot in the plane',
         )
-    for kind, count in (("body", model.nbody), ("geom", model.ngeom), ("site", model.nsite),
-                        ("joint", model.njnt), ("actuator", model.nu)):
+    for kind, count in (
+        ("body", model.nbody),
+        ("geom", model.ngeom),
+        ("site", model.nsite),
+        ("joint", model.njnt),
+        ("actuator", model.nu),
+    ):
         for i in range(count):
             if kind == "body" and i == 0:
                 continue  # the world body
             name = getattr(model, kind)(i).name
             if not name:
                 raise RobotContractError(
-                    path, f"{kind} number {i} has no name",
+                    path,
+                    f"{kind} number {i} has no name",
                     "name every body, geom, site, joint and actuator (the scene addresses them "
                     "as agent_K/NAME)",
                 )
             if name.startswith(SCENE_PREFIXES):
                 raise RobotContractError(
-                    path, f"{kind} name {name!r} clashes with the scene's names",
+                    path,
+                    f"{kind} name {name!r} clashes with the scene's names",
                     f"rename it so it does not start with any of {', '.join(SCENE_PREFIXES)}",
                 )

@@ -88,14 +88,32 @@ def build_scene(
     for k in range(n_agents):
         _attach_robot(spec, robot, f"agent_{k}/", GROUP_ROBOT)
     for k in range(props.n_obstacles):
-        _add_mocap_sphere(spec, f"obstacle_{k}", props.obstacle_radius, GROUP_OBSTACLE,
-                          (0.45, 0.45, 0.45, 1.0), collide=True)
+        _add_mocap_sphere(
+            spec,
+            f"obstacle_{k}",
+            props.obstacle_radius,
+            GROUP_OBSTACLE,
+            (0.45, 0.45, 0.45, 1.0),
+            collide=True,
+        )
     for k in range(props.n_targets):
-        _add_mocap_sphere(spec, f"target_{k}", props.target_radius, GROUP_TARGET,
-                          (0.1, 0.75, 0.3, 1.0), collide=False)
+        _add_mocap_sphere(
+            spec,
+            f"target_{k}",
+            props.target_radius,
+            GROUP_TARGET,
+            (0.1, 0.75, 0.3, 1.0),
+            collide=False,
+        )
     if props.flock_target:
-        _add_mocap_sphere(spec, "flock_target", props.flock_target_radius, GROUP_SCRIPTED,
-                          (1.0, 0.7, 0.1, 1.0), collide=False)
+        _add_mocap_sphere(
+            spec,
+            "flock_target",
+            props.flock_target_radius,
+            GROUP_SCRIPTED,
+            (1.0, 0.7, 0.1, 1.0),
+            collide=False,
+        )
     if props.evader:
         _attach_robot(spec, robot, "evader/", GROUP_SCRIPTED, recolour=EVADER_RGBA)
     model = spec.compile()
@@ -104,12 +122,21 @@ def build_scene(
 
 def _add_arena(spec: mujoco.MjSpec) -> None:
     world = spec.worldbody
-    world.add_light(name="arena/light", pos=[0, 0, 3], dir=[0, 0, -1],
-                    type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    world.add_light(
+        name="arena/light",
+        pos=[0, 0, 3],
+        dir=[0, 0, -1],
+        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+    )
     world.add_camera(name="arena/top", pos=[0, 0, 3.2], quat=[1, 0, 0, 0], fovy=45)
     world.add_geom(
-        name="arena/floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1.2, 1.2, 0.05],
-        rgba=[0.92, 0.92, 0.9, 1], group=GROUP_DECOR, contype=0, conaffinity=0,
+        name="arena/floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[1.2, 1.2, 0.05],
+        rgba=[0.92, 0.92, 0.9, 1],
+        group=GROUP_DECOR,
+        contype=0,
+        conaffinity=0,
     )
     long_side = ARENA_HALF + 2 * WALL_HALF_THICKNESS
     offset = ARENA_HALF + WALL_HALF_THICKNESS
@@ -121,14 +148,22 @@ def _add_arena(spec: mujoco.MjSpec) -> None:
     }
     for side, (pos, size) in walls.items():
         world.add_geom(
-            name=f"arena/wall_{side}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=pos, size=size,
-            rgba=[0.3, 0.3, 0.35, 1], group=GROUP_WALL,
-            contype=STATIC_CONTYPE, conaffinity=STATIC_CONAFFINITY,
+            name=f"arena/wall_{side}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            pos=pos,
+            size=size,
+            rgba=[0.3, 0.3, 0.35, 1],
+            group=GROUP_WALL,
+            contype=STATIC_CONTYPE,
+            conaffinity=STATIC_CONAFFINITY,
         )
 
 
 def _attach_robot(
-    spec: mujoco.MjSpec, robot: RobotModel, prefix: str, group: int,
+    spec: mujoco.MjSpec,
+    robot: RobotModel,
+    prefix: str,
+    group: int,
     recolour: tuple | None = None,
 ) -> None:
     child = robot.spec()
@@ -146,7 +181,11 @@ def _add_mocap_sphere(
 ) -> None:
     body = spec.worldbody.add_body(name=name, pos=[0, 0, HEIGHT], mocap=True)
     body.add_geom(
-        name=f"{name}/hull", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[radius, 0, 0],
-        rgba=list(rgba), group=group,
-        contype=STATIC_CONTYPE if collide else 0, conaffinity=STATIC_CONAFFINITY if collide else 0,
+        name=f"{name}/hull",
+        type=mujoco.mjtGeom.mjGEOM_SPHERE,
+        size=[radius, 0, 0],
+        rgba=list(rgba),
+        group=group,
+        contype=STATIC_CONTYPE if collide else 0,
+        conaffinity=STATIC_CONAFFINITY if collide else 0,
     )

@@ -33,21 +33,27 @@ class BatchSim:
 
         n = scene.n_agents
         robot = scene.robot
-        self.agent_qpos = np.array([[self._qpos_adr(f"agent_{k}/{j}") for j in ("x", "y")]
-                                    for k in range(n)], dtype=np.intp)  # [N, 2]
-        self.agent_dof = np.array([[self._dof_adr(f"agent_{k}/{j}") for j in ("x", "y")]
-                                   for k in range(n)], dtype=np.intp)
-        self.agent_yaw_qpos = np.array([self._qpos_adr(f"agent_{k}/yaw") for k in range(n)],
-                                       dtype=np.intp)
+        self.agent_qpos = np.array(
+            [[self._qpos_adr(f"agent_{k}/{j}") for j in ("x", "y")] for k in range(n)],
+            dtype=np.intp,
+        )  # [N, 2]
+        self.agent_dof = np.array(
+            [[self._dof_adr(f"agent_{k}/{j}") for j in ("x", "y")] for k in range(n)], dtype=np.intp
+        )
+        self.agent_yaw_qpos = np.array(
+            [self._qpos_adr(f"agent_{k}/yaw") for k in range(n)], dtype=np.intp
+        )
         self.agent_ctrl = np.array(
-            [[self.model.actuator(f"agent_{k}/{a}").id for a in robot.actuators]
-             for k in range(n)], dtype=np.intp)  # [N, act_dim]
+            [[self.model.actuator(f"agent_{k}/{a}").id for a in robot.actuators] for k in range(n)],
+            dtype=np.intp,
+        )  # [N, act_dim]
         self.agent_bodies = np.array([self.model.body(f"agent_{k}/base").id for k in range(n)])
         if scene.props.evader:
             self.evader_qpos = np.array([self._qpos_adr(f"evader/{j}") for j in ("x", "y")])
             self.evader_dof = np.array([self._dof_adr(f"evader/{j}") for j in ("x", "y")])
             self.evader_ctrl = np.array(
-                [self.model.actuator(f"evader/{a}").id for a in robot.actuators])
+                [self.model.actuator(f"evader/{a}").id for a in robot.actuators]
+            )
         self.obstacle_mocap = self._mocap_ids("obstacle", scene.props.n_obstacles)
         self.target_mocap = self._mocap_ids("target", scene.props.n_targets)
         if scene.props.flock_target:
@@ -61,8 +67,9 @@ class BatchSim:
         return int(self.model.joint(joint).dofadr[0])
 
     def _mocap_ids(self, stem: str, count: int) -> np.ndarray:
-        return np.array([self.model.body(f"{stem}_{k}").mocapid[0] for k in range(count)],
-                        dtype=np.intp)
+        return np.array(
+            [self.model.body(f"{stem}_{k}").mocapid[0] for k in range(count)], dtype=np.intp
+        )
 
     # --- state views (fresh arrays: callers may keep them) ---------------------------------
     def agent_pos(self) -> np.ndarray:
@@ -107,7 +114,10 @@ class BatchSim:
 
     # --- lidar ----------------------------------------------------------------------------
     def lidar(
-        self, origins: np.ndarray, directions: np.ndarray, geomgroup: np.ndarray,
+        self,
+        origins: np.ndarray,
+        directions: np.ndarray,
+        geomgroup: np.ndarray,
         max_range: float,
     ) -> np.ndarray:
         """Planar ray cast, once for all worlds and robots.

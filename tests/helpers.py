@@ -8,9 +8,7 @@ def random_actions(env, rng):
     if env.config.discrete_actions:
         return rng.integers(0, env.action_space.n, size=(env.num_envs, env.n_agents))
     low, high = env.action_space.low, env.action_space.high
-    return rng.uniform(low, high, size=(env.num_envs, env.n_agents, env.act_dim)).astype(
-        np.float32
-    )
+    return rng.uniform(low, high, size=(env.num_envs, env.n_agents, env.act_dim)).astype(np.float32)
 
 
 def place_agents(env, positions, world=0):

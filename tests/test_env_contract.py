@@ -80,7 +80,7 @@ def test_observation_buffers_not_reused(task):
     env = swarm_mj.make_env(task, num_envs=2, seed=0)
     obs0, _ = env.reset()
     kept = obs0.copy()
-    obs1, rew1, *_ , info1 = env.step(np.ones((2, 4, 2), np.float32))
+    obs1, rew1, *_, info1 = env.step(np.ones((2, 4, 2), np.float32))
     kept1 = (obs1.copy(), info1["final_obs"].copy())
     env.step(-np.ones((2, 4, 2), np.float32))
     assert np.array_equal(obs0, kept)
@@ -152,8 +152,13 @@ def test_pettingzoo_episode_ends_and_empties_agents():
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_every_mujoco_element_is_named(task):
     model = swarm_mj.make_env(task, n_agents=3).scene.model
-    for kind, count in (("body", model.nbody), ("geom", model.ngeom), ("site", model.nsite),
-                        ("actuator", model.nu), ("joint", model.njnt)):
+    for kind, count in (
+        ("body", model.nbody),
+        ("geom", model.ngeom),
+        ("site", model.nsite),
+        ("actuator", model.nu),
+        ("joint", model.njnt),
+    ):
         for i in range(1 if kind == "body" else 0, count):
             assert getattr(model, kind)(i).name, f"{kind} {i} unnamed"
     assert model.body("agent_2/base").id > 0

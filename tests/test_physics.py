@@ -75,8 +75,9 @@ def test_lidar_reads_target_distance_and_ignores_robots():
     assert lidar[3] == pytest.approx(0.35)  # +y: only a teammate there
     # a target at a ray's diagonal: ray 1 is at 30 degrees
     angle = np.pi / 6
-    env.sim.mocap_pos[0, env.sim.target_mocap[0], :2] = 0.25 * np.array([np.cos(angle),
-                                                                          np.sin(angle)])
+    env.sim.mocap_pos[0, env.sim.target_mocap[0], :2] = 0.25 * np.array(
+        [np.cos(angle), np.sin(angle)]
+    )
     obs, *_ = env.step(zero_actions(env))
     assert obs[0, 0, 7] == pytest.approx(0.2, abs=1e-3)
 

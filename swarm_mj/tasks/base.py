@@ -49,9 +49,7 @@ class TaskConfig:
         object.__setattr__(self, "lidar_sees", tuple(self.lidar_sees))
         bad = [s for s in self.lidar_sees if s not in LIDAR_GROUPS]
         if bad:
-            raise ValueError(
-                f"lidar_sees: unknown {bad}; choose from {sorted(LIDAR_GROUPS)}"
-            )
+            raise ValueError(f"lidar_sees: unknown {bad}; choose from {sorted(LIDAR_GROUPS)}")
 
 
 class Task:
@@ -117,15 +115,17 @@ class Task:
         Returns the positions written, by kind, for subclasses that keep state from them.
         """
         sim, props = self.sim, self.sim.scene.props
-        kinds = [("agents", self.n_agents, self.robot_radius),
-                 ("obstacles", props.n_obstacles, props.obstacle_radius),
-                 ("targets", props.n_targets, props.target_radius),
-                 ("evader", int(props.evader), self.robot_radius)]
+        kinds = [
+            ("agents", self.n_agents, self.robot_radius),
+            ("obstacles", props.n_obstacles, props.obstacle_radius),
+            ("targets", props.n_targets, props.target_radius),
+            ("evader", int(props.evader), self.robot_radius),
+        ]
         radii = np.concatenate([np.full(n, r) for _, n, r in kinds])
         pos = grid_spawn(rng, len(ids), radii)
         placed, start = {}, 0
         for kind, n, _ in kinds:
-            placed[kind] = pos[:, start:start + n]
+            placed[kind] = pos[:, start : start + n]
             start += n
         rows = ids[:, None]
         sim.qpos[rows, sim.agent_qpos.reshape(-1)] = placed["agents"].reshape(len(ids), -1)

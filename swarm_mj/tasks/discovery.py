@@ -72,15 +72,18 @@ class Discovery(Task):
     def reward(self):
         covered = self.covered()
         count = covered.sum(axis=1)
-        return {"covering": count.astype(np.float32)}, {"targets_covered": count,
-                                                        "_covered": covered}
+        return {"covering": count.astype(np.float32)}, {
+            "targets_covered": count,
+            "_covered": covered,
+        }
 
     def update(self, events, rng):
         worlds, targets = np.nonzero(events["_covered"])
         if len(worlds) == 0:
             return
-        candidates = uniform_in_arena(rng, (len(worlds), RESPAWN_CANDIDATES),
-                                      self.config.target_radius)
+        candidates = uniform_in_arena(
+            rng, (len(worlds), RESPAWN_CANDIDATES), self.config.target_radius
+        )
         agents = self.sim.agent_pos()[worlds]
         clearance = np.full(self.n_agents, self.config.covering_range)
         new = farthest_candidate(candidates, agents, clearance)

@@ -70,8 +70,9 @@ class Flocking(Task):
 
     def props(self) -> SceneProps:
         c = self.config
-        return SceneProps(n_obstacles=c.n_obstacles, obstacle_radius=c.obstacle_radius,
-                          flock_target=True)
+        return SceneProps(
+            n_obstacles=c.n_obstacles, obstacle_radius=c.obstacle_radius, flock_target=True
+        )
 
     def bind(self, sim):
         super().bind(sim)
@@ -116,8 +117,11 @@ class Flocking(Task):
             "target": (self._prev_target - target).sum(axis=1),
         }
         terms = {k: v.astype(np.float32) for k, v in terms.items()}
-        events = {"agent_collisions": touching.sum(axis=1) // 2,
-                  "_spacing": spacing, "_target": target}
+        events = {
+            "agent_collisions": touching.sum(axis=1) // 2,
+            "_spacing": spacing,
+            "_target": target,
+        }
         return terms, events
 
     def update(self, events, rng):

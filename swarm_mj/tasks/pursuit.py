@@ -87,8 +87,7 @@ class Pursuit(Task):
 
     def props(self) -> SceneProps:
         c = self.config
-        return SceneProps(n_obstacles=c.n_obstacles, obstacle_radius=c.obstacle_radius,
-                          evader=True)
+        return SceneProps(n_obstacles=c.n_obstacles, obstacle_radius=c.obstacle_radius, evader=True)
 
     def bind(self, sim):
         super().bind(sim)
@@ -111,9 +110,11 @@ class Pursuit(Task):
         wander = c.wander_force * np.stack([np.cos(self._heading), np.sin(self._heading)], -1)
         # walls push back within the margin, harder closer in
         to_wall = ARENA_HALF - np.abs(evader)
-        push = np.where(to_wall < c.wall_margin,
-                        -np.sign(evader) * (1.0 / np.maximum(to_wall, 1e-3) - 1.0 / c.wall_margin),
-                        0.0)
+        push = np.where(
+            to_wall < c.wall_margin,
+            -np.sign(evader) * (1.0 / np.maximum(to_wall, 1e-3) - 1.0 / c.wall_margin),
+            0.0,
+        )
         flee_dir = flee / np.maximum(np.linalg.norm(flee, axis=-1, keepdims=True), 1e-9)
         force = np.where(fleeing[:, None], flee_dir + 0.1 * push, wander + 0.1 * push)
         # fleeing: full force along the chosen direction (larger component at 1)
@@ -134,8 +135,12 @@ class Pursuit(Task):
         candidates = uniform_in_arena(rng, (len(worlds), RESPAWN_CANDIDATES), r)
         obstacles = sim.mocap_pos[worlds][:, sim.obstacle_mocap, :2]
         others = np.concatenate([sim.agent_pos()[worlds], obstacles], axis=1)
-        clearance = np.concatenate([np.full(self.n_agents, 2 * r + MARGIN),
-                                    np.full(c.n_obstacles, r + c.obstacle_radius + MARGIN)])
+        clearance = np.concatenate(
+            [
+                np.full(self.n_agents, 2 * r + MARGIN),
+                np.full(c.n_obstacles, r + c.obstacle_radius + MARGIN),
+            ]
+        )
         new = farthest_candidate(candidates, others, clearance)
         sim.qpos[worlds[:, None], sim.evader_qpos] = new
         sim.qvel[worlds[:, None], sim.evader_dof] = 0.0
