@@ -72,6 +72,37 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers, got {text!r}"
+        ) from None
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"expected positive integers, got {text!r}")
+    return values
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from swarm_mj import bench
+
+    if args.vs_vmas and not bench.vmas_available():
+        raise UserError("--vs-vmas needs VMAS, an optional extra: pip install -e '.[bench]'")
+    tasks = [t for t in args.tasks.split(",") if t]
+    bench.run(
+        tasks,
+        args.num_envs,
+        args.agents,
+        args.robot,
+        args.vs_vmas,
+        args.seconds,
+        args.json,
+        memory=not args.no_memory,
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="swarm-mj", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -84,6 +115,26 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--robot", default="disc", help="built-in robot name or MJCF path")
     run.add_argument("--seed", type=int, default=0)
     run.set_defaults(fn=cmd_run)
+    bench = sub.add_parser("bench", help="env throughput (env-steps/s), optionally vs VMAS")
+    bench.add_argument("--tasks", default="discovery,flocking,pursuit")
+    bench.add_argument(
+        "--num-envs",
+        type=_int_list,
+        default=[1, 32, 256, 1024],
+        help="comma-separated world counts (4 agents each)",
+    )
+    bench.add_argument(
+        "--agents",
+        type=_int_list,
+        default=[4, 8, 16, 32],
+        help="scaling series over n_agents at num_envs 64",
+    )
+    bench.add_argument("--robot", default="disc")
+    bench.add_argument("--seconds", type=float, default=2.0, help="minimum time per figure")
+    bench.add_argument("--vs-vmas", action="store_true", help="measure VMAS in the same run")
+    bench.add_argument("--json", default=None, metavar="PATH", help="write the rows as JSON")
+    bench.add_argument("--no-memory", action="store_true", help="skip the peak-memory probe")
+    bench.set_defaults(fn=cmd_bench)
     for name, module in DELEGATED.items():
         sub.add_parser(name, add_help=False, help=f"see `swarm-mj {name} --help` ({module})")
     return parser
