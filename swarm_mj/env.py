@@ -86,8 +86,11 @@ class SwarmEnv:
         self.config = config
         task_cls = get_task(config.task)
         self.robot = load_robot(config.robot)
-        if self.robot.act_dim != 2 and config.discrete_actions:
-            raise ValueError("discrete_actions needs a robot with two force actuators")
+        if config.discrete_actions and not (self.robot.holonomic and self.robot.act_dim == 2):
+            raise ValueError(
+                f"discrete_actions needs a holonomic robot with two force actuators; "
+                f"{self.robot.name} has {self.robot.actuators}: use continuous actions"
+            )
         self.task = task_cls(
             build_config(task_cls.Config, task_config or {}, f"{config.task} task config"),
             config.n_agents,
@@ -106,6 +109,9 @@ class SwarmEnv:
             "lidar": slice(6, 6 + config.lidar_rays),
         }
         self.obs_dim = 6 + config.lidar_rays
+        if self.robot.observe_heading:  # proprioception the robot's drive needs
+            self.obs_fields["heading"] = slice(self.obs_dim, self.obs_dim + 2)
+            self.obs_dim += 2
         self.act_dim = 1 if config.discrete_actions else self.robot.act_dim
         self.observation_space = gym.spaces.Box(*self._space_bounds(), dtype=np.float32)
         if config.discrete_actions:
@@ -132,8 +138,11 @@ class SwarmEnv:
 
     @property
     def top_speed(self) -> float:
-        """Terminal speed per axis at full force: the largest actuator force (gear times
-        control bound) over the slide damping. Exact for force actuators on the slides."""
+        """Speed per axis at full command: the robot file's declared top speed, or else the
+        largest actuator force (gear times control bound) over the slide damping (exact for
+        force actuators on the slides)."""
+        if self.robot.top_speed is not None:
+            return self.robot.top_speed
         model = self.scene.model
         damping = model.dof_damping[self.sim.agent_dof[0, 0]]
         bound = np.maximum(np.abs(self.robot.ctrl_low), np.abs(self.robot.ctrl_high))
@@ -149,6 +158,8 @@ class SwarmEnv:
         low[f["vel"]], high[f["vel"]] = -np.inf, np.inf
         low[f["slot"]], high[f["slot"]] = -self.task.slot_bound, self.task.slot_bound
         low[f["lidar"]], high[f["lidar"]] = 0.0, self.config.lidar_range
+        if "heading" in f:
+            low[f["heading"]], high[f["heading"]] = -1.0, 1.0
         return low, high
 
     @property
@@ -298,6 +309,9 @@ class SwarmEnv:
         obs[..., f["vel"]] = sim.agent_vel()
         obs[..., f["slot"]] = self.task.slot()
         obs[..., f["lidar"]] = sim.lidar(pos, self._rays, self._lidar_mask, self.config.lidar_range)
+        if "heading" in f:
+            yaw = sim.agent_yaw()
+            obs[..., f["heading"]] = np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)
         return obs
 
 

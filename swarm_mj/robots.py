@@ -8,7 +8,7 @@ problem and the fix, long before a scene is compiled around it.
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
@@ -20,6 +20,13 @@ ROBOTS_DIR = ASSETS_DIR / "robots"
 ROOT_BODY = "base"
 RADIUS_NUMERIC = "radius"
 """The <numeric> holding the footprint radius."""
+TOP_SPEED_NUMERIC = "top_speed"
+"""Optional <numeric>: speed per axis at full command (m/s), for robots whose top speed is
+not force over damping (wheeled robots)."""
+HEADING_NUMERIC = "observe_heading"
+"""Optional <numeric>, 1: the env appends cos(yaw), sin(yaw) to the observation."""
+FLOOR_BIT = 4
+"""Collision bit of the floor: a robot geom whose contype has it rolls on the floor."""
 # Planar root joints, by name: (type, axis). They make the robot move in the plane only.
 PLANAR_JOINTS = {
     "x": (mujoco.mjtJoint.mjJNT_SLIDE, (1.0, 0.0, 0.0)),
@@ -54,8 +61,18 @@ class RobotModel:
     """Lower control bound per actuator."""
     ctrl_high: np.ndarray
     """Upper control bound per actuator."""
-    xml: str
+    xml: str = field(repr=False)
     """The file's text, kept so that recordings can attach it."""
+    holonomic: bool = True
+    """Its actuators push the root slides x, y directly (forces in the world frame);
+    otherwise it is a differential drive: actuators 0 and 1 are the left and right wheel."""
+    touches_floor: bool = False
+    """Some geom rolls on the floor (FLOOR_BIT): the scene then turns gravity on, and the
+    root has a vertical slide z so that the robot's weight presses it down."""
+    observe_heading: bool = False
+    """The observation appends cos(yaw), sin(yaw)."""
+    top_speed: float | None = None
+    """Declared top speed per axis, or None to derive it from force over damping."""
 
     @property
     def act_dim(self) -> int:
@@ -114,8 +131,49 @@ def load_robot(robot: str | Path) -> RobotModel:
     radius = float(model.numeric(RADIUS_NUMERIC).data[0])
     actuators = tuple(model.actuator(i).name for i in range(model.nu))
     low, high = model.actuator_ctrlrange[:, 0].copy(), model.actuator_ctrlrange[:, 1].copy()
-    name = path.stem
-    return RobotModel(name, path, radius, actuators, low, high, xml)
+    slides = {model.joint(n).id for n in ("x", "y")}
+    joint_trn = model.actuator_trntype == int(mujoco.mjtTrn.mjTRN_JOINT)
+    holonomic = bool(joint_trn.all() and set(model.actuator_trnid[:, 0]) <= slides)
+    touches_floor = bool((model.geom_contype & FLOOR_BIT).any())
+    if not holonomic and model.nu != 2:
+        raise RobotContractError(
+            path,
+            f"a non-holonomic robot needs exactly 2 actuators (left, right wheel), "
+            f"found {model.nu}",
+            "drive the root slides x, y directly, or use two wheels",
+        )
+    if touches_floor and "z" not in _root_joints(model):
+        raise RobotContractError(
+            path,
+            "a geom touches the floor (contype bit 4) but the root has no z slide",
+            'add <joint name="z" type="slide" axis="0 0 1"/> to the root body so its '
+            "weight presses it onto the floor",
+        )
+    return RobotModel(
+        path.stem,
+        path,
+        radius,
+        actuators,
+        low,
+        high,
+        xml,
+        holonomic=holonomic,
+        touches_floor=touches_floor,
+        observe_heading=_numeric(model, HEADING_NUMERIC) == 1.0,
+        top_speed=_numeric(model, TOP_SPEED_NUMERIC),
+    )
+
+
+def _numeric(model: mujoco.MjModel, name: str) -> float | None:
+    try:
+        return float(model.numeric(name).data[0])
+    except KeyError:
+        return None
+
+
+def _root_joints(model: mujoco.MjModel) -> dict[str, int]:
+    root = model.body(ROOT_BODY).id
+    return {model.joint(j).name: j for j in range(model.njnt) if model.jnt_bodyid[j] == root}
 
 
 def _check_contract(path: Path, spec: mujoco.MjSpec, model: mujoco.MjModel) -> None:
@@ -127,8 +185,7 @@ def _check_contract(path: Path, spec: mujoco.MjSpec, model: mujoco.MjModel) -> N
             f"needs exactly one top-level body named {ROOT_BODY!r} (found {found})",
             f'put the whole robot under <body name="{ROOT_BODY}"> in <worldbody>',
         )
-    root = top[0].id
-    root_joints = {model.joint(j).name: j for j in range(model.njnt) if model.jnt_bodyid[j] == root}
+    root_joints = _root_joints(model)
     for name, (jtype, axis) in PLANAR_JOINTS.items():
         j = root_joints.get(name)
         if j is None or model.jnt_type[j] != int(jtype) or not np.allclose(model.jnt_axis[j], axis):
@@ -140,6 +197,22 @@ def _check_contract(path: Path, spec: mujoco.MjSpec, model: mujoco.MjModel) -> N
                 "give the root body the joints x (slide 1 0 0), y (slide 0 1 0), "
                 "yaw (hinge 0 0 1) and no free or ball joint",
             )
+    z = root_joints.get("z")
+    if z is not None and (
+        model.jnt_type[z] != int(mujoco.mjtJoint.mjJNT_SLIDE)
+        or not np.allclose(model.jnt_axis[z], (0, 0, 1))
+    ):
+        raise RobotContractError(
+            path, "root joint 'z' must be a slide along 0 0 1", "fix its type and axis"
+        )
+    others = sorted(set(root_joints) - set(PLANAR_JOINTS) - {"z"})
+    if others:
+        raise RobotContractError(
+            path,
+            f"root body has extra joints {others}: it could leave the plane or tilt",
+            "keep only x, y, yaw (and z for a floor-rolling robot) on the root; put wheels "
+            "and other parts in child bodies",
+        )
     extra = [
         model.joint(j).name
         for j in range(model.njnt)

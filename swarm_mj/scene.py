@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import mujoco
 
-from swarm_mj.robots import RobotModel
+from swarm_mj.robots import FLOOR_BIT, RobotModel
 
 ARENA_HALF = 1.0
 """The arena's inner faces are at x, y = +-ARENA_HALF."""
@@ -30,7 +30,7 @@ GROUP_WALL = 1
 GROUP_OBSTACLE = 2
 GROUP_TARGET = 3
 GROUP_SCRIPTED = 4  # the evader and the flocking target
-GROUP_DECOR = 5  # floor and markers: never collide, never seen by lidar
+GROUP_DECOR = 5  # floor and markers: never seen by lidar; only wheels touch the floor
 
 # Collision bits: robots collide with robots and with the static world (walls, obstacles);
 # walls and obstacles do not collide with each other. Targets collide with nothing.
@@ -79,7 +79,9 @@ def build_scene(
     spec = mujoco.MjSpec()
     spec.modelname = f"swarm_{robot.name}_{n_agents}"
     spec.option.timestep = physics_dt
-    spec.option.gravity = [0.0, 0.0, 0.0]  # robots float: ground friction is joint damping
+    # Floating robots need no gravity (ground friction is joint damping); a wheeled robot
+    # needs its weight to press its wheels onto the floor. Props are mocap: unaffected.
+    spec.option.gravity = [0.0, 0.0, -9.81 if robot.touches_floor else 0.0]
     # implicit in the damping, so the damped slide joints stay stable at this coarse step
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.visual.global_.offwidth = 640
@@ -135,8 +137,8 @@ def _add_arena(spec: mujoco.MjSpec) -> None:
         size=[1.2, 1.2, 0.05],
         rgba=[0.92, 0.92, 0.9, 1],
         group=GROUP_DECOR,
-        contype=0,
-        conaffinity=0,
+        contype=FLOOR_BIT,  # only wheels and casters carry this bit
+        conaffinity=FLOOR_BIT,
     )
     long_side = ARENA_HALF + 2 * WALL_HALF_THICKNESS
     offset = ARENA_HALF + WALL_HALF_THICKNESS
@@ -169,7 +171,9 @@ def _attach_robot(
     child = robot.spec()
     for geom in child.geoms:
         geom.group = group
-        geom.contype, geom.conaffinity = ROBOT_CONTYPE, ROBOT_CONAFFINITY
+        # keep the floor bit of wheels and casters; robot-robot and robot-world bits are ours
+        geom.contype = ROBOT_CONTYPE | (geom.contype & FLOOR_BIT)
+        geom.conaffinity = ROBOT_CONAFFINITY | (geom.conaffinity & FLOOR_BIT)
         if recolour is not None:
             geom.rgba = list(recolour)
     frame = spec.worldbody.add_frame(name=f"{prefix}mount", pos=[0, 0, HEIGHT])

@@ -51,6 +51,7 @@ class BatchSim:
         if scene.props.evader:
             self.evader_qpos = np.array([self._qpos_adr(f"evader/{j}") for j in ("x", "y")])
             self.evader_dof = np.array([self._dof_adr(f"evader/{j}") for j in ("x", "y")])
+            self.evader_yaw_qpos = self._qpos_adr("evader/yaw")
             self.evader_ctrl = np.array(
                 [self.model.actuator(f"evader/{a}").id for a in robot.actuators]
             )

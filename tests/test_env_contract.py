@@ -7,25 +7,31 @@ import pytest
 from helpers import place_agents, random_actions
 
 import swarm_mj
+from swarm_mj.robots import builtin_robots
 from swarm_mj.tasks import TASKS
 
 TASK_NAMES = sorted(TASKS)
+ROBOTS = builtin_robots()
+EXTRA_OBS = {"diffdrive": 2}  # robots that append proprioception (heading)
 
 
+@pytest.mark.parametrize("robot", ROBOTS)
 @pytest.mark.parametrize("task", TASK_NAMES)
-def test_shapes_dtypes_spaces_and_finite(task):
-    env = swarm_mj.make_env(task, num_envs=3, seed=0, max_steps=20)
+def test_shapes_dtypes_spaces_and_finite(task, robot):
+    env = swarm_mj.make_env(task, num_envs=3, seed=0, max_steps=20, robot=robot)
     obs, info = env.reset()
-    assert obs.shape == (3, 4, 18) and obs.dtype == np.float32
-    assert env.obs_dim == 18 and env.act_dim == 2
+    d = 18 + EXTRA_OBS.get(robot, 0)
+    assert obs.shape == (3, 4, d) and obs.dtype == np.float32
+    assert env.obs_dim == d and env.act_dim == 2
     rng = np.random.default_rng(0)
     for _ in range(45):  # crosses two episode ends
         obs, rew, term, trunc, info = env.step(random_actions(env, rng))
-        assert obs.shape == (3, 4, 18) and obs.dtype == np.float32
+        assert not info["diverged"].any()
+        assert obs.shape == (3, 4, d) and obs.dtype == np.float32
         assert rew.shape == (3, 4) and rew.dtype == np.float32
         assert term.shape == (3,) and trunc.shape == (3,) and term.dtype == bool
         assert np.isfinite(obs).all() and np.isfinite(rew).all()
-        for agent_obs in obs.reshape(-1, 18):
+        for agent_obs in obs.reshape(-1, d):
             assert env.observation_space.contains(agent_obs)
         # the global reward is shared by every agent and is the sum of the named terms
         assert (rew == rew[:, :1]).all()
@@ -45,11 +51,12 @@ def test_observation_layout_fields(task):
     assert ((lidar >= 0) & (lidar <= env.config.lidar_range)).all()
 
 
+@pytest.mark.parametrize("robot", ROBOTS)
 @pytest.mark.parametrize("task", TASK_NAMES)
 @pytest.mark.parametrize("num_envs", [1, 64])
-def test_same_seed_same_trajectory_bit_for_bit(task, num_envs):
+def test_same_seed_same_trajectory_bit_for_bit(task, num_envs, robot):
     def rollout():
-        env = swarm_mj.make_env(task, num_envs=num_envs, seed=7, max_steps=30)
+        env = swarm_mj.make_env(task, num_envs=num_envs, seed=7, max_steps=30, robot=robot)
         obs, _ = env.reset()
         rng = np.random.default_rng(3)
         out = [obs]
@@ -131,11 +138,13 @@ def test_discrete_actions():
         env.step(np.full((2, 4), 5))
 
 
-def test_pettingzoo_parallel_api():
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_pettingzoo_parallel_api(robot):
     from pettingzoo.test import parallel_api_test
 
     for task in TASK_NAMES:
-        parallel_api_test(swarm_mj.parallel_env(task, max_steps=30, seed=0), num_cycles=60)
+        env = swarm_mj.parallel_env(task, max_steps=30, seed=0, robot=robot)
+        parallel_api_test(env, num_cycles=60)
     parallel_api_test(swarm_mj.parallel_env("discovery", discrete_actions=True), num_cycles=20)
 
 
@@ -149,9 +158,10 @@ def test_pettingzoo_episode_ends_and_empties_agents():
     assert len(set(rew.values())) == 1  # shared reward
 
 
+@pytest.mark.parametrize("robot", ROBOTS)
 @pytest.mark.parametrize("task", TASK_NAMES)
-def test_every_mujoco_element_is_named(task):
-    model = swarm_mj.make_env(task, n_agents=3).scene.model
+def test_every_mujoco_element_is_named(task, robot):
+    model = swarm_mj.make_env(task, n_agents=3, robot=robot).scene.model
     for kind, count in (
         ("body", model.nbody),
         ("geom", model.ngeom),
@@ -162,7 +172,8 @@ def test_every_mujoco_element_is_named(task):
         for i in range(1 if kind == "body" else 0, count):
             assert getattr(model, kind)(i).name, f"{kind} {i} unnamed"
     assert model.body("agent_2/base").id > 0
-    assert model.actuator("agent_0/fx").id >= 0
+    actuator = swarm_mj.make_env(task, robot=robot).robot.actuators[0]
+    assert model.actuator(f"agent_0/{actuator}").id >= 0
 
 
 def test_registry_matches_task_files():

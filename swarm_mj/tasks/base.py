@@ -130,6 +130,8 @@ class Task:
         rows = ids[:, None]
         sim.qpos[rows, sim.agent_qpos.reshape(-1)] = placed["agents"].reshape(len(ids), -1)
         sim.qvel[rows, sim.agent_dof.reshape(-1)] = 0.0
+        # a random heading: it matters for robots that drive along it
+        sim.qpos[rows, sim.agent_yaw_qpos] = rng.uniform(-np.pi, np.pi, (len(ids), self.n_agents))
         if props.n_obstacles:
             sim.mocap_pos[rows, sim.obstacle_mocap, :2] = placed["obstacles"]
         if props.n_targets:

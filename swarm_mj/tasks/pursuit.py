@@ -120,6 +120,8 @@ class Pursuit(Task):
         # fleeing: full force along the chosen direction (larger component at 1)
         scale = np.where(fleeing, 1.0 / np.maximum(np.abs(force).max(axis=1), 1e-9), 1.0)
         force = np.clip(force * scale[:, None], -1.0, 1.0)
+        if not sim.scene.robot.holonomic:
+            force = _differential(force, sim.qpos[:, sim.evader_yaw_qpos])
         sim.ctrl[:, sim.evader_ctrl[:2]] = force
 
     def reward(self):
@@ -149,3 +151,14 @@ class Pursuit(Task):
         rel = self.sim.evader_pos()[:, None] - self.sim.agent_pos()
         visible = np.linalg.norm(rel, axis=-1, keepdims=True) <= self.config.visibility_radius
         return np.where(visible, rel, 0.0)
+
+
+def _differential(direction: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Wheel commands [W, 2] (left, right) that steer a differential drive along
+    ``direction`` [W, 2]: turn towards it, and drive forward as it comes ahead."""
+    speed = np.minimum(np.linalg.norm(direction, axis=-1), 1.0)
+    error = np.arctan2(direction[:, 1], direction[:, 0]) - yaw
+    error = np.arctan2(np.sin(error), np.cos(error))
+    forward = speed * np.maximum(np.cos(error), 0.0)
+    turn = np.clip(2.0 * error / np.pi, -1.0, 1.0)
+    return np.clip(np.stack([forward - turn, forward + turn], axis=-1), -1.0, 1.0)
