@@ -220,6 +220,7 @@ def run(
     num_envs: list[int],
     agents: list[int],
     robot: str,
+    robots: list[str],
     vs_vmas: bool,
     min_seconds: float,
     json_path: str | None,
@@ -252,11 +253,29 @@ def run(
         out("\nscaling over n_agents at num_envs 64:\n" + format_rows(scaling))
         for task in tasks:
             out(f"{task}:\n" + scaling_summary([r for r in scaling if r.task == task]))
+    per_robot: list[Row] = []
+    robot_envs = 256 if 256 in num_envs else max(num_envs)
+    for task in tasks if robots else []:
+        for name in robots:
+            sps, phys = bench_env(task, robot_envs, 4, name, min_seconds)
+            per_robot.append(Row(task, name, robot_envs, 4, sps, phys))
+    if per_robot:
+        out(f"\nper robot model at num_envs {robot_envs}, 4 agents:\n" + format_rows(per_robot))
+        for task in tasks:
+            rows = [r for r in per_robot if r.task == task]
+            out(
+                f"{task}: "
+                + ", ".join(
+                    f"{r.robot} costs x{rows[0].steps_per_s / r.steps_per_s:.2f} of {rows[0].robot}"
+                    for r in rows
+                )
+            )
     result = {
         "machine": machine(),
         "robot": robot,
         "throughput": [r.to_dict() for r in throughput],
         "scaling": [r.to_dict() for r in scaling],
+        "per_robot": [r.to_dict() for r in per_robot],
     }
     if memory:
         biggest = max(num_envs)

@@ -95,6 +95,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         args.num_envs,
         args.agents,
         args.robot,
+        [r for r in args.robots.split(",") if r],
         args.vs_vmas,
         args.seconds,
         args.json,
@@ -129,7 +130,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=[4, 8, 16, 32],
         help="scaling series over n_agents at num_envs 64",
     )
-    bench.add_argument("--robot", default="disc")
+    bench.add_argument("--robot", default="disc", help="robot of the main table")
+    bench.add_argument(
+        "--robots",
+        default="disc,square,diffdrive",
+        help="per-robot-model series at num_envs 256 ('' to skip)",
+    )
     bench.add_argument("--seconds", type=float, default=2.0, help="minimum time per figure")
     bench.add_argument("--vs-vmas", action="store_true", help="measure VMAS in the same run")
     bench.add_argument("--json", default=None, metavar="PATH", help="write the rows as JSON")

@@ -62,12 +62,15 @@ def test_bench_cli_runs_tiny_and_writes_json(tmp_path, capsys):
             "--json",
             str(path),
             "--no-memory",
+            "--robots",
+            "disc,diffdrive",
         ]
     )
     assert code == 0
     result = json.loads(path.read_text())
     assert [r["task"] for r in result["throughput"]] == ["discovery", "pursuit"]
     assert [r["n_agents"] for r in result["scaling"]] == [2, 3, 2, 3]
+    assert [r["robot"] for r in result["per_robot"]] == ["disc", "diffdrive"] * 2
     assert all(r["steps_per_s"] > 0 and 0 < r["ceiling_fraction"] for r in result["throughput"])
     assert "machine:" in capsys.readouterr().out
 
