@@ -13,8 +13,10 @@ import sys
 
 import numpy as np
 
-# command -> module whose main(argv) runs it
+# command -> "module[:function]" whose function(argv) (default main) runs it
 DELEGATED = {
+    "record": "swarm_mj.record.cli:main_record",
+    "replay": "swarm_mj.record.cli:main_replay",
     "pretrain": "training.pretrain",
     "train": "training.train",
     "evaluate": "training.evaluate",
@@ -149,8 +151,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] in DELEGATED:
-        module = importlib.import_module(DELEGATED[argv[0]])
-        return module.main(argv[1:]) or 0
+        module_name, _, function = DELEGATED[argv[0]].partition(":")
+        entry = getattr(importlib.import_module(module_name), function or "main")
+        return entry(argv[1:]) or 0
     args = build_parser().parse_args(argv)
     try:
         return args.fn(args)
