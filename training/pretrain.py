@@ -26,11 +26,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -78,7 +79,7 @@ class PretrainConfig:
     """Adam learning rate."""
     max_set_size: int = 32
     """Largest set the codec can hold (policies may later use more agents than trained on)."""
-    threads: int = 2
+    threads: int = 1
     """torch CPU threads."""
     rollout_envs: int = 32
     """Worlds simulated in parallel for rollout data; a quarter are held out."""
@@ -199,9 +200,7 @@ def _make_env(factory: EnvFactory, task: str, num_envs: int, n_agents: int, seed
     try:
         return factory(task, num_envs=num_envs, n_agents=n_agents, seed=seed)
     except (ValueError, KeyError, TypeError) as exc:
-        raise PretrainError(
-            f"cannot build the {task!r} env with {n_agents} agents: {exc}"
-        ) from exc
+        raise PretrainError(f"cannot build the {task!r} env with {n_agents} agents: {exc}") from exc
 
 
 def _close(env) -> None:
@@ -293,7 +292,7 @@ def train(
 ) -> list[dict[str, float]]:
     """Adam on the mean per-set error; returns the held-out loss history."""
     params = [p for p in model.parameters() if p.requires_grad]
-    optimiser = torch.optim.Adam(params, lr=lr)
+    optimiser = torch.optim.Adam(params, lr=lr, fused=True)  # fused: ~15% faster on CPU
     history, running, heldout = [], math.nan, math.nan
     bar = tqdm(range(iters), disable=not progress, desc="pretrain", leave=True)
     for step in bar:
@@ -302,13 +301,14 @@ def train(
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
-        if step % 50 == 0 or step == iters - 1:
-            value = float(loss.detach())
-            running = value if math.isnan(running) else 0.9 * running + 0.1 * value
-            if monitor is not None and ((step + 1) % eval_every == 0 or step == iters - 1):
-                with torch.no_grad():
-                    heldout = float(model.reconstruction_error(*monitor).mean())
-                history.append({"step": step + 1, "loss": running, "heldout": heldout})
+        last = step == iters - 1
+        value = float(loss.detach())
+        running = value if math.isnan(running) else 0.98 * running + 0.02 * value
+        if monitor is not None and ((step + 1) % eval_every == 0 or last):
+            with torch.no_grad():
+                heldout = float(model.reconstruction_error(*monitor).mean())
+            history.append({"step": step + 1, "loss": running, "heldout": heldout})
+        if step % 50 == 0 or last:
             bar.set_postfix(loss=f"{running:.2e}", heldout=f"{heldout:.2e}", refresh=False)
     bar.close()
     return history
@@ -323,8 +323,8 @@ def pretrain(
     sizes, n_agents = config.resolved_set_sizes, config.resolved_n_agents
     seeds = dict(
         zip(
-            ["weights", "batches", "uniform", "rollout", "probe_env", "eval", "norm"],
-            _child_seeds(config.seed, 7),
+            ["weights", "batches", "rollout", "probe_env", "eval", "norm"],
+            _child_seeds(config.seed, 6),
             strict=True,
         )
     )
@@ -333,7 +333,7 @@ def pretrain(
     env = _make_env(factory, config.task, config.rollout_envs, n_agents, seeds["rollout"])
     low, high = (np.asarray(b, dtype=np.float32) for b in env.obs_bounds)
     obs_fields = dict(env.obs_fields)
-    robot = getattr(env, "robot", None)
+    robot = getattr(getattr(env, "config", None), "robot", None)
     t0 = time.perf_counter()
     worlds = torch.from_numpy(collect_rollouts(env, config.rollout_steps, seeds["rollout"]))
     rollout_s = time.perf_counter() - t0
@@ -348,9 +348,7 @@ def pretrain(
     big_sizes = [k for k in config.probe_sizes if k > n_agents]
     probe_frames = None
     if big_sizes:
-        probe_env = _make_env(
-            factory, config.task, n_held, max(big_sizes), seeds["probe_env"]
-        )
+        probe_env = _make_env(factory, config.task, n_held, max(big_sizes), seeds["probe_env"])
         probe = collect_rollouts(probe_env, config.rollout_steps, seeds["probe_env"])
         _close(probe_env)
         probe_frames = torch.from_numpy(probe).reshape(-1, max(big_sizes), obs_dim)
@@ -362,9 +360,7 @@ def pretrain(
             return rollout_sampler(probe_frames, set_sizes)
         return rollout_sampler(held_frames if held else train_frames, set_sizes)
 
-    model = SetAutoencoder(
-        obs_dim, config.latent, config.max_set_size, seed=seeds["weights"]
-    )
+    model = SetAutoencoder(obs_dim, config.latent, config.max_set_size, seed=seeds["weights"])
     norm_gen = torch.Generator().manual_seed(seeds["norm"])
     norm_x, norm_mask = source_sampler(config.data, sizes, held=False)(65536, norm_gen)
     model.fit_normalisation(norm_x[norm_mask])
@@ -375,7 +371,7 @@ def pretrain(
     evaluation = held_sampler(config.heldout_sets, eval_gen)
     monitor = (evaluation[0][:1024], evaluation[1][:1024])
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     history = train(
         model,
         source_sampler(config.data, sizes, held=False),
@@ -387,7 +383,7 @@ def pretrain(
         eval_every=config.eval_every,
         progress=progress,
     )
-    train_s = time.perf_counter() - t0
+    train_s, train_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     model.eval()
     error_mean, error_std = model.calibrate(*calibration)
 
@@ -405,8 +401,11 @@ def pretrain(
         "n_agents": n_agents,
         "heldout": evaluate(model, *evaluation, obs_fields),
         "heldout_other_source": {
-            other: evaluate(model, *source_sampler(other, sizes, held=True)(
-                config.heldout_sets, eval_gen), obs_fields)
+            other: evaluate(
+                model,
+                *source_sampler(other, sizes, held=True)(config.heldout_sets, eval_gen),
+                obs_fields,
+            )
             for other in DATA_SOURCES
             if other != config.data
         },
@@ -422,10 +421,12 @@ def pretrain(
         "history": history,
         "timing": {
             "train_s": train_s,
+            "train_cpu_s": train_cpu_s,
             "iters_per_s": config.iters / train_s,
             "rollout_collect_s": rollout_s,
             "threads": torch.get_num_threads(),
             "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+            "cpus": os.cpu_count(),
             "torch": torch.__version__,
         },
     }
@@ -470,9 +471,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--latent", type=int, default=defaults["latent"])
     p.add_argument("--iters", type=int, default=defaults["iters"])
     p.add_argument("--batch", type=int, default=defaults["batch"])
-    p.add_argument("--data", choices=DATA_SOURCES, default=defaults["data"])
+    p.add_argument(
+        "--data",
+        choices=DATA_SOURCES,
+        default=defaults["data"],
+        help="training source; the OOD threshold judges only data like it (use rollout to "
+        "detect OOD during policy training)",
+    )
     p.add_argument("--seed", type=int, default=defaults["seed"])
-    p.add_argument("--out", default="", help="checkpoint .pt (default logs/pisa/TASK-DATA-sSEED.pt)")
+    p.add_argument(
+        "--out", default="", help="checkpoint .pt (default logs/pisa/TASK-DATA-sSEED.pt)"
+    )
     p.add_argument("--n-agents", type=int, default=None, help="agents per rollout world")
     p.add_argument("--lr", type=float, default=defaults["lr"])
     p.add_argument("--max-set-size", type=int, default=defaults["max_set_size"])
@@ -484,8 +493,9 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: Sequence[str] | None = None, env_factory: EnvFactory | None = None) -> dict:
-    """CLI entry point; returns the metrics. Bad settings exit with status 2 and a message."""
+def main(argv: Sequence[str] | None = None, env_factory: EnvFactory | None = None) -> int:
+    """CLI entry point: train, save, print a summary, return 0 (call ``pretrain`` for the
+    metrics). Bad settings exit with status 2 and a one-line message."""
     parser = build_parser()
     args = parser.parse_args(argv)
     settings = {k: v for k, v in vars(args).items() if k != "no_progress"}
@@ -504,4 +514,4 @@ def main(argv: Sequence[str] | None = None, env_factory: EnvFactory | None = Non
         "flag_rate": ood["flag_rate"],
     }
     print(json.dumps(summary, indent=2), file=sys.stdout)
-    return metrics
+    return 0

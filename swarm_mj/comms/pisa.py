@@ -153,13 +153,12 @@ class SetAutoencoder(nn.Module):
     def _sorted_normalised(self, x: torch.Tensor, mask: torch.Tensor):
         """Normalise, rank and sort each set; returns (x_sorted, mask_sorted, rank_sorted).
 
-        Padding is replaced by zeros *before* any arithmetic (``where``, not multiplication,
-        so NaN padding cannot propagate) and ranked +inf so it sorts to the end. The rank is
-        an elementwise product-and-sum so an element's rank is bit-identical whatever batch
-        or position it sits in, which keeps the order stable for near-ties.
+        Padding is replaced by the mean (normalised: exactly 0) *before* any arithmetic
+        (``where``, not multiplication, so NaN padding cannot propagate) and ranked +inf so
+        it sorts to the end. The rank is an elementwise product-and-sum so an element's rank
+        is bit-identical whatever batch or position it sits in, keeping near-ties stable.
         """
-        present = mask.unsqueeze(-1)
-        xn = torch.where(present, self.normalise(torch.where(present, x, 0.0)), 0.0)
+        xn = self.normalise(torch.where(mask.unsqueeze(-1), x, self.obs_mean))
         rank = (xn * self.rank.weight[0]).sum(-1) + self.rank.bias[0]
         order = torch.argsort(torch.where(mask, rank.detach(), math.inf), dim=1, stable=True)
         xs = torch.gather(xn, 1, order.unsqueeze(-1).expand_as(xn))
