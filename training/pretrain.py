@@ -24,6 +24,7 @@ Run: ``swarm-mj pretrain --task discovery --set-sizes 1,2,3 --data rollout --out
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -59,6 +60,8 @@ class PretrainConfig:
 
     task: str = "discovery"
     """Task whose observation layout and bounds the codec learns."""
+    robot: str = "disc"
+    """Robot model (built-in name or MJCF path): a codec is pre-trained per robot model."""
     set_sizes: tuple[int, ...] = ()
     """Set sizes to train on, each batch drawing uniformly from them; () = 1..n_agents."""
     latent: int = 72
@@ -190,10 +193,10 @@ def collect_rollouts(env, steps: int, seed: int) -> np.ndarray:
     return np.stack(frames, axis=1)
 
 
-def default_env_factory(task: str, num_envs: int, n_agents: int, seed: int):
+def default_env_factory(task: str, num_envs: int, n_agents: int, seed: int, robot: str = "disc"):
     from swarm_mj import make_env
 
-    return make_env(task, num_envs=num_envs, n_agents=n_agents, seed=seed)
+    return make_env(task, num_envs=num_envs, n_agents=n_agents, seed=seed, robot=robot)
 
 
 def _make_env(factory: EnvFactory, task: str, num_envs: int, n_agents: int, seed: int):
@@ -318,7 +321,7 @@ def pretrain(
     config: PretrainConfig, env_factory: EnvFactory | None = None, progress: bool = True
 ) -> tuple[SetAutoencoder, dict[str, Any]]:
     """Train, calibrate and save a codec; returns it with its held-out metrics."""
-    factory = env_factory or default_env_factory
+    factory = env_factory or functools.partial(default_env_factory, robot=config.robot)
     torch.set_num_threads(config.threads)
     sizes, n_agents = config.resolved_set_sizes, config.resolved_n_agents
     seeds = dict(
@@ -465,6 +468,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Reward-free pre-training of the PISA set autoencoder (the comms codec).",
     )
     p.add_argument("--task", default=defaults["task"])
+    p.add_argument("--robot", default=defaults["robot"], help="built-in robot name or MJCF path")
     p.add_argument(
         "--set-sizes", type=_set_sizes, default=(), help="e.g. 1,2,3 (default 1..n_agents)"
     )
