@@ -49,7 +49,8 @@ class TrainConfig:
     from (seed, iteration), so iterations never depend on env carry-over and --resume is exact;
     keep it a multiple of max_steps to train on whole episodes."""
     steps: int = 2_000_000
-    """Total env steps (worlds x control steps, not agent steps) to train for."""
+    """Env-step budget (worlds x control steps, not agent steps): the run does as many whole
+    iterations as fit in it, at least one."""
     seed: int = 0
     """Seeds the networks, action sampling, minibatch order and the per-iteration resets."""
     threads: int = 2
@@ -89,8 +90,8 @@ class TrainConfig:
 
     # ------------------------------------------------------------------ PPO
     lr: float = 3e-4
-    """Adam step size. Paper: 5e-5, which reached only 1.7 return at 0.32M steps in the
-    prototype against 17 at 0.8M with 3e-4."""
+    """Adam step size. Paper: 5e-5, which had not left the random policy's return after
+    0.64M Discovery steps here (3e-4: 7.75, random 0.35), see PAPER."""
     adam_eps: float = 1e-5
     """Adam epsilon (CleanRL's value; RLlib's torch default is 1e-8)."""
     gamma: float = 0.99
@@ -108,8 +109,8 @@ class TrainConfig:
     ent_coeff: float = 0.0
     """Entropy bonus coefficient (paper)."""
     num_epochs: int = 4
-    """Passes over each iteration's batch. Paper (TAC): 40, too slow on 2 cores for the
-    little it adds per env step at this batch size."""
+    """Passes over each iteration's batch. Paper (TAC): 40, ten times the update compute
+    per sample, see PAPER."""
     minibatch_size: int = 1600
     """Agent samples per gradient step. Paper: 4096 out of 240k; 1600 out of 51200 keeps
     32 gradient steps per epoch at the smaller default batch."""
@@ -142,14 +143,31 @@ class TrainConfig:
                 raise ConfigError(f"{f.name} must be {kind.__name__}, got {value!r}")
         checks = [
             (self.comms in COMMS, f"comms must be one of {', '.join(COMMS)}, got {self.comms!r}"),
-            (self.comms != "agnostic" or self.codec is not None,
-             "--comms agnostic needs --codec PATH (a codec written by swarm-mj pretrain)"),
-            (self.comms != "none" or self.codec is None,
-             "--codec is only used with --comms agnostic or specific; drop it or pick a comms"),
+            (
+                self.comms != "agnostic" or self.codec is not None,
+                "--comms agnostic needs --codec PATH (a codec written by swarm-mj pretrain)",
+            ),
+            (
+                self.comms != "none" or self.codec is None,
+                "--codec is only used with --comms agnostic or specific; drop it or pick a comms",
+            ),
         ]
-        positive = ["n_agents", "max_steps", "num_envs", "rollout_steps", "steps", "threads",
-                    "latent_dim", "max_set_size", "codec_metrics_every", "width", "depth",
-                    "num_epochs", "minibatch_size", "eval_episodes"]
+        positive = [
+            "n_agents",
+            "max_steps",
+            "num_envs",
+            "rollout_steps",
+            "steps",
+            "threads",
+            "latent_dim",
+            "max_set_size",
+            "codec_metrics_every",
+            "width",
+            "depth",
+            "num_epochs",
+            "minibatch_size",
+            "eval_episodes",
+        ]
         checks += [(getattr(self, name) > 0, f"{name} must be > 0") for name in positive]
         checks += [
             (self.lr > 0 and math.isfinite(self.lr), "lr must be a positive number"),
@@ -162,8 +180,10 @@ class TrainConfig:
             (self.adam_eps > 0, "adam_eps must be > 0"),
             (0 <= self.comm_dropout < 1, "comm_dropout must be in [0, 1)"),
             (self.comm_range is None or self.comm_range > 0, "comm_range must be > 0 or none"),
-            (self.checkpoint_every >= 0 and self.eval_every >= 0,
-             "checkpoint_every and eval_every must be >= 0"),
+            (
+                self.checkpoint_every >= 0 and self.eval_every >= 0,
+                "checkpoint_every and eval_every must be >= 0",
+            ),
         ]
         for ok, message in checks:
             if not ok:
@@ -177,8 +197,9 @@ class TrainConfig:
 
     @property
     def num_iterations(self) -> int:
-        """Iterations needed to reach ``steps`` (the last one may overshoot it)."""
-        return math.ceil(self.steps / self.batch_env_steps)
+        """Whole iterations that fit in ``steps`` (at least one): the budget is never
+        exceeded, so 2M steps at 12800 per iteration is 156 iterations (1,996,800 steps)."""
+        return max(1, self.steps // self.batch_env_steps)
 
     @property
     def trains_codec(self) -> bool:
@@ -213,10 +234,19 @@ PAPER: dict[str, Any] = {
 }
 """The paper's VMAS table (TAC, RLlib) where it differs from the default preset. Shared:
 gamma 0.99, lambda 0.9, clip 0.2, KL 0.01/0.01, vf 1, entropy 0, width 256 x 2 Tanh.
-Why the default differs: lr 5e-5 learns ~10x slower per env step on our physics
-(facts.md section 5), a 60000-frame batch with 40 epochs costs hours per million steps
-on 2 cores, so the default collects 12800 frames and makes 4 passes with a 3x higher lr;
-gradient clipping (0.5) keeps that higher lr stable, and adam_eps 1e-5 follows CleanRL."""
+
+Why the default differs:
+- lr 3e-4, not 5e-5: measured on Discovery (seed 0, this preset otherwise), 5e-5 was still
+  at the random policy's level at 0.64M steps (eval return 0.8) where 3e-4 reached 7.75;
+  the paper's 12M-step budget hides that, 2M does not. 1e-3 was no better than 3e-4 over
+  3 seeds.
+- 64 x 200 = 12800 frames and 4 epochs, not 60000 and 40: the paper's batch gives only 33
+  rollout-update cycles in 2M steps (ours: 156), and its 40 passes cost ~75 s per iteration
+  on 2 cores (``python -m training.bench_train``: ~4 h of updates for its 12M steps); 4
+  passes spend a tenth of that compute per sample and learn Discovery inside 2M steps.
+- minibatch 1600 keeps 32 gradient steps per epoch at the smaller batch.
+- max_grad_norm 0.5 and adam_eps 1e-5 (CleanRL's values) are guards: RLlib does not clip
+  by default, and the norms measured in our runs (0.1-0.5) rarely reach the limit."""
 
 PRESETS: dict[str, dict[str, Any]] = {"default": {}, "paper": PAPER}
 
@@ -246,8 +276,12 @@ def field_docs() -> dict[str, str]:
     body = tree.body[0].body
     docs = {}
     for node, nxt in zip(body, body[1:], strict=False):
-        if (isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr)
-                and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+            and isinstance(nxt.value.value, str)
+        ):
             docs[node.target.id] = " ".join(nxt.value.value.split())
     return docs
 
@@ -292,13 +326,25 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
         help_text = f"{docs.get(f.name, '')} (default: {getattr(defaults, f.name)})"
         help_text = help_text.replace("%", "%%")
         if kind is bool:
-            group.add_argument(flag, action=argparse.BooleanOptionalAction,
-                               default=argparse.SUPPRESS, help=help_text)
+            group.add_argument(
+                flag,
+                action=argparse.BooleanOptionalAction,
+                default=argparse.SUPPRESS,
+                help=help_text,
+            )
         else:
-            metavar = "PATH" if f.name == "codec" else kind.__name__.upper()
             choices = COMMS if f.name == "comms" else None
-            group.add_argument(flag, type=_parser_for(kind, optional), default=argparse.SUPPRESS,
-                               choices=choices, metavar=metavar, help=help_text)
+            metavar = {"codec": "PATH", "comms": "{" + ",".join(COMMS) + "}"}.get(
+                f.name, kind.__name__.upper()
+            )
+            group.add_argument(
+                flag,
+                type=_parser_for(kind, optional),
+                default=argparse.SUPPRESS,
+                choices=choices,
+                metavar=metavar,
+                help=help_text,
+            )
 
 
 def config_overrides(namespace: argparse.Namespace) -> dict[str, Any]:

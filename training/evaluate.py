@@ -27,13 +27,23 @@ class EpisodeSink:
     it, and later steps of that world belong to no evaluation episode).
     """
 
-    def on_reset(self, env: Any, obs: np.ndarray, info: dict, *, label: str, iteration: int,
-                 seed: int) -> None:
+    def on_reset(
+        self, env: Any, obs: np.ndarray, info: dict, *, label: str, iteration: int, seed: int
+    ) -> None:
         """All worlds were reset with ``seed``; ``label`` is "policy" or "random"."""
 
-    def on_step(self, env: Any, t: int, actions: np.ndarray, obs: np.ndarray,
-                rewards: np.ndarray, terminated: np.ndarray, truncated: np.ndarray,
-                info: dict, active: np.ndarray) -> None:
+    def on_step(
+        self,
+        env: Any,
+        t: int,
+        actions: np.ndarray,
+        obs: np.ndarray,
+        rewards: np.ndarray,
+        terminated: np.ndarray,
+        truncated: np.ndarray,
+        info: dict,
+        active: np.ndarray,
+    ) -> None:
         """After control step ``t``; where an episode ended, its last obs is
         ``info["final_obs"]`` and ``obs`` is already the next episode's."""
 
@@ -47,9 +57,15 @@ class EpisodeSink:
 NULL_SINK = EpisodeSink()
 
 
-def run_episodes(env: Any, act: Callable[[np.ndarray, np.ndarray], np.ndarray], seed: int,
-                 max_steps: int, sink: EpisodeSink | None = None, label: str = "policy",
-                 iteration: int = -1) -> tuple[np.ndarray, np.ndarray]:
+def run_episodes(
+    env: Any,
+    act: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    seed: int,
+    max_steps: int,
+    sink: EpisodeSink | None = None,
+    label: str = "policy",
+    iteration: int = -1,
+) -> tuple[np.ndarray, np.ndarray]:
     """Play one episode in each of the env's worlds from ``env.reset(seed=seed)``.
 
     ``act(obs [B,N,D], positions [B,N,2]) -> env actions``. Returns the episode returns and
@@ -110,8 +126,9 @@ def mean_interval(values: np.ndarray, level: float = 0.95) -> tuple[float, float
     mean = float(values.mean())
     if values.size < 2:
         return mean, mean, mean
-    half = t_quantile(0.5 + level / 2, values.size - 1) * values.std(ddof=1) / math.sqrt(
-        values.size)
+    half = (
+        t_quantile(0.5 + level / 2, values.size - 1) * values.std(ddof=1) / math.sqrt(values.size)
+    )
     return mean, mean - half, mean + half
 
 
@@ -125,15 +142,26 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarm-mj evaluate",
         description="Evaluate a run's last checkpoint (deterministic policy) next to a "
-                    "uniform-random policy on the same seeds; 95%% Student-t intervals.",
+        "uniform-random policy on the same seeds; 95%% Student-t intervals.",
     )
-    parser.add_argument("run", metavar="RUN_OR_CHECKPOINT",
-                        help="a run folder (uses its checkpoint.pt) or a checkpoint file")
+    parser.add_argument(
+        "run",
+        metavar="RUN_OR_CHECKPOINT",
+        help="a run folder (uses its checkpoint.pt) or a checkpoint file",
+    )
     parser.add_argument("--episodes", type=int, default=20, help="episodes, one per world")
-    parser.add_argument("--seed", type=int, default=None,
-                        help="seed of the evaluation worlds (default: the run's eval_seed)")
-    parser.add_argument("--n-agents", type=int, default=None,
-                        help="evaluate with another agent count (needs agent_id off)")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="seed of the evaluation worlds (default: the run's eval_seed)",
+    )
+    parser.add_argument(
+        "--n-agents",
+        type=int,
+        default=None,
+        help="evaluate with another agent count (needs agent_id off)",
+    )
     return parser
 
 
@@ -145,18 +173,23 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.episodes < 1:
             raise UsageError("--episodes must be >= 1")
-        result = evaluate_checkpoint(Path(args.run), episodes=args.episodes, seed=args.seed,
-                                     n_agents=args.n_agents)
+        result = evaluate_checkpoint(
+            Path(args.run), episodes=args.episodes, seed=args.seed, n_agents=args.n_agents
+        )
     except UsageError as exc:
         print(f"swarm-mj evaluate: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     policy, random = result["policy"], result["random"]
-    print(f"{result['checkpoint']} (iteration {result['iteration']}, "
-          f"{result['global_step']:,} env steps), task {result['task']}, "
-          f"comms {result['comms']}, {result['n_agents']} agents, seed {result['seed']}")
+    print(
+        f"{result['checkpoint']} (iteration {result['iteration']}, "
+        f"{result['global_step']:,} env steps), task {result['task']}, "
+        f"comms {result['comms']}, {result['n_agents']} agents, seed {result['seed']}"
+    )
     for name, stats in (("policy", policy), ("random", random)):
-        print(f"  {name:<6} mean return {stats['mean']:8.3f}   95% CI "
-              f"[{stats['ci_low']:.3f}, {stats['ci_high']:.3f}]   ({stats['n']} episodes)")
+        print(
+            f"  {name:<6} mean return {stats['mean']:8.3f}   95% CI "
+            f"[{stats['ci_low']:.3f}, {stats['ci_high']:.3f}]   ({stats['n']} episodes)"
+        )
     return 0
 
 

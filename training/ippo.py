@@ -19,8 +19,9 @@ _LOG_2PI = math.log(2 * math.pi)
 
 
 # ---------------------------------------------------------------------- networks
-def mlp(in_dim: int, out_dim: int, width: int, depth: int, out_std: float,
-        generator: torch.Generator) -> nn.Sequential:
+def mlp(
+    in_dim: int, out_dim: int, width: int, depth: int, out_std: float, generator: torch.Generator
+) -> nn.Sequential:
     """``depth`` Tanh layers of ``width``; hidden layers orthogonal (gain sqrt 2), the output
     layer N(0, out_std) with zero bias as in the paper (after Andrychowicz et al.)."""
     layers: list[nn.Module] = []
@@ -45,15 +46,24 @@ class ActorCritic(nn.Module):
     ``[mean, log_std]`` (Gaussian; log_std a learnt state-independent vector) or logits.
     """
 
-    def __init__(self, in_dim: int, action_dim: int, discrete: bool, width: int = 256,
-                 depth: int = 2, init_log_std: float = 0.0, seed: int = 0):
+    def __init__(
+        self,
+        in_dim: int,
+        action_dim: int,
+        discrete: bool,
+        width: int = 256,
+        depth: int = 2,
+        init_log_std: float = 0.0,
+        seed: int = 0,
+    ):
         super().__init__()
         generator = torch.Generator().manual_seed(seed)
         self.in_dim, self.discrete = in_dim, discrete
         self.actor = mlp(in_dim, action_dim, width, depth, 0.01, generator)
         self.critic = mlp(in_dim, 1, width, depth, 0.01, generator)
-        self.log_std = None if discrete else nn.Parameter(torch.full((action_dim,),
-                                                                     float(init_log_std)))
+        self.log_std = (
+            None if discrete else nn.Parameter(torch.full((action_dim,), float(init_log_std)))
+        )
 
     def dist_params(self, x: torch.Tensor) -> torch.Tensor:
         out = self.actor(x)
@@ -76,8 +86,9 @@ class GaussianHead:
 
     discrete = False
 
-    def __init__(self, act_dim: int, low: np.ndarray | float = -1.0,
-                 high: np.ndarray | float = 1.0):
+    def __init__(
+        self, act_dim: int, low: np.ndarray | float = -1.0, high: np.ndarray | float = 1.0
+    ):
         self.act_dim = act_dim
         self.param_dim = 2 * act_dim
         self.action_shape: tuple[int, ...] = (act_dim,)
@@ -86,7 +97,7 @@ class GaussianHead:
         self.high = np.broadcast_to(np.asarray(high, dtype=np.float32), (act_dim,))
 
     def _split(self, params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return params[..., : self.act_dim], params[..., self.act_dim:]
+        return params[..., : self.act_dim], params[..., self.act_dim :]
 
     def sample(self, params: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
         mean, log_std = self._split(params)
@@ -168,9 +179,18 @@ class RolloutStorage:
     (the next obs, or the ended episode's final obs), used by ``gae``.
     """
 
-    def __init__(self, steps: int, num_envs: int, n_agents: int, obs_dim: int, in_dim: int,
-                 param_dim: int, action_shape: tuple[int, ...] = (),
-                 action_dtype: torch.dtype = torch.float32, store_sets: bool = False):
+    def __init__(
+        self,
+        steps: int,
+        num_envs: int,
+        n_agents: int,
+        obs_dim: int,
+        in_dim: int,
+        param_dim: int,
+        action_shape: tuple[int, ...] = (),
+        action_dtype: torch.dtype = torch.float32,
+        store_sets: bool = False,
+    ):
         T, B, N = steps, num_envs, n_agents
         self.shape = (T, B, N)
         self.obs = torch.zeros(T, B, N, obs_dim)
@@ -193,16 +213,33 @@ class RolloutStorage:
         return math.prod(self.shape)
 
     def compute_returns(self, gamma: float, lam: float) -> None:
-        adv, ret = gae(self.rewards, self.values, self.next_values,
-                       self.terminated.unsqueeze(-1), self.truncated.unsqueeze(-1), gamma, lam)
+        adv, ret = gae(
+            self.rewards,
+            self.values,
+            self.next_values,
+            self.terminated.unsqueeze(-1),
+            self.truncated.unsqueeze(-1),
+            gamma,
+            lam,
+        )
         self.advantages.copy_(adv)
         self.returns.copy_(ret)
 
     def flat(self) -> dict[str, torch.Tensor]:
         """Per-sample views ``[T*B*N, ...]``; row (t*B + b)*N + i is agent i, world b, step t."""
         n = self.num_samples
-        names = ["obs", "inputs", "set_x", "set_mask", "actions", "dist_params", "logprobs",
-                 "values", "advantages", "returns"]
+        names = [
+            "obs",
+            "inputs",
+            "set_x",
+            "set_mask",
+            "actions",
+            "dist_params",
+            "logprobs",
+            "values",
+            "advantages",
+            "returns",
+        ]
         out = {}
         for name in names:
             tensor = getattr(self, name)
@@ -219,9 +256,15 @@ class RolloutStorage:
 
 
 # ---------------------------------------------------------------------- GAE and loss
-def gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor,
-        terminated: torch.Tensor, truncated: torch.Tensor, gamma: float,
-        lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+def gae(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    next_values: torch.Tensor,
+    terminated: torch.Tensor,
+    truncated: torch.Tensor,
+    gamma: float,
+    lam: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Generalised advantage estimation over a ``[T, ...]`` rollout.
 
     ``next_values[t]`` is V of the state reached by step t. A terminated step bootstraps
@@ -240,10 +283,19 @@ def gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor,
     return advantages, advantages + values
 
 
-def ppo_loss(logprobs: torch.Tensor, old_logprobs: torch.Tensor, advantages: torch.Tensor,
-             values: torch.Tensor, returns: torch.Tensor, kl: torch.Tensor,
-             entropy: torch.Tensor, clip: float, kl_coeff: float, vf_coeff: float,
-             ent_coeff: float) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+def ppo_loss(
+    logprobs: torch.Tensor,
+    old_logprobs: torch.Tensor,
+    advantages: torch.Tensor,
+    values: torch.Tensor,
+    returns: torch.Tensor,
+    kl: torch.Tensor,
+    entropy: torch.Tensor,
+    clip: float,
+    kl_coeff: float,
+    vf_coeff: float,
+    ent_coeff: float,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """RLlib's PPO objective on one minibatch (all inputs per sample).
 
     loss = -mean(min(r A, clip(r, 1-e, 1+e) A)) + kl_coeff mean(KL(old||new))
@@ -258,8 +310,13 @@ def ppo_loss(logprobs: torch.Tensor, old_logprobs: torch.Tensor, advantages: tor
     loss = policy_loss + kl_coeff * kl_mean + vf_coeff * value_loss - ent_coeff * entropy_mean
     with torch.no_grad():
         clip_frac = ((ratio - 1).abs() > clip).float().mean()
-    stats = {"policy_loss": policy_loss.detach(), "value_loss": value_loss.detach(),
-             "kl": kl_mean.detach(), "entropy": entropy_mean.detach(), "clip_frac": clip_frac}
+    stats = {
+        "policy_loss": policy_loss.detach(),
+        "value_loss": value_loss.detach(),
+        "kl": kl_mean.detach(),
+        "entropy": entropy_mean.detach(),
+        "clip_frac": clip_frac,
+    }
     return loss, stats
 
 
