@@ -66,9 +66,11 @@ def machine() -> str:
         cpu = names[0] if names else cpu
     except OSError:
         pass
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     return (
         f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__} "
-        f"({torch.get_num_threads()} threads), {platform.system()} {platform.release()}"
+        f"({torch.get_num_threads()} threads), {platform.system()} {platform.release()}; "
+        f"load average {load:.1f} at start (figures are only comparable on an idle machine)"
     )
 
 

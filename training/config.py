@@ -89,9 +89,9 @@ class TrainConfig:
     clipped to the action space, log-probs are of the unclipped sample."""
 
     # ------------------------------------------------------------------ PPO
-    lr: float = 3e-4
+    lr: float = 1e-3
     """Adam step size. Paper: 5e-5, which had not left the random policy's return after
-    0.64M Discovery steps here (3e-4: 7.75, random 0.35), see PAPER."""
+    0.64M Discovery steps here; see PAPER for the measurements behind 1e-3."""
     adam_eps: float = 1e-5
     """Adam epsilon (CleanRL's value; RLlib's torch default is 1e-8)."""
     gamma: float = 0.99
@@ -236,17 +236,24 @@ PAPER: dict[str, Any] = {
 gamma 0.99, lambda 0.9, clip 0.2, KL 0.01/0.01, vf 1, entropy 0, width 256 x 2 Tanh.
 
 Why the default differs:
-- lr 3e-4, not 5e-5: measured on Discovery (seed 0, this preset otherwise), 5e-5 was still
-  at the random policy's level at 0.64M steps (eval return 0.8) where 3e-4 reached 7.75;
-  the paper's 12M-step budget hides that, 2M does not. 1e-3 was no better than 3e-4 over
-  3 seeds.
+- lr 1e-3, not 5e-5. Measured on Discovery, --comms none, this preset otherwise: 5e-5 was
+  still at the random policy's level at 0.64M steps (eval return 0.8; 3e-4: 7.75); the
+  paper's 12M-step budget hides that, 2M does not. After 2M steps, on 100 unseen episodes,
+  1e-3 gave 7.9 / 8.7 / 7.8 (seeds 0-2) against 6.2 / 6.4 / 6.7 with 3e-4, which peaked
+  near 1M steps and then slipped back (random policy: 0.25).
 - 64 x 200 = 12800 frames and 4 epochs, not 60000 and 40: the paper's batch gives only 33
   rollout-update cycles in 2M steps (ours: 156), and its 40 passes cost ~75 s per iteration
   on 2 cores (``python -m training.bench_train``: ~4 h of updates for its 12M steps); 4
   passes spend a tenth of that compute per sample and learn Discovery inside 2M steps.
 - minibatch 1600 keeps 32 gradient steps per epoch at the smaller batch.
-- max_grad_norm 0.5 and adam_eps 1e-5 (CleanRL's values) are guards: RLlib does not clip
-  by default, and the norms measured in our runs (0.1-0.5) rarely reach the limit."""
+- max_grad_norm 0.5 and adam_eps 1e-5 are CleanRL's values (RLlib does not clip by
+  default). The global gradient norm measured in our runs has a median near 0.5, so the
+  clip bounds about half the steps and works together with the higher lr.
+
+With these values the KL per iteration stays near 0.005, below kl_target / 2, so the
+adaptive coefficient halves every iteration and the KL penalty fades out: the clipped
+surrogate does the work, and the penalty only re-engages (x1.5 per iteration) once an
+update moves the policy by more than 2 x kl_target."""
 
 PRESETS: dict[str, dict[str, Any]] = {"default": {}, "paper": PAPER}
 
