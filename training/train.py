@@ -792,6 +792,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", action="store_true", help="continue the run in --out from its last checkpoint"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--no-record",
+        action="store_true",
+        help="do not log evaluation episodes to MCAP (default: RUN/episodes/eval-NNN.mcap)",
+    )
     add_config_arguments(parser)
     return parser
 
@@ -829,7 +834,15 @@ def main(argv: list[str] | None = None) -> int:
                 f"no codec file at {cfg.codec}; write one with swarm-mj pretrain "
                 "(or use RUN/codec.pt of a --comms specific run)"
             )
-        train(cfg, args.out, resume=args.resume, progress=not args.quiet)
+        sink = None
+        if not args.no_record:
+            from swarm_mj.record import McapEpisodeSink
+
+            # one file per invocation, so a resumed run never touches an earlier file
+            folder = Path(args.out) / "episodes"
+            index = len(list(folder.glob("eval-*.mcap"))) if folder.is_dir() else 0
+            sink = McapEpisodeSink(folder / f"eval-{index:03d}.mcap")
+        train(cfg, args.out, resume=args.resume, progress=not args.quiet, episode_sink=sink)
     except (UsageError, ConfigError) as exc:
         print(f"swarm-mj train: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
