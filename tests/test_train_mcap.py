@@ -36,3 +36,47 @@ def test_train_writes_verifiable_eval_episodes(tmp_path):
     assert len(list((run / "episodes").glob("eval-*.mcap"))) == 2
     assert main(["train", "--no-record", *args[1:-2], str(tmp_path / "r2"), "--quiet"]) == 0
     assert not (tmp_path / "r2" / "episodes").exists()
+
+
+def test_record_a_trained_checkpoint(tmp_path):
+    run = tmp_path / "run"
+    assert (
+        main(
+            [
+                "train",
+                "--num-envs",
+                "2",
+                "--rollout-steps",
+                "10",
+                "--max-steps",
+                "10",
+                "--steps",
+                "20",
+                "--out",
+                str(run),
+                "--quiet",
+                "--no-record",
+            ]
+        )
+        == 0
+    )
+    path = tmp_path / "policy.mcap"
+    assert (
+        main(
+            [
+                "record",
+                "--task",
+                "discovery",
+                "--episodes",
+                "1",
+                "--policy",
+                str(run),
+                "--max-steps",
+                "10",
+                "--out",
+                str(path),
+            ]
+        )
+        == 0
+    )
+    assert main(["replay", str(path), "--verify"]) == 0

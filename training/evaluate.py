@@ -98,6 +98,21 @@ def run_episodes(
 
 
 # ---------------------------------------------------------------------- statistics
+def load_policy(path: str | Path, env) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """The deterministic policy of a run folder or checkpoint, acting in ``env``: the hook
+    ``swarm-mj record --policy CHECKPOINT`` uses. Returns ``act(obs, positions)``."""
+    from training.train import load_policy as load
+    from training.train import resolve_checkpoint
+
+    cfg, _, policy, _ = load(
+        resolve_checkpoint(Path(path)),
+        make_env=lambda cfg, num_envs, seed, n_agents: env,
+        num_envs=env.num_envs,
+        n_agents=env.n_agents,
+    )
+    return policy.deterministic_act(cfg.eval_seed)
+
+
 def _t_cdf(x: float, df: int) -> float:
     """Student-t CDF for x >= 0 by Simpson integration of the density (no scipy here)."""
     log_norm = math.lgamma((df + 1) / 2) - math.lgamma(df / 2) - 0.5 * math.log(df * math.pi)
