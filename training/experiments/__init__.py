@@ -1,0 +1,17 @@
+"""The paper's three experiments and one beyond it, as resumable sweeps of independent jobs.
+
+``python -m training.experiments {novel-tasks,ood-agents,ood-detection,limited-links,all}
+--budget smoke|short|paper --out logs/experiments`` runs one (or every) experiment into
+``OUT/BUDGET/``; ``report`` turns that folder into figures and markdown tables. See
+``common`` for budgets, jobs and scheduling, one module per experiment for its design, and
+``report`` for what is plotted.
+"""
+
+from training.experiments import limited_links, novel_tasks, ood_agents, ood_detection
+
+EXPERIMENTS = {
+    module.NAME: module for module in (novel_tasks, ood_agents, ood_detection, limited_links)
+}
+"""Name -> module with ``jobs(budget, seeds)``; in the order ``all`` runs them."""
+
+__all__ = ["EXPERIMENTS"]

@@ -1,0 +1,144 @@
+"""Command line: ``python -m training.experiments EXPERIMENT --budget B --out DIR``."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+from training.experiments import EXPERIMENTS
+from training.experiments.common import (
+    BUDGETS,
+    ExperimentError,
+    append_event,
+    resolve_budget,
+    run_jobs,
+    update_manifest,
+)
+
+
+def _seeds(text: str) -> tuple[int, ...]:
+    try:
+        seeds = tuple(int(s) for s in text.split(",") if s.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated ints, got {text!r}") from None
+    if not seeds:
+        raise argparse.ArgumentTypeError("give at least one seed")
+    return seeds
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m training.experiments",
+        description="Run the paper's experiments (and limited links) as resumable job sweeps, "
+        "or turn a results folder into figures and tables.",
+    )
+    parser.add_argument("command", choices=[*EXPERIMENTS, "all", "report"])
+    parser.add_argument(
+        "--budget",
+        choices=BUDGETS,
+        default="short",
+        help="smoke: ~1 min per experiment (tests); short: the whole suite in ~90 min on 2 "
+        "cores; paper: 12M env steps, seeds 0-4 (default: short)",
+    )
+    parser.add_argument(
+        "--out",
+        default="logs/experiments",
+        help="results parent folder; the budget's runs go to OUT/BUDGET (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--seeds", type=_seeds, default=None, help="e.g. 0,1,2 (default: the budget's)"
+    )
+    parser.add_argument("--ray", action="store_true", help="run the jobs as Ray tasks")
+    parser.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="ADDR",
+        help="an existing Ray cluster (implies --ray); the results folder must be shared",
+    )
+    parser.add_argument(
+        "--figures",
+        default=None,
+        metavar="DIR",
+        help="report: also copy the PNG figures here (e.g. docs/figures)",
+    )
+    parser.add_argument("--quiet", action="store_true", help="only warnings and errors")
+    return parser
+
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is at the time (pytest swaps it between tests)."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value) -> None:
+        pass
+
+
+def _configure_logging(level: int) -> None:
+    """Progress lines of this package only; the root logger (and others' chatter) is left alone."""
+    logger = logging.getLogger("training.experiments")
+    if not any(isinstance(h, _StderrHandler) for h in logger.handlers):
+        handler = _StderrHandler()
+        handler.setFormatter(logging.Formatter("%(asctime)s %(message)s", datefmt="%H:%M:%S"))
+        logger.addHandler(handler)
+    logger.setLevel(level)
+    logger.propagate = False
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Exit status 0 when every job finished, 1 when some failed, 2 on a usage error."""
+    args = build_parser().parse_args(argv)
+    _configure_logging(logging.WARNING if args.quiet else logging.INFO)
+    try:
+        budget = resolve_budget(args.budget, args.seeds)
+        root = Path(args.out) / budget.name
+        if args.command == "report":
+            from training.experiments.report import write_report
+
+            path = write_report(root, Path(args.figures) if args.figures else None)
+            logging.getLogger("training.experiments").info("report written to %s", path)
+            return 0
+        names = list(EXPERIMENTS) if args.command == "all" else [args.command]
+        jobs = []
+        for name in names:
+            experiment_jobs = EXPERIMENTS[name].jobs(budget, budget.seeds)
+            update_manifest(root, budget, name, experiment_jobs)
+            jobs += experiment_jobs
+        t0 = time.time()
+        append_event(root, event="invocation", command=args.command, seeds=budget.seeds)
+        outcome = run_jobs(
+            jobs,
+            root,
+            use_ray=args.ray or args.ray_address is not None,
+            ray_address=args.ray_address,
+        )
+        append_event(
+            root,
+            event="invocation_end",
+            command=args.command,
+            wall_s=time.time() - t0,
+            done=len(outcome.done),
+            skipped=len(outcome.skipped),
+            failed=len(outcome.failed),
+        )
+    except ExperimentError as exc:
+        print(f"training.experiments: error: {exc}", file=sys.stderr)
+        return 2
+    summary = (
+        f"{args.command} ({budget.name}): {len(outcome.done)} run, {len(outcome.skipped)} "
+        f"skipped, {len(outcome.failed)} failed, {len(outcome.blocked)} blocked -> {root}"
+    )
+    print(summary, file=sys.stderr)
+    for name, error in outcome.failed.items():
+        print(f"  failed: {name}: {error}", file=sys.stderr)
+    return 0 if outcome.ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

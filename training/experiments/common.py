@@ -1,0 +1,741 @@
+"""Budgets, jobs and the scheduler shared by the four experiments.
+
+A *job* is one independent unit of work with a folder of its own under the results root:
+pre-train a codec (``codecs/...``), train a policy (``runs/...``) or evaluate a trained
+policy under other link conditions (``evals/...``). A job's name is derived from what it
+computes (task, agents, comms, codec, links, seed), so experiments that need the same run
+share it: the 4-agent no-comms Discovery run serves experiments 1, 2 and 4 and is trained
+once.
+
+Restarting is cheap and safe: a job that finished wrote ``DONE`` (atomically, last) and is
+skipped; a training job with a checkpoint resumes from it through the trainer's resume; any
+other unfinished job starts again from scratch. ``DONE`` stores the job's spec, so a results
+folder can never silently mix two configurations of one name.
+
+Jobs run one after another in this process (each with every core), or as Ray tasks
+(``--ray``), each with its CPU share, scheduled as soon as its dependencies are done.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import json
+import logging
+import os
+import platform
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from training.evaluate import EpisodeSink
+
+log = logging.getLogger("training.experiments")
+
+DONE = "DONE"
+"""Marker file a job writes last; its presence means the job's outputs are complete."""
+MANIFEST = "manifest.json"
+EVENTS = "events.jsonl"
+CODEC_FILE = "codec.pt"
+"""Pre-training jobs and task-specific training runs both leave their codec under this name."""
+MCAP_FILE = "eval.mcap"
+MCAP_SCENE_WORLDS = 2
+"""Worlds drawn in the Foxglove scene of an evaluation MCAP (all worlds are still logged)."""
+NOISE_STREAM = 7
+"""Seed stream of the Gaussian-noise observations (apart from the trainer's streams 1-3)."""
+
+
+class ExperimentError(Exception):
+    """A problem the user can fix (a results folder of another budget, a missing run, ...)."""
+
+
+# ---------------------------------------------------------------------- budgets
+@dataclass(frozen=True)
+class Budget:
+    """How much compute every run of an experiment gets."""
+
+    name: str
+    seeds: tuple[int, ...]
+    """Training seeds; every condition runs once per seed."""
+    steps: int
+    """Env steps (worlds x control steps) per policy-training run."""
+    train: dict[str, Any] = field(default_factory=dict)
+    """TrainConfig overrides shared by every run (batch sizes, evaluation cadence)."""
+    pretrain: dict[str, Any] = field(default_factory=dict)
+    """PretrainConfig overrides shared by every codec (iterations, data sizes)."""
+
+    @property
+    def eval_episodes(self) -> int:
+        return int(self.train.get("eval_episodes", 20))
+
+
+SMOKE_TRAIN = dict(
+    num_envs=4,
+    max_steps=10,
+    rollout_steps=10,
+    width=16,
+    num_epochs=1,
+    minibatch_size=64,
+    eval_every=1,
+    eval_episodes=2,
+    checkpoint_every=1,
+    codec_metrics_every=2,
+    latent_dim=8,
+    max_set_size=16,
+)
+
+BUDGETS: dict[str, Budget] = {
+    "smoke": Budget(
+        "smoke",
+        seeds=(0, 1),
+        steps=2 * 4 * 10,  # two iterations of 4 worlds x 10 steps
+        train=SMOKE_TRAIN,
+        pretrain=dict(
+            iters=20,
+            batch=16,
+            latent=8,
+            max_set_size=16,
+            rollout_envs=4,
+            rollout_steps=10,
+            heldout_sets=64,
+            eval_every=10,
+        ),
+    ),
+    "short": Budget(
+        "short",
+        seeds=(0, 1, 2),
+        steps=256_000,  # 20 iterations of 64 worlds x 200 steps
+        train=dict(eval_every=4, eval_episodes=20, checkpoint_every=4),
+        pretrain=dict(iters=3000, rollout_envs=32, rollout_steps=250),
+    ),
+    "paper": Budget(
+        "paper",
+        seeds=(0, 1, 2, 3, 4),
+        steps=12_000_000,
+        train=dict(eval_every=10, eval_episodes=20, checkpoint_every=10),
+        # the paper: 15000 iterations of 256 sets; 64 worlds x 15625 steps = 1M env steps
+        pretrain=dict(iters=15000, rollout_envs=64, rollout_steps=15625),
+    ),
+}
+
+
+def resolve_budget(name: str, seeds: Sequence[int] | None = None) -> Budget:
+    if name not in BUDGETS:
+        raise ExperimentError(f"unknown budget {name!r}; choose one of {', '.join(BUDGETS)}")
+    budget = BUDGETS[name]
+    return dataclasses.replace(budget, seeds=tuple(seeds)) if seeds else budget
+
+
+# ---------------------------------------------------------------------- jobs
+@dataclass(frozen=True)
+class Job:
+    """One independent run; ``spec()`` is what is stored, compared and shipped to Ray."""
+
+    name: str
+    """Folder under the results root, unique per computation (``runs/discovery-n4-none-s0``)."""
+    kind: str
+    """pretrain | train | evaluate."""
+    seed: int
+    config: dict[str, Any]
+    """PretrainConfig / TrainConfig fields (without paths and threads); for evaluate, the
+    link conditions and episodes."""
+    deps: tuple[str, ...] = ()
+    """Jobs whose outputs this one reads; they finish first."""
+    codec_from: str | None = None
+    """The job whose folder holds the codec this run loads frozen (``codec.pt``)."""
+    source: str | None = None
+    """evaluate: the training run whose final checkpoint is evaluated."""
+    noise_agents: int = 0
+    """Agents whose observation is replaced by N(0, 1) noise (an OOD sensor)."""
+    cpus: int = 1
+    """CPU share of the job under Ray (its torch and physics threads)."""
+
+    def spec(self) -> dict[str, Any]:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @classmethod
+    def from_spec(cls, spec: dict[str, Any]) -> Job:
+        return cls(**{**spec, "deps": tuple(spec["deps"])})
+
+
+def _fmt(value: float) -> str:
+    return f"{value:g}"
+
+
+def pretrain_job(
+    budget: Budget,
+    task: str,
+    data: str,
+    seed: int,
+    set_sizes: tuple[int, ...] = (),
+    n_agents: int | None = None,
+) -> Job:
+    """A reward-free codec: ``data`` uniform (within the obs bounds) or rollout (random policy)."""
+    sizes = "".join(str(k) for k in set_sizes)
+    config = {"task": task, "data": data, "set_sizes": list(set_sizes), "seed": seed}
+    if n_agents is not None:
+        config["n_agents"] = n_agents
+    return Job(
+        f"codecs/{task}-{data}{sizes}-s{seed}", "pretrain", seed, {**budget.pretrain, **config}
+    )
+
+
+def codec_label(codec: Job) -> str:
+    """``codecs/discovery-rollout123-s0`` -> ``rollout123``."""
+    stem = codec.name.split("/", 1)[1].rsplit("-s", 1)[0]
+    return stem.split("-", 1)[1]
+
+
+def train_job(
+    budget: Budget,
+    task: str,
+    seed: int,
+    comms: str = "none",
+    codec: Job | None = None,
+    n_agents: int = 4,
+    comm_range: float | None = None,
+    comm_dropout: float = 0.0,
+    noise_agents: int = 0,
+) -> Job:
+    """A policy run. ``codec``: the pre-training job (agnostic) or the task-specific run whose
+    encoder is loaded frozen (specific); specific without it trains its encoder end to end."""
+    if comms == "agnostic":
+        label = f"agnostic-{codec_label(codec)}"
+    elif comms == "specific":
+        label = "specific-trained" if codec is None else f"specific-{codec.config['task']}"
+    else:
+        label = "none"
+    extras = ""
+    if comm_range is not None:
+        extras += f"-range{_fmt(comm_range)}"
+    if comm_dropout:
+        extras += f"-dropout{_fmt(comm_dropout)}"
+    if noise_agents:
+        extras += f"-noise{noise_agents}"
+    config = {
+        **budget.train,
+        "task": task,
+        "n_agents": n_agents,
+        "comms": comms,
+        "comm_range": comm_range,
+        "comm_dropout": comm_dropout,
+        "steps": budget.steps,
+        "seed": seed,
+    }
+    return Job(
+        f"runs/{task}-n{n_agents}-{label}{extras}-s{seed}",
+        "train",
+        seed,
+        config,
+        deps=(codec.name,) if codec is not None else (),
+        codec_from=codec.name if codec is not None else None,
+        noise_agents=noise_agents,
+    )
+
+
+def evaluate_job(
+    budget: Budget, run: Job, comm_range: float | None = None, comm_dropout: float = 0.0
+) -> Job:
+    """Deterministic evaluation of ``run``'s final policy under other link conditions."""
+    conditions = (
+        f"range{'full' if comm_range is None else _fmt(comm_range)}-dropout{_fmt(comm_dropout)}"
+    )
+    base = run.name.split("/", 1)[1]
+    return Job(
+        f"evals/{base}@{conditions}",
+        "evaluate",
+        run.seed,
+        {
+            "comm_range": comm_range,
+            "comm_dropout": comm_dropout,
+            "episodes": budget.eval_episodes,
+            "eval_seed": int(budget.train.get("eval_seed", 12345)),
+        },
+        deps=(run.name,),
+        source=run.name,
+    )
+
+
+def unique(jobs: Iterable[Job]) -> list[Job]:
+    """Drop repeated jobs (experiments share runs), keeping the first; same name must mean
+    same job."""
+    seen: dict[str, Job] = {}
+    for job in jobs:
+        if job.name in seen:
+            if seen[job.name] != job:
+                raise ExperimentError(f"two different jobs are both named {job.name}")
+            continue
+        seen[job.name] = job
+    return list(seen.values())
+
+
+def ordered(jobs: Sequence[Job], done: Iterable[str] = ()) -> list[Job]:
+    """Jobs in dependency order; among ready jobs, lower seed first, then list order.
+
+    Seed-major order means an interrupted suite leaves whole seeds of every experiment
+    rather than all seeds of the first experiments only.
+    """
+    index = {job.name: i for i, job in enumerate(jobs)}
+    finished = set(done)
+    for job in jobs:
+        missing = [d for d in job.deps if d not in index and d not in finished]
+        if missing:
+            raise ExperimentError(f"{job.name} needs {', '.join(missing)}, which is not scheduled")
+    waiting = {job.name: {d for d in job.deps if d in index} for job in jobs}
+    heap = [(job.seed, index[job.name]) for job in jobs if not waiting[job.name]]
+    heapq.heapify(heap)
+    out = []
+    while heap:
+        _, i = heapq.heappop(heap)
+        job = jobs[i]
+        out.append(job)
+        for other in jobs:
+            deps = waiting[other.name]
+            if job.name in deps:
+                deps.discard(job.name)
+                if not deps:
+                    heapq.heappush(heap, (other.seed, index[other.name]))
+    if len(out) != len(jobs):
+        raise ExperimentError("the jobs' dependencies form a cycle")
+    return out
+
+
+# ---------------------------------------------------------------------- files
+def write_json_atomic(path: Path, value: Any) -> None:
+    """Write then rename, so a kill never leaves a torn marker or manifest."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(value, indent=2, default=_json_default) + "\n")
+    os.replace(tmp, path)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def read_done(root: Path, name: str) -> dict[str, Any] | None:
+    path = root / name / DONE
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def is_done(root: Path, job: Job) -> bool:
+    """True if ``job`` finished; a finished job of another spec under its name is an error."""
+    done = read_done(root, job.name)
+    if done is None:
+        return False
+    if done["job"] != job.spec():
+        raise ExperimentError(
+            f"{root / job.name} holds a finished job of another configuration; "
+            "use a fresh --out folder for a changed budget or code"
+        )
+    return True
+
+
+def append_event(root: Path, **event: Any) -> None:
+    root.mkdir(parents=True, exist_ok=True)
+    with (root / EVENTS).open("a") as f:
+        f.write(json.dumps({"time": time.time(), **event}, default=_json_default) + "\n")
+
+
+def machine() -> dict[str, Any]:
+    """What the wall times were measured on."""
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": model, "cores": os.cpu_count(), "python": platform.python_version()}
+
+
+def update_manifest(root: Path, budget: Budget, experiment: str, jobs: Sequence[Job]) -> None:
+    """Record which budget, seeds and jobs an experiment used; refuse a mixed-budget folder."""
+    path = root / MANIFEST
+    manifest = json.loads(path.read_text()) if path.is_file() else {}
+    if manifest.get("budget", budget.name) != budget.name:
+        raise ExperimentError(
+            f"{root} holds results of the {manifest['budget']!r} budget; "
+            f"give the {budget.name!r} budget its own --out folder"
+        )
+    entry = manifest.setdefault("experiments", {}).get(experiment, {})
+    seeds = sorted(set(entry.get("seeds", [])) | set(budget.seeds))
+    names = list(dict.fromkeys([*entry.get("jobs", []), *(job.name for job in jobs)]))
+    manifest.update(budget=budget.name, steps=budget.steps, machine=machine())
+    manifest["experiments"][experiment] = {"seeds": seeds, "jobs": names}
+    write_json_atomic(path, manifest)
+
+
+# ---------------------------------------------------------------------- env hooks
+class NoisyObservations:
+    """An env whose first ``noise_agents`` robots observe N(0, 1) noise instead of the world.
+
+    The paper's OOD-observation probe: such a robot's broken sensor reaches the others
+    through communication. Everything else (physics, rewards, positions) is the wrapped
+    env's. The noise is re-seeded at every seeded reset, so the trainer's per-iteration
+    resets (and therefore --resume) stay exact.
+    """
+
+    def __init__(self, env: Any, noise_agents: int, seed: int = 0):
+        if not 0 < noise_agents <= env.n_agents:
+            raise ValueError(f"noise_agents must be in 1..{env.n_agents}, got {noise_agents}")
+        self._env, self.noise_agents = env, noise_agents
+        self._rng = np.random.default_rng([seed, NOISE_STREAM])
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._env, name)
+
+    def _noisy(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.array(obs, dtype=np.float32, copy=True)
+        shape = obs[:, : self.noise_agents].shape
+        obs[:, : self.noise_agents] = self._rng.standard_normal(shape, dtype=np.float32)
+        return obs
+
+    def reset(self, seed: int | None = None):
+        obs, info = self._env.reset(seed=seed)
+        if seed is not None:
+            self._rng = np.random.default_rng([seed, NOISE_STREAM])
+        return self._noisy(obs), info
+
+    def step(self, actions: np.ndarray):
+        obs, rewards, terminated, truncated, info = self._env.step(actions)
+        info = {**info, "final_obs": self._noisy(info["final_obs"])}
+        return self._noisy(obs), rewards, terminated, truncated, info
+
+
+def env_factory(nthread: int, noise_agents: int = 0) -> Callable:
+    """The trainer's ``make_env`` hook: swarm_mj's env with ``nthread`` physics threads (so
+    parallel jobs do not oversubscribe the cores), optionally with noisy agents."""
+    import swarm_mj
+
+    def make(cfg, num_envs: int, seed: int, n_agents: int | None = None):
+        env = swarm_mj.make_env(
+            cfg.task,
+            num_envs=num_envs,
+            n_agents=n_agents or cfg.n_agents,
+            robot=cfg.robot,
+            seed=seed,
+            discrete_actions=cfg.discrete_actions,
+            max_steps=cfg.max_steps,
+            nthread=min(nthread, num_envs),
+        )
+        return NoisyObservations(env, noise_agents, seed) if noise_agents else env
+
+    return make
+
+
+class FinalEvaluationSink(EpisodeSink):
+    """Passes only the final evaluation of a run to ``inner`` (an MCAP sink): the episodes of
+    the policy as trained, without a file per intermediate evaluation."""
+
+    def __init__(self, inner: EpisodeSink, final_iteration: int):
+        self.inner, self.final_iteration, self.active = inner, final_iteration, False
+
+    def on_reset(self, env, obs, info, *, label: str, iteration: int, seed: int) -> None:
+        self.active = iteration == self.final_iteration
+        if self.active:
+            self.inner.on_reset(env, obs, info, label=label, iteration=iteration, seed=seed)
+
+    def on_step(self, *args: Any, **kwargs: Any) -> None:
+        if self.active:
+            self.inner.on_step(*args, **kwargs)
+
+    def on_episode_end(self, world: int, episode_return: float, episode_length: int) -> None:
+        if self.active:
+            self.inner.on_episode_end(world, episode_return, episode_length)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+# ---------------------------------------------------------------------- running one job
+def _pretrain(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
+    from training.pretrain import PretrainConfig, pretrain
+
+    config = {**job.config, "set_sizes": tuple(job.config["set_sizes"])}
+    cfg = PretrainConfig(**config, out=str(folder / CODEC_FILE), threads=threads)
+
+    def factory(task: str, num_envs: int, n_agents: int, seed: int):
+        import swarm_mj
+
+        return swarm_mj.make_env(
+            task, num_envs=num_envs, n_agents=n_agents, seed=seed, nthread=min(threads, num_envs)
+        )
+
+    _, metrics = pretrain(cfg, env_factory=factory, progress=False)
+    ood = metrics["ood"]
+    return {
+        "threshold": ood["threshold"],
+        "size_accuracy": metrics["heldout"]["size_accuracy"],
+        "r2": metrics["heldout"]["r2"],
+        "flag_rate": ood["flag_rate"],
+        "train_s": metrics["timing"]["train_s"],
+    }
+
+
+STALE_RUN_FILES = ("config.json", "metrics.jsonl", "eval.jsonl", MCAP_FILE, CODEC_FILE)
+"""Files of a run killed before its first checkpoint; a fresh start must not append to them."""
+
+
+def _last_eval(folder: Path) -> dict[str, Any] | None:
+    path = folder / "eval.jsonl"
+    if not path.is_file():
+        return None
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return rows[-1] if rows else None
+
+
+def _train(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
+    from swarm_mj.record import McapEpisodeSink
+    from training.config import TrainConfig
+    from training.train import CHECKPOINT, train
+
+    codec = str(root / job.codec_from / CODEC_FILE) if job.codec_from else None
+    cfg = TrainConfig.from_dict({**job.config, "codec": codec, "threads": threads})
+    resume = (folder / CHECKPOINT).is_file()
+    if not resume:
+        for name in STALE_RUN_FILES:
+            (folder / name).unlink(missing_ok=True)
+    sink = FinalEvaluationSink(
+        McapEpisodeSink(folder / MCAP_FILE, force=True, scene_worlds=MCAP_SCENE_WORLDS),
+        cfg.num_iterations,
+    )
+    train(
+        cfg,
+        folder,
+        resume=resume,
+        make_env=env_factory(threads, job.noise_agents),
+        episode_sink=sink,
+        progress=False,
+    )
+    rows = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines()]
+    evaluation = _last_eval(folder) or {}
+    return {
+        "resumed": resume,
+        "iterations": rows[-1]["iteration"],
+        "env_steps": rows[-1]["step"],
+        "train_return": rows[-1]["episode_return"],
+        "eval_return": evaluation.get("mean"),
+        "sps": float(np.mean([r["sps"] for r in rows])),
+    }
+
+
+def _evaluate(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
+    import torch
+
+    from swarm_mj.record import McapEpisodeSink
+    from training.evaluate import run_episodes, summary
+    from training.train import CHECKPOINT, load_policy
+
+    source = root / job.source
+    run_done = read_done(root, job.source)
+    noise = run_done["job"]["noise_agents"] if run_done else 0
+    episodes, seed = job.config["episodes"], job.config["eval_seed"]
+    cfg, env, policy, ckpt = load_policy(
+        source / CHECKPOINT, make_env=env_factory(threads, noise), num_envs=episodes
+    )
+    torch.set_num_threads(threads)
+    # Link conditions at deployment: the trainer has no override for them (see the report)
+    policy.comms.comm_range = job.config["comm_range"]
+    policy.comms.dropout = job.config["comm_dropout"]
+    folder.mkdir(parents=True, exist_ok=True)
+    sink = McapEpisodeSink(folder / MCAP_FILE, force=True, scene_worlds=MCAP_SCENE_WORLDS)
+    returns, lengths = run_episodes(
+        env, policy.deterministic_act(seed), seed, cfg.max_steps, sink, iteration=ckpt["iteration"]
+    )
+    sink.close()
+    result = {
+        **summary(returns),
+        "mean_length": float(lengths.mean()),
+        "returns": returns.tolist(),
+        "source": job.source,
+        "trained_with": {"comm_range": cfg.comm_range, "comm_dropout": cfg.comm_dropout},
+        "evaluated_with": {k: job.config[k] for k in ("comm_range", "comm_dropout")},
+        "iteration": ckpt["iteration"],
+    }
+    write_json_atomic(folder / "eval.json", result)
+    return {k: result[k] for k in ("mean", "ci_low", "ci_high", "n")}
+
+
+RUNNERS = {"pretrain": _pretrain, "train": _train, "evaluate": _evaluate}
+
+
+def execute(job: Job, root: Path, threads: int) -> dict[str, Any]:
+    """Run ``job`` into ``root / job.name`` and write its ``DONE`` marker; returns the marker."""
+    folder = root / job.name
+    folder.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    result = RUNNERS[job.kind](job, root, folder, threads)
+    marker = {
+        "job": job.spec(),
+        "wall_s": time.perf_counter() - t0,
+        "threads": threads,
+        "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "result": result,
+    }
+    write_json_atomic(folder / DONE, marker)
+    return marker
+
+
+def _ray_execute(spec: dict[str, Any], root: str, threads: int) -> dict[str, Any]:
+    """The Ray task: one job, with ``threads`` torch and physics threads."""
+    return execute(Job.from_spec(spec), Path(root), threads)
+
+
+# ---------------------------------------------------------------------- scheduling
+@dataclass
+class Outcome:
+    """What a scheduler invocation did, job by job."""
+
+    done: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+    blocked: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed and not self.blocked
+
+
+def _describe(marker: dict[str, Any]) -> str:
+    result = marker["result"]
+    parts = [f"{marker['wall_s']:.0f} s"]
+    for key in ("eval_return", "mean", "threshold"):
+        if result.get(key) is not None:
+            parts.append(f"{key} {result[key]:.4g}")
+    if result.get("resumed"):
+        parts.append("resumed")
+    return ", ".join(parts)
+
+
+def run_jobs(
+    jobs: Sequence[Job],
+    root: Path,
+    *,
+    use_ray: bool = False,
+    ray_address: str | None = None,
+    threads: int | None = None,
+) -> Outcome:
+    """Run every unfinished job, skipping finished ones; a failed job blocks only its
+    dependents, the rest go on (a long sweep should not die of one bad run)."""
+    root = Path(root)
+    outcome = Outcome()
+    todo, jobs = [], unique(jobs)
+    for job in jobs:
+        if is_done(root, job):
+            outcome.skipped.append(job.name)
+        else:
+            todo.append(job)
+    if outcome.skipped:
+        log.info("%d of %d jobs already finished, skipped", len(outcome.skipped), len(jobs))
+    todo = ordered(todo, done=outcome.skipped)
+    if use_ray:
+        _run_ray(todo, root, outcome, ray_address)
+    else:
+        _run_sequential(todo, root, outcome, threads or os.cpu_count() or 1)
+    return outcome
+
+
+def _run_sequential(todo: list[Job], root: Path, outcome: Outcome, threads: int) -> None:
+    broken: set[str] = set()
+    for k, job in enumerate(todo, 1):
+        if broken & set(job.deps):
+            broken.add(job.name)
+            outcome.blocked.append(job.name)
+            log.warning("[%d/%d] %s: not run, a dependency failed", k, len(todo), job.name)
+            continue
+        log.info("[%d/%d] %s: started", k, len(todo), job.name)
+        append_event(root, event="start", job=job.name)
+        try:
+            marker = execute(job, root, threads)
+        except Exception as exc:  # noqa: BLE001 - reported, dependents blocked, others go on
+            broken.add(job.name)
+            outcome.failed[job.name] = f"{type(exc).__name__}: {exc}"
+            append_event(root, event="failed", job=job.name, error=outcome.failed[job.name])
+            log.exception("[%d/%d] %s: failed", k, len(todo), job.name)
+            continue
+        outcome.done.append(job.name)
+        append_event(root, event="done", job=job.name, wall_s=marker["wall_s"])
+        log.info("[%d/%d] %s: done (%s)", k, len(todo), job.name, _describe(marker))
+
+
+def _run_ray(todo: list[Job], root: Path, outcome: Outcome, address: str | None) -> None:
+    """Submit jobs as their dependencies finish, lowest (seed, position) first, keeping no
+    more in flight than the cluster has CPUs: Ray alone would run every dependency-free job
+    of every seed before the dependents of seed 0, so a cut-short sweep would hold no
+    complete seed."""
+    try:
+        import ray
+    except ImportError:
+        raise ExperimentError(
+            "--ray needs Ray: pip install 'swarm-mj[cluster]' (or pip install ray)"
+        ) from None
+    if not ray.is_initialized():
+        if address is None:  # a local instance sized to this machine
+            ray.init(
+                num_cpus=os.cpu_count(),
+                include_dashboard=False,
+                object_store_memory=256 * 1024**2,
+                log_to_driver=False,
+            )
+        else:
+            ray.init(address=address, log_to_driver=False)
+    capacity = max(1, int(ray.cluster_resources().get("CPU", 1)))
+    remote = ray.remote(_ray_execute)
+    index = {job.name: i for i, job in enumerate(todo)}
+    waiting = {job.name: {d for d in job.deps if d in index} for job in todo}
+    ready = [(job.seed, index[job.name]) for job in todo if not waiting[job.name]]
+    heapq.heapify(ready)
+    in_flight: dict[Any, Job] = {}
+    used = 0
+    while ready or in_flight:
+        while ready and (not in_flight or used + todo[ready[0][1]].cpus <= capacity):
+            job = todo[heapq.heappop(ready)[1]]
+            ref = remote.options(num_cpus=job.cpus, name=job.name, max_retries=0).remote(
+                job.spec(), str(root.resolve()), job.cpus
+            )
+            in_flight[ref] = job
+            used += job.cpus
+            append_event(root, event="start", job=job.name)
+            log.info("%s: started", job.name)
+        (ref,), _ = ray.wait(list(in_flight), num_returns=1)
+        job = in_flight.pop(ref)
+        used -= job.cpus
+        try:
+            marker = ray.get(ref)
+        except ray.exceptions.RayTaskError as exc:
+            outcome.failed[job.name] = str(exc.cause if exc.cause else exc)
+            append_event(root, event="failed", job=job.name, error=outcome.failed[job.name])
+            log.error("%s: failed: %s", job.name, outcome.failed[job.name])
+            _block_dependents(job.name, todo, waiting, outcome)
+            continue
+        outcome.done.append(job.name)
+        append_event(root, event="done", job=job.name, wall_s=marker["wall_s"])
+        log.info("[%d/%d] %s: done (%s)", len(outcome.done), len(todo), job.name, _describe(marker))
+        for other in todo:
+            deps = waiting[other.name]
+            if job.name in deps:
+                deps.discard(job.name)
+                if not deps:
+                    heapq.heappush(ready, (other.seed, index[other.name]))
+
+
+def _block_dependents(failed: str, todo: list[Job], waiting: dict[str, set], outcome) -> None:
+    """Every job that needs ``failed``, directly or not, will never be ready."""
+    frontier = [failed]
+    while frontier:
+        name = frontier.pop()
+        for job in todo:
+            if name in waiting[job.name] and job.name not in outcome.blocked:
+                outcome.blocked.append(job.name)
+                log.warning("%s: not run, a dependency failed", job.name)
+                frontier.append(job.name)
