@@ -204,6 +204,8 @@ class SwarmEnv:
         diverged = sim.step(self.config.substeps)
 
         terms, events = self.task.reward()
+        # a diverged world earns nothing this step (its state may be non-finite)
+        terms = {k: np.where(diverged, 0.0, v).astype(np.float32) for k, v in terms.items()}
         reward = sum(terms.values()) if terms else np.zeros(self.num_envs, np.float32)
         reward = np.where(diverged, 0.0, reward).astype(np.float32)
         self.task.update(events, self._rng)
@@ -219,7 +221,10 @@ class SwarmEnv:
             "events": {k: v for k, v in events.items() if not k.startswith("_")},
             "diverged": diverged,
             "_final_obs": done,
-            "final_obs": np.where(done[:, None, None], obs, 0.0).astype(np.float32),
+            # a diverged world's last state may be non-finite: report zeros for it
+            "final_obs": np.where(done[:, None, None] & ~diverged[:, None, None], obs, 0.0).astype(
+                np.float32
+            ),
             "episode_return": np.where(done, self._return, 0.0).astype(np.float32),
             "episode_length": np.where(done, self._step, 0),
         }

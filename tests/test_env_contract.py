@@ -218,7 +218,8 @@ def test_diverged_world_is_reset_and_reported():
     obs, rew, term, trunc, info = env.step(random_actions(env, rng))
     assert info["diverged"].tolist() == [False, False, True, False]
     assert trunc.tolist() == [False, False, True, False]
-    assert np.isfinite(obs).all()
+    assert np.isfinite(obs).all() and (info["final_obs"][2] == 0).all()
+    assert all(np.isfinite(v).all() for v in info["reward_terms"].values())
     assert (env._step == [4, 4, 0, 4]).all()  # only the diverged world restarted
 
 
