@@ -37,6 +37,9 @@ from training.experiments.common import (
 )
 
 FIGURE_DPI = 90
+LATE_FRACTION = 0.25
+"""Training return is averaged over the last quarter of the iterations (at least one): one
+iteration's 64 stochastic episodes are too noisy to compare runs by."""
 COLOURS = {
     "agnostic": "tab:blue",
     "specific": "tab:orange",
@@ -76,6 +79,17 @@ def last_mean(root: Path, name: str, key: str, last: int) -> float | None:
     return float(values[-last:].mean()) if values.size else None
 
 
+def late_return(root: Path, name: str) -> float | None:
+    """Mean training episode return over the last ``LATE_FRACTION`` of a finished run."""
+    if read_done(root, name) is None:
+        return None
+    _, values = metric_curve(root, name, "episode_return")
+    values = values[np.isfinite(values)]
+    if not values.size:
+        return None
+    return float(values[-max(1, round(LATE_FRACTION * values.size)) :].mean())
+
+
 # ---------------------------------------------------------------------- statistics
 def interval(values: Sequence[float | None]) -> dict[str, Any] | None:
     """Mean and 95% interval over seeds of the values that exist."""
@@ -100,9 +114,9 @@ def difference(a: dict | None, b: dict | None) -> dict[str, Any] | None:
     return {"mean": diff, "low": diff - half, "high": diff + half}
 
 
-def fmt(stat: dict | None, digits: int = 2, percent: bool = False) -> str:
+def fmt(stat: dict | None, digits: int = 2, percent: bool = False, missing="not run") -> str:
     if stat is None:
-        return "not run"
+        return missing
     scale, unit = (100.0, "%") if percent else (1.0, "")
     m, lo, hi = (stat[k] * scale for k in ("mean", "low", "high"))
     if percent:  # a fraction's interval is clipped to what a fraction can be
@@ -206,32 +220,49 @@ def novel_tasks_section(root: Path, budget: Budget, seeds, figdir: Path) -> str:
     fig, axes = plt.subplots(1, len(conds), figsize=(9, 3.2), squeeze=False)
     rows, verdicts = [], []
     for ax, (task, curves) in zip(axes[0], conds.items(), strict=True):
-        stats = {}
+        evals, lates = {}, {}
         for label, names in curves.items():
             style = {"linestyle": "--"} if "reference" in label else {}
             _band(ax, root, names, "episode_return", label, **style)
-            stats[label] = interval([final_eval(root, n) for n in names])
-            last = interval(
-                [last_mean(root, n, "episode_return", 1) for n in finished(root, names)]
-            )
-            rows.append([task, label, fmt(stats[label]), fmt(last)])
+            evals[label] = interval([final_eval(root, n) for n in names])
+            lates[label] = interval([late_return(root, n) for n in names])
+            rows.append([task, label, fmt(evals[label]), fmt(lates[label])])
         ax.set_title(f"{task} (specific from {novel_tasks.SOURCE_TASK[task]})")
         ax.set_xlabel("env steps")
         ax.set_ylabel("training episode return")
         ax.legend(loc="upper left")
-        agnostic = stats["agnostic"]
-        for other in (k for k in stats if not k.startswith("agnostic")):
-            diff = difference(agnostic, stats[other])
-            verdicts.append([task, f"agnostic - {other}", fmt(diff), verdict(diff)])
+        for other in (k for k in evals if not k.startswith("agnostic")):
+            by_eval = difference(evals["agnostic"], evals[other])
+            by_late = difference(lates["agnostic"], lates[other])
+            verdicts.append(
+                [
+                    task,
+                    f"agnostic - {other}",
+                    fmt(by_eval, missing="n/a"),
+                    verdict(by_eval),
+                    fmt(by_late, missing="n/a"),
+                    verdict(by_late),
+                ]
+            )
     path = _save(fig, figdir / "novel_tasks.png")
     return "\n\n".join(
         [
             f"![novel tasks]({path.name})",
             f"Final deterministic evaluation return ({budget.eval_episodes} fixed episodes "
-            "per seed) and the training return of the last iteration; mean [95% interval] "
-            "over seeds.",
-            _table(["task", "comms", "final eval return", "last training return"], rows),
-            _table(["task", "comparison", "difference [95% Welch]", "agnostic is"], verdicts),
+            "per seed) and the stochastic training return averaged over the last "
+            f"{LATE_FRACTION:.0%} of the iterations; mean [95% interval] over seeds.",
+            _table(["task", "comms", "final eval return", "late training return"], rows),
+            _table(
+                [
+                    "task",
+                    "comparison",
+                    "eval: difference [95% Welch]",
+                    "agnostic is",
+                    "training: difference [95% Welch]",
+                    "agnostic is",
+                ],
+                verdicts,
+            ),
         ]
     )
 
@@ -244,21 +275,46 @@ def ood_agents_section(root: Path, budget: Budget, seeds, figdir: Path) -> str:
     rows = []
     for n, by_comms in conds.items():
         stats = {c: interval([final_eval(root, r) for r in names]) for c, names in by_comms.items()}
+        late = {c: interval([late_return(root, r) for r in names]) for c, names in by_comms.items()}
         for comms in ood_agents.COMMS:
             series[comms].append(stats[comms])
-        diff = difference(stats["agnostic"], stats["none"])
-        rows.append([str(n), fmt(stats["agnostic"]), fmt(stats["none"]), fmt(diff), verdict(diff)])
+        by_eval = difference(stats["agnostic"], stats["none"])
+        by_late = difference(late["agnostic"], late["none"])
+        rows.append(
+            [
+                str(n),
+                fmt(stats["agnostic"]),
+                fmt(stats["none"]),
+                fmt(by_eval, missing="n/a"),
+                verdict(by_eval),
+                fmt(late["agnostic"]),
+                fmt(late["none"]),
+                fmt(by_late, missing="n/a"),
+                verdict(by_late),
+            ]
+        )
     fig, ax = plt.subplots(figsize=(5, 3.2))
     _bars(ax, [f"{n} agents" for n in conds], series)
     ax.set_ylabel("final eval return")
     ax.set_title("codec pre-trained on sets of 1-3 agents")
     ax.legend()
     path = _save(fig, figdir / "ood_agents.png")
-    header = ["agents", "agnostic", "none", "agnostic - none [95% Welch]", "agnostic is"]
+    header = [
+        "agents",
+        "eval: agnostic",
+        "eval: none",
+        "difference [95% Welch]",
+        "agnostic is",
+        "training: agnostic",
+        "training: none",
+        "difference [95% Welch]",
+        "agnostic is",
+    ]
     return "\n\n".join(
         [
             f"![ood agents]({path.name})",
-            "Final deterministic evaluation return, mean [95% interval] over seeds.",
+            "Final deterministic evaluation return and late training return (last "
+            f"{LATE_FRACTION:.0%} of the iterations), mean [95% interval] over seeds.",
             _table(header, rows),
         ]
     )
@@ -406,8 +462,7 @@ def timing_section(root: Path, manifest: dict) -> str:
         markers = [read_done(root, j) for j in entry["jobs"]]
         walls = [m["wall_s"] for m in markers if m is not None]
         rows.append([name, f"{len(walls)} / {len(entry['jobs'])}", f"{sum(walls) / 60:.1f}"])
-    invocations = [e for e in _rows(root / EVENTS) if e.get("event") == "invocation_end"]
-    total = sum(e["wall_s"] for e in invocations)
+    total = invocations_wall(_rows(root / EVENTS))
     header = ["experiment", "jobs finished", "job wall time, min (shared jobs in each)"]
     machine = manifest.get("machine", {})
     return "\n\n".join(
@@ -417,6 +472,21 @@ def timing_section(root: Path, manifest: dict) -> str:
             f"{machine.get('cpu', '?')}, {machine.get('cores', '?')} cores.",
         ]
     )
+
+
+def invocations_wall(events: Sequence[dict]) -> float:
+    """Seconds from each invocation's start to its last logged event, summed: counts the
+    invocations that were killed as well as those that ended."""
+    total, start, last = 0.0, None, None
+    for event in events:
+        if event.get("event") == "invocation":
+            if start is not None:
+                total += last - start
+            start = event["time"]
+        last = event["time"]
+    if start is not None:
+        total += last - start
+    return total
 
 
 SECTIONS = {
