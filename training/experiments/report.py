@@ -263,6 +263,47 @@ def novel_tasks_section(root: Path, budget: Budget, seeds, figdir: Path) -> str:
                 ],
                 verdicts,
             ),
+            input_scale_section(root, budget, seeds[0]),
+        ]
+    )
+
+
+def input_scale_section(root: Path, budget: Budget, seed: int) -> str:
+    """Scale of the frozen latents next to the observation they join in the policy input,
+    on random-policy Discovery sets: a latent far larger than the observation dominates the
+    first layer of a fresh policy, a candidate reason for a slow start with comms."""
+    import torch
+
+    import swarm_mj
+    from swarm_mj.comms import SetAutoencoder, build_sets
+
+    codecs = {
+        "agnostic (uniform)": novel_tasks.agnostic_codec(budget, "discovery", seed).name,
+        "agnostic (rollout, sets 1-3)": ood_agents.small_sets_codec(budget, seed).name,
+        "specific (from flocking)": novel_tasks.source_run(budget, "flocking", seed).name,
+    }
+    codecs = {k: v for k, v in codecs.items() if read_done(root, v) is not None}
+    if not codecs:
+        return ""
+    env = swarm_mj.make_env("discovery", num_envs=16, n_agents=4, seed=seed, nthread=1)
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    frames = []
+    for _ in range(50):
+        actions = rng.uniform(-1, 1, size=(16, 4, env.act_dim)).astype(np.float32)
+        obs, *_ = env.step(actions)
+        frames.append(obs)
+    obs = torch.from_numpy(np.concatenate(frames))
+    sets = build_sets(obs, torch.zeros(*obs.shape[:2], 2))
+    rows = [["own observation", f"{obs.abs().mean():.2f}", f"{obs.std():.2f}"]]
+    for label, name in codecs.items():
+        with torch.no_grad():
+            z = SetAutoencoder.load(root / name / "codec.pt").encode(*sets)
+        rows.append([f"latent, {label}", f"{z.abs().mean():.2f}", f"{z.std():.2f}"])
+    return "\n\n".join(
+        [
+            f"Policy input scale on 800 random-policy Discovery frames of 4 agents (seed {seed}):",
+            _table(["input", "mean absolute value", "std"], rows),
         ]
     )
 
