@@ -65,8 +65,16 @@ STREAM_ACTIONS, STREAM_MINIBATCH, STREAM_RESET = 1, 2, 3
 
 
 # ---------------------------------------------------------------------- env
-def default_make_env(cfg: TrainConfig, num_envs: int, seed: int, n_agents: int | None = None):
-    """The real batched MuJoCo env for ``cfg``."""
+def default_make_env(
+    cfg: TrainConfig,
+    num_envs: int,
+    seed: int,
+    n_agents: int | None = None,
+    *,
+    nthread: int | None = None,
+):
+    """The real batched MuJoCo env for ``cfg``; ``nthread`` physics threads (None: every
+    core), so that parallel jobs need not oversubscribe the cores."""
     import swarm_mj
 
     return swarm_mj.make_env(
@@ -77,6 +85,7 @@ def default_make_env(cfg: TrainConfig, num_envs: int, seed: int, n_agents: int |
         seed=seed,
         discrete_actions=cfg.discrete_actions,
         max_steps=cfg.max_steps,
+        nthread=None if nthread is None else min(nthread, num_envs),
     )
 
 

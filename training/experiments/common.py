@@ -415,19 +415,10 @@ class NoisyObservations:
 def env_factory(nthread: int, noise_agents: int = 0) -> Callable:
     """The trainer's ``make_env`` hook: swarm_mj's env with ``nthread`` physics threads (so
     parallel jobs do not oversubscribe the cores), optionally with noisy agents."""
-    import swarm_mj
+    from training.train import default_make_env
 
     def make(cfg, num_envs: int, seed: int, n_agents: int | None = None):
-        env = swarm_mj.make_env(
-            cfg.task,
-            num_envs=num_envs,
-            n_agents=n_agents or cfg.n_agents,
-            robot=cfg.robot,
-            seed=seed,
-            discrete_actions=cfg.discrete_actions,
-            max_steps=cfg.max_steps,
-            nthread=min(nthread, num_envs),
-        )
+        env = default_make_env(cfg, num_envs, seed, n_agents, nthread=nthread)
         return NoisyObservations(env, noise_agents, seed) if noise_agents else env
 
     return make
