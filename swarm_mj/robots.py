@@ -127,7 +127,7 @@ def load_robot(robot: str | Path) -> RobotModel:
         raise RobotContractError(
             path, f"MuJoCo cannot compile it ({str(err).strip()})", "fix the MJCF so it compiles"
         ) from None
-    _check_contract(path, spec, model)
+    _check_contract(path, model)
     radius = float(model.numeric(RADIUS_NUMERIC).data[0])
     actuators = tuple(model.actuator(i).name for i in range(model.nu))
     low, high = model.actuator_ctrlrange[:, 0].copy(), model.actuator_ctrlrange[:, 1].copy()
@@ -176,7 +176,7 @@ def _root_joints(model: mujoco.MjModel) -> dict[str, int]:
     return {model.joint(j).name: j for j in range(model.njnt) if model.jnt_bodyid[j] == root}
 
 
-def _check_contract(path: Path, spec: mujoco.MjSpec, model: mujoco.MjModel) -> None:
+def _check_contract(path: Path, model: mujoco.MjModel) -> None:
     top = [model.body(i) for i in range(1, model.nbody) if model.body_parentid[i] == 0]
     if len(top) != 1 or top[0].name != ROOT_BODY:
         found = ", ".join(repr(b.name) for b in top) or "none"

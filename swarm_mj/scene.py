@@ -68,9 +68,6 @@ class Scene:
     robot: RobotModel
     props: SceneProps
 
-    def agent_prefix(self, k: int) -> str:
-        return f"agent_{k}/"
-
 
 def build_scene(
     robot: RobotModel, n_agents: int, props: SceneProps, physics_dt: float = 0.02

@@ -47,7 +47,6 @@ class BatchSim:
             [[self.model.actuator(f"agent_{k}/{a}").id for a in robot.actuators] for k in range(n)],
             dtype=np.intp,
         )  # [N, act_dim]
-        self.agent_bodies = np.array([self.model.body(f"agent_{k}/base").id for k in range(n)])
         if scene.props.evader:
             self.evader_qpos = np.array([self._qpos_adr(f"evader/{j}") for j in ("x", "y")])
             self.evader_dof = np.array([self._dof_adr(f"evader/{j}") for j in ("x", "y")])
