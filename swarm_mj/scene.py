@@ -81,6 +81,9 @@ def build_scene(
     spec.option.gravity = [0.0, 0.0, -9.81 if robot.touches_floor else 0.0]
     # implicit in the damping, so the damped slide joints stay stable at this coarse step
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    # The body-level BVH only pays off for bodies of many geoms; ours have one or a few, and
+    # skipping it leaves the contacts bit-identical and a physics step about 20% faster.
+    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
     spec.visual.global_.offwidth = 640
     spec.visual.global_.offheight = 640
     _add_arena(spec)

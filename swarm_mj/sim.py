@@ -30,6 +30,7 @@ class BatchSim:
         self.qpos, self.qvel, self.ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
         self.mocap_pos = b.bind("mocap_pos")
         self.time = b.bind("time")
+        self._rays: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
         n = scene.n_agents
         robot = scene.robot
@@ -128,14 +129,27 @@ class BatchSim:
         """
         w, n, _ = origins.shape
         r = directions.shape[0]
-        pnt = np.empty((w, n, r, 3))
+        pnt, vec = self._ray_buffers(w, n, directions)
         pnt[..., :2] = origins[:, :, None, :]
-        pnt[..., 2] = HEIGHT
-        vec = np.zeros((n * r, 3))
-        vec[:, :2] = np.tile(directions, (n, 1))
         dist, _ = self.batch.ray(pnt.reshape(w, n * r, 3), vec, geomgroup=geomgroup)
-        dist = np.where((dist < 0) | (dist > max_range), max_range, dist)
+        dist[dist < 0] = max_range  # a miss
+        np.minimum(dist, max_range, out=dist)
         return dist.reshape(w, n, r).astype(np.float32)
+
+    def _ray_buffers(
+        self, w: int, n: int, directions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Ray origins ``[W, N, R, 3]`` (z set) and directions ``[W, N*R, 3]``, built once
+        per shape: given whole and contiguous, ``Batch.ray`` copies neither."""
+        key = (w, n, directions.tobytes())
+        if key not in self._rays:
+            r = directions.shape[0]
+            pnt = np.empty((w, n, r, 3))
+            pnt[..., 2] = HEIGHT
+            vec = np.zeros((w, n * r, 3))
+            vec[..., :2] = np.tile(directions, (n, 1))
+            self._rays[key] = (pnt, vec)
+        return self._rays[key]
 
 
 def lidar_directions(n_rays: int) -> np.ndarray:
