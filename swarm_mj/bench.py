@@ -4,6 +4,7 @@ Every figure is env-steps/s = num_envs x control steps / seconds, end to end wit
 actions: actions in, physics, lidar, observations, rewards, resets and respawns out. The
 physics-only ceiling steps the same compiled model through ``mujoco.batch`` with random
 controls and nothing else, so ``ceiling fraction`` is the share of time left to physics.
+Each figure is the best of interleaved rounds (``ROUNDS``).
 """
 
 from __future__ import annotations
@@ -60,10 +61,14 @@ def steps_per_second(num_envs: int, steps: int, seconds: float) -> float:
     return num_envs * steps / seconds
 
 
+ROUNDS = 3
+"""Each figure is the best of this many rounds, and the rounds of swarm-mj, its physics
+ceiling and VMAS alternate: a burst of load from a neighbour then costs one round of one of
+them, not a whole figure, and never favours one side."""
+
+
 def _timed(step, min_seconds: float, min_steps: int) -> tuple[int, float]:
     """Call ``step`` until both minimums are met; return (calls, seconds)."""
-    for _ in range(3):  # warm-up: caches, first allocations
-        step()
     calls, start = 0, time.perf_counter()
     while True:
         step()
@@ -73,41 +78,54 @@ def _timed(step, min_seconds: float, min_steps: int) -> tuple[int, float]:
             return calls, elapsed
 
 
-def bench_env(
-    task: str,
-    num_envs: int,
-    n_agents: int,
-    robot: str = "disc",
+def measure(
+    steppers: dict[str, tuple[int, object]],
     min_seconds: float = 2.0,
     min_steps: int = 20,
-) -> tuple[float, float]:
-    """(env-steps/s end to end, physics-only env-steps/s) for one configuration."""
+    rounds: int = ROUNDS,
+) -> dict[str, float]:
+    """Env-steps/s of each ``name -> (num_envs, step)``: ``rounds`` interleaved rounds of
+    ``min_seconds / rounds`` each (after a warm-up), keeping each one's best round."""
+    for _, step in steppers.values():
+        for _ in range(3):  # warm-up: caches, first allocations
+            step()
+    best = dict.fromkeys(steppers, 0.0)
+    for _ in range(rounds):
+        for name, (num_envs, step) in steppers.items():
+            calls, seconds = _timed(step, min_seconds / rounds, max(1, min_steps // rounds))
+            best[name] = max(best[name], steps_per_second(num_envs, calls, seconds))
+    return best
+
+
+def env_steppers(
+    task: str, num_envs: int, n_agents: int, robot: str = "disc"
+) -> dict[str, tuple[int, object]]:
+    """``env`` (end to end) and ``physics`` (the same compiled model through
+    ``mujoco.batch`` with random controls only) steppers, each on its own worlds."""
     from swarm_mj import make_env
 
+    rng = np.random.default_rng(0)
     env = make_env(task, num_envs=num_envs, n_agents=n_agents, robot=robot, seed=0)
     env.reset()
-    rng = np.random.default_rng(0)
     # pre-drawn actions, so the figure is the env's cost, not the random generator's
     pool = rng.uniform(-1, 1, size=(16, num_envs, n_agents, env.act_dim)).astype(np.float32)
-    counter = iter(range(10**12))
+    env_counter = iter(range(10**12))
 
     def env_step():
-        env.step(pool[next(counter) % len(pool)])
+        env.step(pool[next(env_counter) % len(pool)])
 
-    calls, seconds = _timed(env_step, min_seconds, min_steps)
-    sps = steps_per_second(num_envs, calls, seconds)
-
-    env.reset()  # physics only: the same batch, controls written, no observation or reward
-    sim, substeps = env.sim, env.config.substeps
+    ceiling = make_env(task, num_envs=num_envs, n_agents=n_agents, robot=robot, seed=0)
+    ceiling.reset()  # physics only: no observation, reward or reset work
+    sim, substeps = ceiling.sim, ceiling.config.substeps
     ctrl_cols = sim.agent_ctrl.reshape(-1)
     flat = pool.reshape(len(pool), num_envs, -1)
+    physics_counter = iter(range(10**12))
 
     def physics_step():
-        sim.ctrl[:, ctrl_cols] = flat[next(counter) % len(flat)]
+        sim.ctrl[:, ctrl_cols] = flat[next(physics_counter) % len(flat)]
         sim.batch.step(nstep=substeps)
 
-    calls, seconds = _timed(physics_step, min_seconds, min_steps)
-    return sps, steps_per_second(num_envs, calls, seconds)
+    return {"env": (num_envs, env_step), "physics": (num_envs, physics_step)}
 
 
 def vmas_available() -> bool:
@@ -118,15 +136,10 @@ def vmas_available() -> bool:
     return True
 
 
-def bench_vmas(
-    scenario: str,
-    num_envs: int,
-    n_agents: int,
-    max_steps: int = 200,
-    min_seconds: float = 2.0,
-    min_steps: int = 20,
-) -> float:
-    """VMAS env-steps/s on the CPU with random continuous actions and episode resets."""
+def vmas_stepper(
+    scenario: str, num_envs: int, n_agents: int, max_steps: int = 200
+) -> tuple[int, object]:
+    """A VMAS stepper on the CPU: random continuous actions, done worlds reset."""
     import torch
     import vmas
 
@@ -151,8 +164,18 @@ def bench_vmas(
             for i in torch.nonzero(dones).flatten().tolist():
                 env.reset_at(i)
 
-    calls, seconds = _timed(step, min_seconds, min_steps)
-    return steps_per_second(num_envs, calls, seconds)
+    return num_envs, step
+
+
+def measure_row(
+    task: str, num_envs: int, n_agents: int, robot: str, vs_vmas: bool, min_seconds: float
+) -> Row:
+    """One row: swarm-mj, its ceiling and (for tasks VMAS has) VMAS, rounds interleaved."""
+    steppers = env_steppers(task, num_envs, n_agents, robot)
+    if vs_vmas and task in VMAS_PEERS:
+        steppers["vmas"] = vmas_stepper(VMAS_PEERS[task], num_envs, n_agents)
+    sps = measure(steppers, min_seconds)
+    return Row(task, robot, num_envs, n_agents, sps["env"], sps["physics"], sps.get("vmas"))
 
 
 def peak_memory_mib(
@@ -234,20 +257,12 @@ def run(
     throughput: list[Row] = []
     for task in tasks:
         for n in num_envs:
-            sps, phys = bench_env(task, n, 4, robot, min_seconds)
-            row = Row(task, robot, n, 4, sps, phys)
-            if vs_vmas and task in VMAS_PEERS:
-                row.vmas_steps_per_s = bench_vmas(VMAS_PEERS[task], n, 4, min_seconds=min_seconds)
+            row = measure_row(task, n, 4, robot, vs_vmas, min_seconds)
             throughput.append(row)
             out(format_rows([row]).splitlines()[-1])
-    scaling: list[Row] = []
-    for task in tasks:
-        for k in agents:
-            sps, phys = bench_env(task, 64, k, robot, min_seconds)
-            row = Row(task, robot, 64, k, sps, phys)
-            if vs_vmas and task in VMAS_PEERS:
-                row.vmas_steps_per_s = bench_vmas(VMAS_PEERS[task], 64, k, min_seconds=min_seconds)
-            scaling.append(row)
+    scaling = [
+        measure_row(task, 64, k, robot, vs_vmas, min_seconds) for task in tasks for k in agents
+    ]
     out("\nthroughput, 4 agents:\n" + format_rows(throughput))
     if scaling:
         out("\nscaling over n_agents at num_envs 64:\n" + format_rows(scaling))
@@ -257,8 +272,7 @@ def run(
     robot_envs = 256 if 256 in num_envs else max(num_envs)
     for task in tasks if robots else []:
         for name in robots:
-            sps, phys = bench_env(task, robot_envs, 4, name, min_seconds)
-            per_robot.append(Row(task, name, robot_envs, 4, sps, phys))
+            per_robot.append(measure_row(task, robot_envs, 4, name, False, min_seconds))
     if per_robot:
         out(f"\nper robot model at num_envs {robot_envs}, 4 agents:\n" + format_rows(per_robot))
         for task in tasks:

@@ -136,9 +136,7 @@ class BatchSim:
         np.minimum(dist, max_range, out=dist)
         return dist.reshape(w, n, r).astype(np.float32)
 
-    def _ray_buffers(
-        self, w: int, n: int, directions: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _ray_buffers(self, w: int, n: int, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Ray origins ``[W, N, R, 3]`` (z set) and directions ``[W, N*R, 3]``, built once
         per shape: given whole and contiguous, ``Batch.ray`` copies neither."""
         key = (w, n, directions.tobytes())

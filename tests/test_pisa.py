@@ -228,3 +228,34 @@ def test_load_corrupt_file_is_one_clear_error(tmp_path, damage):
         torch.save({"weights": torch.zeros(3)}, path)
     with pytest.raises(ValueError, match=r"codec\.pt is not a readable PISA checkpoint"):
         SetAutoencoder.load(path)
+
+
+def test_latent_standardisation_is_fitted_saved_and_optional(tmp_path):
+    model = make_model()
+    gen = torch.Generator().manual_seed(5)
+    x = torch.randn(256, 4, OBS_DIM, generator=gen)
+    mask = torch.rand(256, 4, generator=gen) < 0.7
+    mask[:, 0] = True
+    raw = model.encode(x, mask)
+    assert torch.equal(model.encode(x, mask, standardise=True), raw)  # identity until fitted
+    model.fit_latent_normalisation(x, mask)
+    z = model.encode(x, mask, standardise=True)
+    torch.testing.assert_close(z.mean(dim=0), torch.zeros(LATENT), atol=1e-5, rtol=0)
+    torch.testing.assert_close(z.std(dim=0), torch.ones(LATENT), atol=1e-4, rtol=0)
+    assert torch.equal(model.encode(x, mask), raw)  # the raw latent (the decoder's) is unchanged
+    loaded = SetAutoencoder.load(model.save(tmp_path / "codec.pt"))
+    assert torch.equal(loaded.encode(x, mask, standardise=True), z)
+    with pytest.raises(ValueError, match="fit_latent_normalisation"):
+        model.fit_latent_normalisation(x[:1], mask[:1])
+
+
+def test_codec_saved_before_latent_standardisation_loads_with_identity(tmp_path):
+    model = make_model()
+    path = model.save(tmp_path / "old.pt")
+    payload = torch.load(path, weights_only=True)
+    for name in ("latent_mean", "latent_std"):
+        del payload["state_dict"][name]
+    torch.save(payload, path)
+    loaded = SetAutoencoder.load(path)
+    x, mask = torch.randn(8, 3, OBS_DIM), torch.ones(8, 3, dtype=torch.bool)
+    assert torch.equal(loaded.encode(x, mask, standardise=True), model.encode(x, mask))

@@ -168,6 +168,9 @@ def test_pretrain_writes_checkpoint_and_metrics(tmp_path, data):
     assert loaded.metadata["obs_fields"]["lidar"] == [6, 18]
     assert loaded.metadata["set_sizes"] == [1, 2, 3] and loaded.metadata["seed"] == 0
     loaded.check_obs_dim(18, FakeSwarmEnv().obs_fields)
+    # the policy's latent scale comes from pre-training sets, fitted beside the threshold
+    assert not torch.equal(loaded.latent_std, torch.ones_like(loaded.latent_std))
+    assert torch.equal(loaded.latent_mean, model.latent_mean)
 
 
 def test_same_seed_same_weights_bit_for_bit(tmp_path):

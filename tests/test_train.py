@@ -81,7 +81,8 @@ def test_trains_each_comms_variant(tmp_path, codec_path, comms):
     ):
         assert key in row, key
     assert row["episode_length"] == 10 and row["episodes"] == 4
-    assert ("codec/recon_error" in row) == (comms == "agnostic")
+    for key in ("codec/recon_error", "codec/recon_mse", "codec/recon_size_ce"):
+        assert (key in row) == (comms == "agnostic"), key
     assert ("codec/ood_rate" in row) == (comms == "agnostic")
     evals = _rows(run / "eval.jsonl")
     assert [e["iteration"] for e in evals] == [2, 3] and evals[0]["n"] == 3
@@ -169,6 +170,45 @@ def test_evaluate_prints_policy_and_random(tmp_path, capsys, codec_path):
     assert len(result["returns"]) == len(result["random_returns"]) == 4
     more = train_cli.evaluate_checkpoint(run, episodes=2, n_agents=6)  # no agent ids: any N
     assert more["n_agents"] == 6
+
+
+def test_links_can_change_at_deployment(tmp_path, capsys, codec_path):
+    run = tmp_path / "run"
+    train_cli.train(
+        tiny(comms="agnostic", codec=str(codec_path), steps=ITERATION), run, progress=False
+    )
+    trained = train_cli.evaluate_checkpoint(run, episodes=3, seed=1)
+    assert trained["links"]["evaluated"] == {"comm_range": None, "comm_dropout": 0.0}
+    cut = train_cli.evaluate_checkpoint(run, episodes=3, seed=1, comm_range=0.2, comm_dropout=0.5)
+    assert cut["links"]["trained"] == trained["links"]["trained"]
+    assert cut["links"]["evaluated"] == {"comm_range": 0.2, "comm_dropout": 0.5}
+    # the policy itself is unchanged: what it hears is
+    assert trained["random_returns"] == cut["random_returns"]
+    cfg, _, policy, _ = train_cli.load_policy(run / "checkpoint.pt", comm_range=None)
+    assert policy.comms.comm_range is None and cfg.comm_range is None
+    assert evaluate_cli.main([str(run), "--episodes", "2", "--comm-range", "0.3"]) == 0
+    assert "links evaluated: range 0.3 m, dropout 0" in capsys.readouterr().out
+    assert evaluate_cli.main([str(run), "--episodes", "2", "--comm-range", "full"]) == 0
+    assert "links evaluated: range full" in capsys.readouterr().out
+    with pytest.raises(train_cli.UsageError, match="comm_dropout must be in"):
+        train_cli.evaluate_checkpoint(run, episodes=2, comm_dropout=1.5)
+
+
+def test_links_of_a_no_comms_policy_cannot_change(tmp_path, capsys):
+    run = tmp_path / "none"
+    train_cli.train(tiny(steps=ITERATION), run, progress=False)
+    _fails(evaluate_cli.main, [str(run), "--comm-dropout", "0.2"], capsys, "without communication")
+    _fails(evaluate_cli.main, [str(run), "--comm-range", "near"], capsys, "'full'")
+
+
+def test_run_cut_before_its_first_checkpoint_is_refused_not_appended(tmp_path):
+    run = tmp_path / "run"
+    train_cli.train(tiny(steps=ITERATION), run, progress=False)
+    (run / "checkpoint.pt").unlink()  # as if killed before the first checkpoint landed
+    before = (run / "metrics.jsonl").read_text()
+    with pytest.raises(train_cli.UsageError, match="no checkpoint.*delete those files"):
+        train_cli.train(tiny(steps=ITERATION), run, progress=False)
+    assert (run / "metrics.jsonl").read_text() == before
 
 
 def test_episode_sink_sees_every_evaluation_episode(tmp_path):

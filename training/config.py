@@ -72,6 +72,9 @@ class TrainConfig:
     """Communication radius in metres; none = full connectivity, as in the paper."""
     comm_dropout: float = 0.0
     """Probability that a neighbour's message is lost at a step (own obs always kept)."""
+    standardise_latent: bool = True
+    """Feed the policy a pre-trained codec's latent standardised with the codec's own
+    pre-training statistics (zero mean, unit std per dimension); false feeds it raw."""
     codec_metrics_every: int = 10
     """Rollout stride at which the agnostic codec's reconstruction error and OOD rate are
     measured (decoding every step would cost as much as the policy)."""

@@ -18,6 +18,9 @@ from typing import Any
 
 import numpy as np
 
+TRAINED_LINKS = "trained"
+"""The deploy-time link default: the conditions the policy trained with."""
+
 
 class EpisodeSink:
     """Receives every evaluation step; subclass and override what you need.
@@ -177,7 +180,34 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="evaluate with another agent count (needs agent_id off)",
     )
+    parser.add_argument(
+        "--comm-range",
+        type=_comm_range,
+        default=TRAINED_LINKS,
+        metavar="METRES|full",
+        help="deploy with this communication range (default: the one it trained with)",
+    )
+    parser.add_argument(
+        "--comm-dropout",
+        type=float,
+        default=None,
+        metavar="P",
+        help="deploy with this message-loss probability (default: the trained one)",
+    )
     return parser
+
+
+def _comm_range(text: str) -> float | None | str:
+    if text == TRAINED_LINKS:
+        return TRAINED_LINKS
+    if text.strip().lower() in ("full", "none"):
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a range in metres or 'full', got {text!r}"
+        ) from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -189,7 +219,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.episodes < 1:
             raise UsageError("--episodes must be >= 1")
         result = evaluate_checkpoint(
-            Path(args.run), episodes=args.episodes, seed=args.seed, n_agents=args.n_agents
+            Path(args.run),
+            episodes=args.episodes,
+            seed=args.seed,
+            n_agents=args.n_agents,
+            comm_range=args.comm_range,
+            comm_dropout=args.comm_dropout,
         )
     except UsageError as exc:
         print(f"swarm-mj evaluate: error: {exc}", file=sys.stderr)
@@ -200,6 +235,10 @@ def main(argv: list[str] | None = None) -> int:
         f"{result['global_step']:,} env steps), task {result['task']}, "
         f"comms {result['comms']}, {result['n_agents']} agents, seed {result['seed']}"
     )
+    if result["comms"] != "none":
+        for when, links in result["links"].items():
+            reach = "full" if links["comm_range"] is None else f"{links['comm_range']:g} m"
+            print(f"  links {when}: range {reach}, dropout {links['comm_dropout']:g}")
     for name, stats in (("policy", policy), ("random", random)):
         print(
             f"  {name:<6} mean return {stats['mean']:8.3f}   95% CI "

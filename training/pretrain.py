@@ -389,6 +389,7 @@ def pretrain(
     train_s, train_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     model.eval()
     error_mean, error_std = model.calibrate(*calibration)
+    model.fit_latent_normalisation(*calibration)
 
     ood = {}
     for i, source in enumerate(DATA_SOURCES):

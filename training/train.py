@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from training.config import ConfigError, TrainConfig, add_config_arguments, config_overrides
-from training.evaluate import EpisodeSink, run_episodes, summary
+from training.evaluate import TRAINED_LINKS, EpisodeSink, run_episodes, summary
 from training.ippo import (
     ActorCritic,
     CategoricalHead,
@@ -125,6 +125,7 @@ class Comms:
         self.trained = cfg.trains_codec
         self.latent_dim = codec.latent_dim if codec is not None else cfg.latent_dim
         self.comm_range, self.dropout = cfg.comm_range, cfg.comm_dropout
+        self.standardise = cfg.standardise_latent
         if codec is not None and not self.trained:
             codec.eval()
             codec.requires_grad_(False)
@@ -180,7 +181,11 @@ class Comms:
             return torch.zeros(obs.shape[0] * obs.shape[1], self.latent_dim), None
         x, mask = self.sets(obs, positions, generator)
         with torch.no_grad():
-            return self.codec.encode(x, mask), (x, mask)
+            return self.encode(x, mask), (x, mask)
+
+    def encode(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """The policy's latents of sets ``x``, ``mask`` (with gradients if the codec trains)."""
+        return self.codec.encode(x, mask, standardise=self.standardise)
 
     def metrics(self, x: torch.Tensor, mask: torch.Tensor) -> dict[str, float]:
         """Reconstruction error and OOD flag rate of a pre-trained codec on rollout sets.
@@ -191,8 +196,14 @@ class Comms:
         if self.kind != "agnostic":
             return {}
         with torch.no_grad():
-            error = self.codec.reconstruction_error(x, mask)
-        out = {"codec/recon_error": float(error.mean())}
+            parts = self.codec.reconstruction_parts(x, mask)
+        error = parts["error"]
+        out = {
+            "codec/recon_error": float(error.mean()),
+            # the error's two terms: element MSE (normalised units) and set-size cross-entropy
+            "codec/recon_mse": float(parts["mse"].mean()),
+            "codec/recon_size_ce": float(parts["size_ce"].mean()),
+        }
         threshold = self.codec.ood_threshold
         if threshold is not None:
             out["codec/ood_rate"] = float((error > threshold).float().mean())
@@ -381,6 +392,13 @@ def train(
         raise UsageError(
             f"{run} already holds a run; pass --resume to continue it or choose another --out"
         )
+    else:
+        stale = [name for name in ("metrics.jsonl", "eval.jsonl") if (run / name).exists()]
+        if stale:  # a run cut before its first checkpoint: appending would mix two runs
+            raise UsageError(
+                f"{run} holds {' and '.join(stale)} but no checkpoint (a run stopped before its "
+                "first checkpoint); delete those files or choose another --out"
+            )
 
     # --- env, comms, networks, optimiser
     env = _build_env(make_env, cfg, cfg.num_envs, cfg.seed)
@@ -461,6 +479,7 @@ def train(
                     "kind": "task-specific",
                     "trained_by": "ppo",
                     "task": cfg.task,
+                    "obs_fields": getattr(env, "obs_fields", None),
                     "iteration": iterations_done,
                     "global_step": global_step,
                 },
@@ -651,7 +670,7 @@ def ppo_update(
     for epoch in range(cfg.num_epochs):
         for idx in storage.minibatches(cfg.minibatch_size, rng):
             if comms.trained:  # re-encode the raw sets so the loss reaches the encoder
-                z = comms.codec.encode(data["set_x"][idx], data["set_mask"][idx])
+                z = comms.encode(data["set_x"][idx], data["set_mask"][idx])
                 x = policy.inputs(z, data["obs"][idx], rows=idx)
             else:  # frozen or zero latents: the stored rollout inputs
                 x = data["inputs"][idx]
@@ -700,13 +719,46 @@ def resolve_checkpoint(path: Path) -> Path:
     return path
 
 
+def deploy_links(
+    cfg: TrainConfig,
+    comms: Comms,
+    comm_range: float | None | str = TRAINED_LINKS,
+    comm_dropout: float | None = None,
+) -> None:
+    """Run ``comms`` under other link conditions than ``cfg`` trained it with: ``comm_range``
+    in metres (None: full connectivity), ``comm_dropout`` the message loss probability."""
+    if comm_range == TRAINED_LINKS and comm_dropout is None:
+        return
+    if cfg.comms == "none":
+        raise UsageError(
+            "this policy was trained without communication; --comm-range and --comm-dropout "
+            "apply only to agnostic and specific policies"
+        )
+    try:
+        deployed = dataclasses.replace(
+            cfg,
+            comm_range=cfg.comm_range if comm_range == TRAINED_LINKS else comm_range,
+            comm_dropout=cfg.comm_dropout if comm_dropout is None else comm_dropout,
+        )
+    except ConfigError as exc:
+        raise UsageError(f"deploy-time links: {exc}") from exc
+    comms.comm_range, comms.dropout = deployed.comm_range, deployed.comm_dropout
+
+
 def load_policy(
     checkpoint: Path,
     make_env: Callable | None = None,
     num_envs: int = 1,
     n_agents: int | None = None,
+    *,
+    comm_range: float | None | str = TRAINED_LINKS,
+    comm_dropout: float | None = None,
 ):
-    """Rebuild ``(cfg, env, policy, ckpt)`` from a checkpoint, with an env of ``num_envs``."""
+    """Rebuild ``(cfg, env, policy, ckpt)`` from a checkpoint, with an env of ``num_envs``.
+
+    ``cfg`` is the training config; ``comm_range`` and ``comm_dropout`` deploy the policy
+    under other link conditions (``deploy_links``), which ``policy.comms`` then holds.
+    """
     ckpt = _load_checkpoint(checkpoint)
     try:
         cfg = TrainConfig.from_dict(ckpt["config"])
@@ -739,6 +791,7 @@ def load_policy(
         cfg.init_log_std,
     )
     agent.load_state_dict(ckpt["agent"])
+    deploy_links(cfg, comms, comm_range, comm_dropout)
     return cfg, env, Policy(agent, comms, head, env.n_agents, cfg.agent_id), ckpt
 
 
@@ -749,10 +802,21 @@ def evaluate_checkpoint(
     n_agents: int | None = None,
     make_env: Callable | None = None,
     sink: EpisodeSink | None = None,
+    *,
+    comm_range: float | None | str = TRAINED_LINKS,
+    comm_dropout: float | None = None,
 ) -> dict[str, Any]:
-    """Deterministic policy vs uniform-random actions on the same ``episodes`` seeds."""
+    """Deterministic policy vs uniform-random actions on the same ``episodes`` seeds, with
+    the trained link conditions or those given (see ``load_policy``)."""
     checkpoint = resolve_checkpoint(path)
-    cfg, env, policy, ckpt = load_policy(checkpoint, make_env, episodes, n_agents)
+    cfg, env, policy, ckpt = load_policy(
+        checkpoint,
+        make_env,
+        episodes,
+        n_agents,
+        comm_range=comm_range,
+        comm_dropout=comm_dropout,
+    )
     torch.set_num_threads(cfg.threads)
     seed = cfg.eval_seed if seed is None else seed
     returns, _ = run_episodes(
@@ -770,6 +834,13 @@ def evaluate_checkpoint(
         "task": cfg.task,
         "comms": cfg.comms,
         "n_agents": env.n_agents,
+        "links": {
+            "trained": {"comm_range": cfg.comm_range, "comm_dropout": cfg.comm_dropout},
+            "evaluated": {
+                "comm_range": policy.comms.comm_range,
+                "comm_dropout": policy.comms.dropout,
+            },
+        },
         "seed": seed,
         "policy": summary(returns),
         "random": summary(random_returns),

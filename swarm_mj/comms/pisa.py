@@ -107,6 +107,10 @@ class SetAutoencoder(nn.Module):
         self.register_buffer("obs_mean", torch.zeros(obs_dim))
         self.register_buffer("obs_std", torch.ones(obs_dim))
         self.register_buffer("error_stats", torch.full((2,), float("nan")))
+        # Latent standardisation for the policy (identity until fit_latent_normalisation): the
+        # raw latent's scale is whatever pre-training left, about 10x the observations'.
+        self.register_buffer("latent_mean", torch.zeros(latent_dim))
+        self.register_buffer("latent_std", torch.ones(latent_dim))
         self.register_buffer("onehots", torch.eye(max_set_size), persistent=False)
 
     def _init_parameters(self, generator: torch.Generator) -> None:
@@ -127,6 +131,16 @@ class SetAutoencoder(nn.Module):
         std = samples.std(dim=0)
         self.obs_mean.copy_(samples.mean(dim=0))
         self.obs_std.copy_(torch.where(std < _MIN_STD, torch.ones_like(std), std))
+
+    @torch.no_grad()
+    def fit_latent_normalisation(self, x: torch.Tensor, mask: torch.Tensor) -> None:
+        """Set the per-dimension latent mean/std from sets ``x``, ``mask`` (>= 2 of them)."""
+        z = self.encode(x, mask)
+        if z.shape[0] < 2 or not torch.isfinite(z).all():
+            raise ValueError("fit_latent_normalisation needs >= 2 sets with finite latents")
+        std = z.std(dim=0)
+        self.latent_mean.copy_(z.mean(dim=0))
+        self.latent_std.copy_(torch.where(std < _MIN_STD, torch.ones_like(std), std))
 
     def normalise(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.obs_mean) / self.obs_std
@@ -176,11 +190,19 @@ class SetAutoencoder(nn.Module):
         n = ms.sum(dim=1, keepdim=True).to(xs.dtype)
         return terms.sum(dim=1) + self.cardinality(n)
 
-    def encode(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    def encode(
+        self, x: torch.Tensor, mask: torch.Tensor, standardise: bool = False
+    ) -> torch.Tensor:
         """Latents ``[B, latent_dim]`` of sets ``x [B, N, obs_dim]`` (raw units), ``mask [B, N]``
-        True where an element is present. N may be below max_set_size; padding is ignored."""
+        True where an element is present. N may be below max_set_size; padding is ignored.
+
+        ``standardise`` maps each latent dimension to zero mean and unit std over the
+        pre-training sets (``fit_latent_normalisation``), the scale a policy network expects;
+        the decoder takes the raw latent.
+        """
         x, mask = self._check_inputs(x, mask)
-        return self._encode_sorted(*self._sorted_normalised(x, mask))
+        z = self._encode_sorted(*self._sorted_normalised(x, mask))
+        return (z - self.latent_mean) / self.latent_std if standardise else z
 
     forward = encode
 
@@ -300,7 +322,7 @@ class SetAutoencoder(nn.Module):
         path.parent.mkdir(parents=True, exist_ok=True)
         meta = {**self.metadata, **(metadata or {})}
         meta.pop("path", None)
-        if "obs_fields" in meta:
+        if meta.get("obs_fields") is not None:
             meta["obs_fields"] = _fields_to_json(meta["obs_fields"])
         payload = {
             "format": CHECKPOINT_FORMAT,
@@ -326,7 +348,11 @@ class SetAutoencoder(nn.Module):
             if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
                 raise ValueError(f"not a {CHECKPOINT_FORMAT} checkpoint")
             model = cls(**payload["config"])
-            model.load_state_dict(payload["state_dict"])
+            state = payload["state_dict"]
+            # codecs written before latent standardisation existed keep the identity
+            for name in ("latent_mean", "latent_std"):
+                state.setdefault(name, getattr(model, name))
+            model.load_state_dict(state)
         except Exception as exc:
             raise ValueError(
                 f"{path} is not a readable PISA checkpoint ({type(exc).__name__}: {exc}); {fix}"

@@ -532,12 +532,13 @@ def _evaluate(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any
     noise = run_done["job"]["noise_agents"] if run_done else 0
     episodes, seed = job.config["episodes"], job.config["eval_seed"]
     cfg, env, policy, ckpt = load_policy(
-        source / CHECKPOINT, make_env=env_factory(threads, noise), num_envs=episodes
+        source / CHECKPOINT,
+        make_env=env_factory(threads, noise),
+        num_envs=episodes,
+        comm_range=job.config["comm_range"],
+        comm_dropout=job.config["comm_dropout"],
     )
     torch.set_num_threads(threads)
-    # Link conditions at deployment: the trainer has no override for them (see the report)
-    policy.comms.comm_range = job.config["comm_range"]
-    policy.comms.dropout = job.config["comm_dropout"]
     folder.mkdir(parents=True, exist_ok=True)
     sink = McapEpisodeSink(folder / MCAP_FILE, force=True, scene_worlds=MCAP_SCENE_WORLDS)
     returns, lengths = run_episodes(
