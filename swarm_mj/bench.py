@@ -65,6 +65,10 @@ ROUNDS = 3
 """Each figure is the best of this many rounds, and the rounds of swarm-mj, its physics
 ceiling and VMAS alternate: a burst of load from a neighbour then costs one round of one of
 them, not a whole figure, and never favours one side."""
+EPISODE_STEPS = 200
+"""Episode length on both sides (swarm-mj's default ``max_steps``, passed to VMAS too).
+Every round runs at least this many steps, so each round pays for one reset of every world:
+at 1024 worlds a time limit alone would end a round before any episode did."""
 
 
 def _timed(step, min_seconds: float, min_steps: int) -> tuple[int, float]:
@@ -80,19 +84,20 @@ def _timed(step, min_seconds: float, min_steps: int) -> tuple[int, float]:
 
 def measure(
     steppers: dict[str, tuple[int, object]],
-    min_seconds: float = 2.0,
-    min_steps: int = 20,
+    min_seconds: float = 1.5,
+    min_steps: int = EPISODE_STEPS,
     rounds: int = ROUNDS,
 ) -> dict[str, float]:
-    """Env-steps/s of each ``name -> (num_envs, step)``: ``rounds`` interleaved rounds of
-    ``min_seconds / rounds`` each (after a warm-up), keeping each one's best round."""
+    """Env-steps/s of each ``name -> (num_envs, step)``: ``rounds`` interleaved rounds (after
+    a warm-up) of at least ``min_seconds / rounds`` and ``min_steps`` calls each, keeping
+    each one's best round."""
     for _, step in steppers.values():
         for _ in range(3):  # warm-up: caches, first allocations
             step()
     best = dict.fromkeys(steppers, 0.0)
     for _ in range(rounds):
         for name, (num_envs, step) in steppers.items():
-            calls, seconds = _timed(step, min_seconds / rounds, max(1, min_steps // rounds))
+            calls, seconds = _timed(step, min_seconds / rounds, min_steps)
             best[name] = max(best[name], steps_per_second(num_envs, calls, seconds))
     return best
 
@@ -137,9 +142,10 @@ def vmas_available() -> bool:
 
 
 def vmas_stepper(
-    scenario: str, num_envs: int, n_agents: int, max_steps: int = 200
+    scenario: str, num_envs: int, n_agents: int, max_steps: int = EPISODE_STEPS
 ) -> tuple[int, object]:
-    """A VMAS stepper on the CPU: random continuous actions, done worlds reset."""
+    """A VMAS stepper on the CPU: random continuous actions, done worlds reset (all at once
+    with the batched ``reset`` when all are done, as TorchRL's VMAS wrapper does)."""
     import torch
     import vmas
 
@@ -160,7 +166,9 @@ def vmas_stepper(
 
     def step():
         _, _, dones, _ = env.step(pool[next(counter) % len(pool)])
-        if dones.any():
+        if dones.all():
+            env.reset()
+        elif dones.any():
             for i in torch.nonzero(dones).flatten().tolist():
                 env.reset_at(i)
 

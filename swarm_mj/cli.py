@@ -138,7 +138,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="disc,square,diffdrive",
         help="per-robot-model series at num_envs 256 ('' to skip)",
     )
-    bench.add_argument("--seconds", type=float, default=2.0, help="minimum time per figure")
+    bench.add_argument(
+        "--seconds",
+        type=float,
+        default=1.5,
+        help="minimum time per figure, over its rounds (each round also runs >= 1 episode)",
+    )
     bench.add_argument("--vs-vmas", action="store_true", help="measure VMAS in the same run")
     bench.add_argument("--json", default=None, metavar="PATH", help="write the rows as JSON")
     bench.add_argument("--no-memory", action="store_true", help="skip the peak-memory probe")

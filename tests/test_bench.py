@@ -83,3 +83,34 @@ def test_vs_vmas_without_vmas_says_how_to_install(monkeypatch, capsys):
 
 def test_peak_memory_probe_runs():
     assert 10 < bench.peak_memory_mib("discovery", 2, 2, steps=2) < 4096
+
+
+def test_measure_interleaves_rounds_and_keeps_each_best(monkeypatch):
+    clock, calls = [0.0], []
+    monkeypatch.setattr(bench.time, "perf_counter", lambda: clock[0])
+
+    def stepper(name, seconds_per_round):
+        def step():
+            done = sum(c == name for c in calls) - 3  # after the 3 warm-up calls
+            clock[0] += seconds_per_round[max(done, 0) // 4]
+            calls.append(name)
+
+        return step
+
+    sps = bench.measure(
+        {
+            "a": (10, stepper("a", [0.01, 0.005, 0.01])),  # a burst of speed in round 2
+            "b": (1, stepper("b", [0.02, 0.02, 0.001])),
+        },
+        min_seconds=0.0,
+        min_steps=4,
+        rounds=3,
+    )
+    assert sps == pytest.approx({"a": 10 / 0.005, "b": 1 / 0.001})
+    assert calls == ["a"] * 3 + ["b"] * 3 + (["a"] * 4 + ["b"] * 4) * 3
+
+
+def test_rounds_span_a_whole_default_episode():
+    import swarm_mj
+
+    assert swarm_mj.make_env("discovery").config.max_steps == bench.EPISODE_STEPS
