@@ -316,6 +316,14 @@ class SetAutoencoder(nn.Module):
                 )
 
     # ----------------------------------------------------------------- serialisation
+    def load_state_dict(self, state_dict: Mapping[str, Any], strict: bool = True, assign=False):
+        """As ``nn.Module``'s; a state saved before latent standardisation existed (no
+        ``latent_mean``/``latent_std``) loads with the identity standardisation."""
+        state = dict(state_dict)
+        for name in ("latent_mean", "latent_std"):
+            state.setdefault(name, getattr(self, name).clone())
+        return super().load_state_dict(state, strict=strict, assign=assign)
+
     def save(self, path: str | Path, metadata: Mapping[str, Any] | None = None) -> Path:
         """Write weights, config, normalisation, error stats and metadata to one file."""
         path = Path(path)
@@ -348,11 +356,7 @@ class SetAutoencoder(nn.Module):
             if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
                 raise ValueError(f"not a {CHECKPOINT_FORMAT} checkpoint")
             model = cls(**payload["config"])
-            state = payload["state_dict"]
-            # codecs written before latent standardisation existed keep the identity
-            for name in ("latent_mean", "latent_std"):
-                state.setdefault(name, getattr(model, name))
-            model.load_state_dict(state)
+            model.load_state_dict(payload["state_dict"])
         except Exception as exc:
             raise ValueError(
                 f"{path} is not a readable PISA checkpoint ({type(exc).__name__}: {exc}); {fix}"

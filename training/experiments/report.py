@@ -270,8 +270,9 @@ def novel_tasks_section(root: Path, budget: Budget, seeds, figdir: Path) -> str:
 
 def input_scale_section(root: Path, budget: Budget, seed: int) -> str:
     """Scale of the frozen latents next to the observation they join in the policy input,
-    on random-policy Discovery sets: a latent far larger than the observation dominates the
-    first layer of a fresh policy, a candidate reason for a slow start with comms."""
+    on random-policy Discovery sets, raw and as the policy receives it (standardised with
+    the codec's pre-training statistics; a task-specific codec has none and goes raw): a
+    latent far larger than the observation dominates the first layer of a fresh policy."""
     import torch
 
     import swarm_mj
@@ -295,15 +296,18 @@ def input_scale_section(root: Path, budget: Budget, seed: int) -> str:
         frames.append(obs)
     obs = torch.from_numpy(np.concatenate(frames))
     sets = build_sets(obs, torch.zeros(*obs.shape[:2], 2))
-    rows = [["own observation", f"{obs.abs().mean():.2f}", f"{obs.std():.2f}"]]
+    scale = lambda x: [f"{x.abs().mean():.2f}", f"{x.std():.2f}"]  # noqa: E731
+    rows = [["own observation", *scale(obs), *scale(obs)]]
     for label, name in codecs.items():
+        codec = SetAutoencoder.load(root / name / "codec.pt")
         with torch.no_grad():
-            z = SetAutoencoder.load(root / name / "codec.pt").encode(*sets)
-        rows.append([f"latent, {label}", f"{z.abs().mean():.2f}", f"{z.std():.2f}"])
+            raw, fed = codec.encode(*sets), codec.encode(*sets, standardise=True)
+        rows.append([f"latent, {label}", *scale(raw), *scale(fed)])
+    header = ["input", "raw: mean abs", "raw: std", "policy input: mean abs", "policy input: std"]
     return "\n\n".join(
         [
             f"Policy input scale on 800 random-policy Discovery frames of 4 agents (seed {seed}):",
-            _table(["input", "mean absolute value", "std"], rows),
+            _table(header, rows),
         ]
     )
 
