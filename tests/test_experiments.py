@@ -101,7 +101,8 @@ def test_report_writes_figures_and_tables(suite, tmp_path):
         assert f"## {module.TITLE}" in text
     for case in ood_detection.CASES:
         assert f"| {case} |" in text
-    assert "not run" not in text
+    assert "not run" not in text and "not logged" not in text
+    assert "| element MSE | set-size cross-entropy |" in text
     assert "(n=2)" in text
 
 

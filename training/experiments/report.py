@@ -375,7 +375,7 @@ def ood_detection_section(root: Path, budget: Budget, seeds, figdir: Path) -> st
     last = ood_detection.LAST_ITERATIONS
     fig, (ax_err, ax_flag) = plt.subplots(1, 2, figsize=(9, 3.2))
     colours = dict(zip(conds, ["tab:blue", "tab:orange", "tab:red", "tab:purple"], strict=True))
-    rows, flagged = [], []
+    rows, flagged, parts = [], [], []
     probe_keys = {
         case: "noise" if noise else f"size_{n}" for case, (n, noise) in ood_detection.CASES.items()
     }
@@ -391,6 +391,12 @@ def ood_detection_section(root: Path, budget: Budget, seeds, figdir: Path) -> st
         rows.append(
             [case, fmt(error, 3), fmt(flags, 1, True), fmt(first, 1, True), fmt(probe, 1, True)]
         )
+        terms = [
+            interval([last_mean(root, n, f"codec/recon_{term}", last) for n in done])
+            for term in ("mse", "size_ce")
+        ]
+        if any(terms):  # runs from before the trainer logged the two terms have neither
+            parts.append([case, *(fmt(t, 3, missing="not logged") for t in terms)])
     if thresholds:
         ax_err.axhline(
             float(np.mean(thresholds)),
@@ -425,6 +431,15 @@ def ood_detection_section(root: Path, budget: Budget, seeds, figdir: Path) -> st
             "The last column is the codec's own check at pre-training time, on held-out "
             "random-policy sets of that size (or a size-3 set with one N(0, 1) element).",
             _table(header, rows),
+            *(
+                [
+                    "The error's two terms over the same iterations: the element MSE (in the "
+                    "codec's normalised units) and the cross-entropy of the predicted set size.",
+                    _table(["case", "element MSE", "set-size cross-entropy"], parts),
+                ]
+                if parts
+                else []
+            ),
         ]
     )
 
