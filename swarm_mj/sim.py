@@ -30,7 +30,7 @@ class BatchSim:
         self.qpos, self.qvel, self.ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
         self.mocap_pos = b.bind("mocap_pos")
         self.time = b.bind("time")
-        self._rays: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self._rays: tuple | None = None  # (key, origins, directions) of the last cast
 
         n = scene.n_agents
         robot = scene.robot
@@ -137,17 +137,18 @@ class BatchSim:
         return dist.reshape(w, n, r).astype(np.float32)
 
     def _ray_buffers(self, w: int, n: int, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Ray origins ``[W, N, R, 3]`` (z set) and directions ``[W, N*R, 3]``, built once
-        per shape: given whole and contiguous, ``Batch.ray`` copies neither."""
+        """Ray origins ``[W, N, R, 3]`` (z set) and directions ``[W, N*R, 3]``, kept for the
+        next call with the same shape and directions: given whole and contiguous,
+        ``Batch.ray`` copies neither."""
         key = (w, n, directions.tobytes())
-        if key not in self._rays:
+        if self._rays is None or self._rays[0] != key:
             r = directions.shape[0]
             pnt = np.empty((w, n, r, 3))
             pnt[..., 2] = HEIGHT
             vec = np.zeros((w, n * r, 3))
             vec[..., :2] = np.tile(directions, (n, 1))
-            self._rays[key] = (pnt, vec)
-        return self._rays[key]
+            self._rays = (key, pnt, vec)
+        return self._rays[1], self._rays[2]
 
 
 def lidar_directions(n_rays: int) -> np.ndarray:

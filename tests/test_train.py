@@ -107,6 +107,12 @@ def test_specific_codec_is_trained_then_reused_frozen(tmp_path):
     changed = [k for k, v in trained.state_dict().items() if not _same(v, fresh[k])]
     assert any(k.startswith("enc_value") for k in changed)  # the PPO loss moved the encoder
     assert not any(k.startswith("dec_") for k in changed)  # the decoder never trains
+    # shipped with latent statistics of its own task's rollout sets, for the frozen reuse;
+    # its own run fed the policy the raw latent (the checkpoint's copy keeps the identity)
+    assert "latent_std" in changed and "latent_mean" in changed
+    own = torch.load(source / "checkpoint.pt", weights_only=True)["codec"]
+    assert torch.equal(own["latent_std"], torch.ones(8))
+    assert trained.metadata["obs_fields"]["lidar"] == [6, 18]
     target = tmp_path / "target"
     train_cli.train(
         tiny(comms="specific", codec=str(source / "codec.pt"), task="pursuit", steps=ITERATION),
@@ -182,16 +188,28 @@ def test_links_can_change_at_deployment(tmp_path, capsys, codec_path):
     cut = train_cli.evaluate_checkpoint(run, episodes=3, seed=1, comm_range=0.2, comm_dropout=0.5)
     assert cut["links"]["trained"] == trained["links"]["trained"]
     assert cut["links"]["evaluated"] == {"comm_range": 0.2, "comm_dropout": 0.5}
-    # the policy itself is unchanged: what it hears is
-    assert trained["random_returns"] == cut["random_returns"]
-    cfg, _, policy, _ = train_cli.load_policy(run / "checkpoint.pt", comm_range=None)
-    assert policy.comms.comm_range is None and cfg.comm_range is None
+    # what the deployed policy hears changes: far-apart agents hear only themselves
+    _, _, policy, _ = train_cli.load_policy(run / "checkpoint.pt", comm_range=0.05)
+    obs = torch.rand(1, 4, 18)
+    far = torch.tensor([[[-0.8, -0.8], [0.8, -0.8], [-0.8, 0.8], [0.8, 0.8]]])
+    _, mask = policy.comms.sets(obs, far, torch.Generator().manual_seed(0))
+    assert mask.sum(dim=1).tolist() == [1, 1, 1, 1]
+    full = train_cli.load_policy(run / "checkpoint.pt")[2]
+    assert full.comms.sets(obs, far, torch.Generator().manual_seed(0))[1].all()
     assert evaluate_cli.main([str(run), "--episodes", "2", "--comm-range", "0.3"]) == 0
     assert "links evaluated: range 0.3 m, dropout 0" in capsys.readouterr().out
     assert evaluate_cli.main([str(run), "--episodes", "2", "--comm-range", "full"]) == 0
     assert "links evaluated: range full" in capsys.readouterr().out
     with pytest.raises(train_cli.UsageError, match="comm_dropout must be in"):
         train_cli.evaluate_checkpoint(run, episodes=2, comm_dropout=1.5)
+    limited = tmp_path / "limited"
+    train_cli.train(
+        tiny(comms="agnostic", codec=str(codec_path), steps=ITERATION, comm_range=0.3),
+        limited,
+        progress=False,
+    )
+    cfg, _, policy, _ = train_cli.load_policy(limited / "checkpoint.pt", comm_range=None)
+    assert cfg.comm_range == 0.3 and policy.comms.comm_range is None  # deployed with full links
 
 
 def test_links_of_a_no_comms_policy_cannot_change(tmp_path, capsys):

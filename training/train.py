@@ -19,6 +19,7 @@ codec.pt when ``--comms specific`` trains its encoder here.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import hashlib
 import json
@@ -49,6 +50,9 @@ CHECKPOINT = "checkpoint.pt"
 CHECKPOINT_FORMAT = "swarm_mj.ippo/1"
 RESUMABLE = ("steps", "checkpoint_every", "eval_every", "eval_episodes", "eval_seed")
 """Fields --resume may change: they decide how long and how often, not what is learnt."""
+LATENT_STATS_SETS = 16384
+"""At most this many rollout sets (evenly strided) fit a task-specific codec's latent
+statistics when it is saved."""
 
 
 class UsageError(Exception):
@@ -125,7 +129,8 @@ class Comms:
         self.trained = cfg.trains_codec
         self.latent_dim = codec.latent_dim if codec is not None else cfg.latent_dim
         self.comm_range, self.dropout = cfg.comm_range, cfg.comm_dropout
-        self.standardise = cfg.standardise_latent
+        # an encoder trained end to end learns its own output scale; a frozen one is scaled
+        self.standardise = cfg.standardise_latent and not self.trained
         if codec is not None and not self.trained:
             codec.eval()
             codec.requires_grad_(False)
@@ -473,7 +478,13 @@ def train(
             "config": cfg.to_dict(),
         }
         if comms.trained:  # the task-specific codec, loadable frozen by another run
-            comms.codec.save(
+            # its latent statistics, for that run, from this task's latest rollout sets (the
+            # agnostic codec's come from its pre-training sets), so both are scaled alike
+            shipped = copy.deepcopy(comms.codec)
+            sets = storage.set_x.flatten(0, 2), storage.set_mask.flatten(0, 2)
+            stride = max(1, sets[0].shape[0] // LATENT_STATS_SETS)
+            shipped.fit_latent_normalisation(sets[0][::stride], sets[1][::stride])
+            shipped.save(
                 run / "codec.pt",
                 metadata={
                     "kind": "task-specific",

@@ -316,13 +316,12 @@ class SetAutoencoder(nn.Module):
                 )
 
     # ----------------------------------------------------------------- serialisation
-    def load_state_dict(self, state_dict: Mapping[str, Any], strict: bool = True, assign=False):
-        """As ``nn.Module``'s; a state saved before latent standardisation existed (no
-        ``latent_mean``/``latent_std``) loads with the identity standardisation."""
-        state = dict(state_dict)
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        """A state saved before latent standardisation existed (no ``latent_mean`` or
+        ``latent_std``) loads with the identity standardisation, also as a submodule."""
         for name in ("latent_mean", "latent_std"):
-            state.setdefault(name, getattr(self, name).clone())
-        return super().load_state_dict(state, strict=strict, assign=assign)
+            state_dict.setdefault(prefix + name, getattr(self, name).clone())
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def save(self, path: str | Path, metadata: Mapping[str, Any] | None = None) -> Path:
         """Write weights, config, normalisation, error stats and metadata to one file."""

@@ -223,6 +223,8 @@ def train_job(
         "comms": comms,
         "comm_range": comm_range,
         "comm_dropout": comm_dropout,
+        # explicit, so a results folder started under another default is refused, not mixed
+        "standardise_latent": True,
         "steps": budget.steps,
         "seed": seed,
     }
