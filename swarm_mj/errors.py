@@ -22,3 +22,8 @@ class UnknownKeyError(UserError, TypeError):
 
 EXIT_USER_ERROR = 2
 """The exit status of every command for a ``UserError``."""
+
+
+class ConfigError(UserError):
+    """A config value outside its meaning: the message names the field, the value and the
+    valid range."""
