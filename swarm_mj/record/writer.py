@@ -71,6 +71,7 @@ import orjson
 from mcap.writer import CompressionType, Writer
 
 import swarm_mj
+from swarm_mj.episodes import EpisodeSink
 from swarm_mj.record.foxglove import (
     FRAME_TRANSFORMS_SCHEMA,
     SCENE_UPDATE_SCHEMA,
@@ -603,9 +604,9 @@ class EpisodeWriter:
 
 
 # --- the trainer's hook ------------------------------------------------------------------------
-class McapEpisodeSink:
-    """Evaluation episodes of training into one MCAP file: the ``EpisodeSink`` hooks of
-    ``training.evaluate`` (``on_reset``, ``on_step``, ``on_episode_end``, ``close``).
+class McapEpisodeSink(EpisodeSink):
+    """Evaluation episodes of training into one MCAP file: the ``swarm_mj.episodes``
+    ``EpisodeSink`` protocol (``on_reset``, ``on_step``, ``on_episode_end``, ``close``).
 
     The writer opens on the first ``on_reset`` (it needs the env); every later reset must
     come from an env of the same config. Extra keyword arguments go to ``EpisodeWriter``.
