@@ -1,13 +1,24 @@
-"""The task registry: one name, one class, one file in this folder."""
+"""The task registry: one name, one class, one file in this folder.
+
+A task file joins by itself: its class is decorated with ``@register_task``, and importing
+this package imports every module in the folder, so adding a task is one new file.
+"""
 
 from __future__ import annotations
 
-from swarm_mj.tasks.base import Task, TaskConfig
-from swarm_mj.tasks.discovery import Discovery
-from swarm_mj.tasks.flocking import Flocking
-from swarm_mj.tasks.pursuit import Pursuit
+import importlib
+import pkgutil
 
-TASKS: dict[str, type[Task]] = {cls.name: cls for cls in (Flocking, Discovery, Pursuit)}
+from swarm_mj.errors import UserError
+from swarm_mj.tasks.base import TASKS, Task, TaskConfig, register_task
+
+
+class UnknownTaskError(UserError):
+    """A task name that no file in ``swarm_mj/tasks`` registers."""
+
+
+for _module in pkgutil.iter_modules(__path__):
+    importlib.import_module(f"{__name__}.{_module.name}")
 
 
 def get_task(name: str) -> type[Task]:
@@ -15,9 +26,9 @@ def get_task(name: str) -> type[Task]:
     try:
         return TASKS[name]
     except KeyError:
-        raise ValueError(
+        raise UnknownTaskError(
             f"unknown task {name!r}; available tasks: {', '.join(sorted(TASKS))}"
         ) from None
 
 
-__all__ = ["TASKS", "Task", "TaskConfig", "get_task"]
+__all__ = ["TASKS", "Task", "TaskConfig", "UnknownTaskError", "get_task", "register_task"]

@@ -15,7 +15,7 @@ The env calls, per control step::
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, TypeVar
 
 import numpy as np
 
@@ -50,6 +50,23 @@ class TaskConfig:
         bad = [s for s in self.lidar_sees if s not in LIDAR_GROUPS]
         if bad:
             raise ValueError(f"lidar_sees: unknown {bad}; choose from {sorted(LIDAR_GROUPS)}")
+
+
+TASKS: dict[str, type[Task]] = {}
+"""Every registered task by name; a task file joins with ``@register_task``."""
+
+T = TypeVar("T", bound="type[Task]")
+
+
+def register_task(cls: T) -> T:
+    """Class decorator: register a task under its ``name``, refusing a duplicate name."""
+    if cls.name in TASKS and TASKS[cls.name] is not cls:
+        raise TypeError(
+            f"task name {cls.name!r} is registered twice ({TASKS[cls.name].__module__} and "
+            f"{cls.__module__}): give one of them another name"
+        )
+    TASKS[cls.name] = cls
+    return cls
 
 
 class Task:

@@ -28,7 +28,7 @@ import numpy as np
 
 from swarm_mj.scene import SceneProps
 from swarm_mj.spawn import farthest_candidate, uniform_in_arena
-from swarm_mj.tasks.base import Task, TaskConfig
+from swarm_mj.tasks.base import Task, TaskConfig, register_task
 
 N_TARGETS = 7
 TARGET_RADIUS = 0.05
@@ -52,6 +52,7 @@ class DiscoveryConfig(TaskConfig):
     """Robots needed within range at once to cover a target."""
 
 
+@register_task
 class Discovery(Task):
     name = "discovery"
     version = "discovery-v1"

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm_mj.scene import SceneProps
-from swarm_mj.tasks.base import Task, TaskConfig
+from swarm_mj.tasks.base import Task, TaskConfig, register_task
 
 N_OBSTACLES = 5
 OBSTACLE_RADIUS = 0.1
@@ -61,6 +61,7 @@ class FlockingConfig(TaskConfig):
     """Penalty per teammate touched, per step."""
 
 
+@register_task
 class Flocking(Task):
     name = "flocking"
     version = "flocking-v1"

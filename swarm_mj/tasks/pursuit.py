@@ -37,7 +37,7 @@ import numpy as np
 
 from swarm_mj.scene import ARENA_HALF, SceneProps
 from swarm_mj.spawn import MARGIN, farthest_candidate, uniform_in_arena
-from swarm_mj.tasks.base import Task, TaskConfig
+from swarm_mj.tasks.base import Task, TaskConfig, register_task
 
 N_OBSTACLES = 5
 OBSTACLE_RADIUS = 0.1
@@ -75,6 +75,7 @@ class PursuitConfig(TaskConfig):
     """Distance from a wall within which the evader is pushed back."""
 
 
+@register_task
 class Pursuit(Task):
     name = "pursuit"
     version = "pursuit-v1"
