@@ -178,7 +178,8 @@ def test_every_mujoco_element_is_named(task, robot):
 
 def test_registry_matches_task_files():
     folder = Path(swarm_mj.__file__).parent / "tasks"
-    files = {p.stem for p in folder.glob("*.py")} - {"__init__", "base"}
+    shared = {"__init__", "base", "obstacles"}  # modules that hold no task
+    files = {p.stem for p in folder.glob("*.py")} - shared
     modules = {cls.__module__.rsplit(".", 1)[1] for cls in TASKS.values()}
     assert files == modules == set(TASKS)
     assert all(cls.version.startswith(name + "-v") for name, cls in TASKS.items())

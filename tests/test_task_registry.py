@@ -12,14 +12,15 @@ from swarm_mj.tasks import TASKS, Task, get_task, register_task
 
 
 def _task_classes_by_module() -> dict[str, list[type[Task]]]:
-    """Every concrete Task subclass defined in each module of the tasks folder."""
+    """Every task (a Task subclass with its own name) defined in each module of the folder;
+    shared bases such as ObstacleTask have no name and register nothing."""
     found = {}
     for info in pkgutil.iter_modules(tasks.__path__):
         module = importlib.import_module(f"swarm_mj.tasks.{info.name}")
         found[info.name] = [
             cls
             for _, cls in inspect.getmembers(module, inspect.isclass)
-            if issubclass(cls, Task) and cls is not Task and cls.__module__ == module.__name__
+            if issubclass(cls, Task) and "name" in vars(cls) and cls.__module__ == module.__name__
         ]
     return found
 

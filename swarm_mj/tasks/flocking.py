@@ -1,7 +1,8 @@
 """Flocking (``flocking-v1``): move as a well-spaced flock around a moving target.
 
 =================  ============================================================
-Props              5 static obstacles, radius 0.1, placed anew each episode;
+Props              5 static obstacles, radius 0.1, placed anew each episode
+                   (``tasks/obstacles.py``, shared with Pursuit);
                    a non-colliding flocking target (mocap) on a scripted path
 Target path        a circle of radius 0.6 about the origin, counter-clockwise,
                    starting at (0, -0.6), one lap per 200 control steps
@@ -33,10 +34,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm_mj.scene import SceneProps
-from swarm_mj.tasks.base import Task, TaskConfig, register_task
+from swarm_mj.tasks.base import register_task
+from swarm_mj.tasks.obstacles import ObstacleConfig, ObstacleTask
 
-N_OBSTACLES = 5
-OBSTACLE_RADIUS = 0.1
 PATH_RADIUS = 0.6
 PATH_PERIOD_STEPS = 200
 DESIRED_SPACING = 0.2
@@ -44,13 +44,11 @@ COLLISION_PENALTY = 0.1
 
 
 @dataclass(frozen=True)
-class FlockingConfig(TaskConfig):
+class FlockingConfig(ObstacleConfig):
     """Flocking's constants; every field can be overridden in ``make_env``."""
 
     lidar_sees: tuple[str, ...] = ("obstacles",)
     """What the lidar rays hit."""
-    n_obstacles: int = N_OBSTACLES
-    obstacle_radius: float = OBSTACLE_RADIUS
     path_radius: float = PATH_RADIUS
     """Radius of the target's circular path about the origin."""
     path_period_steps: int = PATH_PERIOD_STEPS
@@ -62,7 +60,7 @@ class FlockingConfig(TaskConfig):
 
 
 @register_task
-class Flocking(Task):
+class Flocking(ObstacleTask):
     name = "flocking"
     version = "flocking-v1"
     state_attrs = ("_prev_spacing", "_prev_target")
@@ -70,10 +68,7 @@ class Flocking(Task):
     slot_bound = 2.0  # both points lie in the [-1, 1]^2 arena
 
     def props(self) -> SceneProps:
-        c = self.config
-        return SceneProps(
-            n_obstacles=c.n_obstacles, obstacle_radius=c.obstacle_radius, flock_target=True
-        )
+        return self.obstacle_props(flock_target=True)
 
     def bind(self, sim):
         super().bind(sim)

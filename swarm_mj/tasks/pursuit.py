@@ -4,7 +4,8 @@ No VMAS scenario exists; the paper derives the task from Flocking by treating th
 as a robber. Every rule of this version:
 
 =================  ============================================================
-Props              5 static obstacles, radius 0.1 (as in Flocking); one evader:
+Props              5 static obstacles, radius 0.1 (``tasks/obstacles.py``, as in
+                   Flocking); one evader:
                    a robot built from the same robot file as the pursuers, so it
                    has the same mass, damping and contacts
 Evader control     it senses pursuers within 0.6. When it senses any, it flees
@@ -37,10 +38,9 @@ import numpy as np
 
 from swarm_mj.scene import ARENA_HALF, SceneProps
 from swarm_mj.spawn import MARGIN, farthest_candidate, uniform_in_arena
-from swarm_mj.tasks.base import Task, TaskConfig, register_task
+from swarm_mj.tasks.base import register_task
+from swarm_mj.tasks.obstacles import ObstacleConfig, ObstacleTask
 
-N_OBSTACLES = 5
-OBSTACLE_RADIUS = 0.1
 VISIBILITY_RADIUS = 0.5
 CATCH_RADIUS = 0.2
 CATCHERS = 2
@@ -52,13 +52,11 @@ RESPAWN_CANDIDATES = 32
 
 
 @dataclass(frozen=True)
-class PursuitConfig(TaskConfig):
+class PursuitConfig(ObstacleConfig):
     """Pursuit-Evasion's constants; every field can be overridden in ``make_env``."""
 
     lidar_sees: tuple[str, ...] = ("obstacles", "evader")
     """What the lidar rays hit."""
-    n_obstacles: int = N_OBSTACLES
-    obstacle_radius: float = OBSTACLE_RADIUS
     visibility_radius: float = VISIBILITY_RADIUS
     """A pursuer sees the evader (in its slot) within this centre distance."""
     catch_radius: float = CATCH_RADIUS
@@ -76,7 +74,7 @@ class PursuitConfig(TaskConfig):
 
 
 @register_task
-class Pursuit(Task):
+class Pursuit(ObstacleTask):
     name = "pursuit"
     version = "pursuit-v1"
     state_attrs = ("_heading",)
@@ -87,8 +85,7 @@ class Pursuit(Task):
         return self.config.visibility_radius
 
     def props(self) -> SceneProps:
-        c = self.config
-        return SceneProps(n_obstacles=c.n_obstacles, obstacle_radius=c.obstacle_radius, evader=True)
+        return self.obstacle_props(evader=True)
 
     def bind(self, sim):
         super().bind(sim)
@@ -136,8 +133,7 @@ class Pursuit(Task):
             return
         sim, c, r = self.sim, self.config, self.robot_radius
         candidates = uniform_in_arena(rng, (len(worlds), RESPAWN_CANDIDATES), r)
-        obstacles = sim.mocap_pos[worlds][:, sim.obstacle_mocap, :2]
-        others = np.concatenate([sim.agent_pos()[worlds], obstacles], axis=1)
+        others = np.concatenate([sim.agent_pos()[worlds], self.obstacle_pos(worlds)], axis=1)
         clearance = np.concatenate(
             [
                 np.full(self.n_agents, 2 * r + MARGIN),
