@@ -14,6 +14,7 @@ its new episode, and the last observation of the ended episode is in
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -136,6 +137,39 @@ class SwarmEnv:
     def n_agents(self) -> int:
         return self.config.n_agents
 
+    @functools.cached_property
+    def single_observation_space(self) -> gym.spaces.Box:
+        """One world's observation, ``[n_agents, obs_dim]`` (``observation_space`` is one
+        agent's, as documented)."""
+        space = self.observation_space
+        n = self.n_agents
+        return gym.spaces.Box(
+            np.broadcast_to(space.low, (n, *space.shape)),
+            np.broadcast_to(space.high, (n, *space.shape)),
+            dtype=space.dtype,
+        )
+
+    @functools.cached_property
+    def single_action_space(self) -> gym.spaces.Space:
+        """One world's action: ``[n_agents, act_dim]`` forces, or ``n_agents`` discrete
+        choices (``action_space`` is one agent's, as documented)."""
+        space, n = self.action_space, self.n_agents
+        if isinstance(space, gym.spaces.Discrete):
+            return gym.spaces.MultiDiscrete(np.full(n, space.n))
+        return gym.spaces.Box(
+            np.broadcast_to(space.low, (n, *space.shape)),
+            np.broadcast_to(space.high, (n, *space.shape)),
+            dtype=space.dtype,
+        )
+
+    spec = None
+    """Gymnasium's ``EnvSpec`` when made by ``gymnasium.make_vec``, else None."""
+
+    @property
+    def unwrapped(self) -> SwarmEnv:
+        """The env itself (Gymnasium's API: ``make_vec`` sets ``unwrapped.spec``)."""
+        return self
+
     @property
     def top_speed(self) -> float:
         """Speed per axis at full command: the robot file's declared top speed, or else the
@@ -192,6 +226,15 @@ class SwarmEnv:
         self._reset_worlds(everything)
         self._needs_reset = False
         return self._observe(), {}
+
+    def reset_worlds(self, ids: np.ndarray) -> np.ndarray:
+        """Start a new episode in the worlds ``ids`` only (the others run on); returns the
+        observation of every world. For APIs that reset worlds by mask (TorchRL's
+        ``"_reset"``); ``step`` already starts ended worlds over by itself."""
+        if self._needs_reset:
+            raise RuntimeError("call reset() before reset_worlds()")
+        self._reset_worlds(np.asarray(ids, dtype=np.int64).reshape(-1))
+        return self._observe()
 
     def step(self, actions: np.ndarray):
         """One control step of every world; see the module docstring for autoreset."""
