@@ -10,6 +10,16 @@ if not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
 from swarm_mj.env import SwarmEnv, make_env  # noqa: E402
-from swarm_mj.pettingzoo import parallel_env  # noqa: E402
+
+
+def __getattr__(name: str):
+    """``swarm_mj.parallel_env`` on first use: pettingzoo is an optional dependency, so a
+    plain ``pip install .`` still gives ``import swarm_mj`` and ``make_env``."""
+    if name == "parallel_env":
+        from swarm_mj.pettingzoo import parallel_env
+
+        return parallel_env
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["SwarmEnv", "make_env", "parallel_env", "__version__"]

@@ -5,9 +5,16 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from pettingzoo import ParallelEnv
 
 from swarm_mj.env import SwarmEnv, make_env
+
+try:
+    from pettingzoo import ParallelEnv
+except ImportError as err:  # optional: the batched env needs no PettingZoo
+    raise ImportError(
+        "swarm_mj.parallel_env needs PettingZoo, an optional dependency: "
+        "pip install 'pettingzoo>=1.25' (or the package's dev extra)"
+    ) from err
 
 
 class SwarmParallelEnv(ParallelEnv):

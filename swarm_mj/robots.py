@@ -14,7 +14,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
+ASSETS_DIR = (Path(__file__).resolve().parent / "assets").resolve()
+"""The robot files: in a checkout ``swarm_mj/assets`` links to the top-level ``assets/``; an
+installed package carries a copy (package data)."""
 ROBOTS_DIR = ASSETS_DIR / "robots"
 
 ROOT_BODY = "base"
