@@ -2,7 +2,9 @@
 
 Commands that need the learning code (pretrain, train, evaluate) import ``training``
 inside the command, so the library stays importable without it; they parse their own
-arguments.
+arguments. This is the one module of ``swarm_mj`` that may import ``training``: it also
+hands ``record --policy CHECKPOINT`` its policy loader. Every ``UserError`` becomes one
+line on stderr and exit status 2.
 """
 
 from __future__ import annotations
@@ -13,9 +15,11 @@ import sys
 
 import numpy as np
 
+from swarm_mj.errors import EXIT_USER_ERROR, UserError
+
 # command -> "module[:function]" whose function(argv) (default main) runs it
 DELEGATED = {
-    "record": "swarm_mj.record.cli:main_record",
+    "record": "swarm_mj.cli:main_record",
     "replay": "swarm_mj.record.cli:main_replay",
     "pretrain": "training.pretrain",
     "train": "training.train",
@@ -23,8 +27,16 @@ DELEGATED = {
 }
 
 
-class UserError(Exception):
-    """A problem the user can fix; printed as one line, exit code 2."""
+def main_record(argv: list[str]) -> int:
+    """``swarm-mj record``, with the trainer's policy loader for ``--policy CHECKPOINT``."""
+    from swarm_mj.record.cli import main_record as record
+
+    def load_policy(path: str, env):
+        from training.evaluate import load_policy as load
+
+        return load(path, env)
+
+    return record(argv, load_policy=load_policy)
 
 
 def cmd_info(args: argparse.Namespace) -> int:
@@ -49,8 +61,11 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     """Random-policy episodes of every task (or one), with a summary per task."""
     from swarm_mj import make_env
+    from swarm_mj.tasks import TASKS
 
-    tasks = [args.task] if args.task else ["flocking", "discovery", "pursuit"]
+    if args.episodes < 1:
+        raise UserError(f"--episodes must be >= 1, got {args.episodes}")
+    tasks = [args.task] if args.task else list(TASKS)
     for task in tasks:
         env = make_env(
             task, num_envs=args.num_envs, n_agents=args.n_agents, robot=args.robot, seed=args.seed
@@ -111,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     sub.add_parser("info", help="tasks, robot models and versions").set_defaults(fn=cmd_info)
     run = sub.add_parser("run", help="random-policy episodes per task, with a summary")
-    run.add_argument("--task", default=None, help="one task (default: all three)")
+    run.add_argument("--task", default=None, help="one registered task (default: all)")
     run.add_argument("--episodes", type=int, default=1, help="episodes per world")
     run.add_argument("--num-envs", type=int, default=8)
     run.add_argument("--n-agents", type=int, default=4)
@@ -158,14 +173,18 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] in DELEGATED:
         module_name, _, function = DELEGATED[argv[0]].partition(":")
         entry = getattr(importlib.import_module(module_name), function or "main")
-        return entry(argv[1:]) or 0
+        try:
+            return entry(argv[1:]) or 0
+        except UserError as err:  # one the command did not report itself
+            print(f"swarm-mj {argv[0]}: error: {err}", file=sys.stderr)
+            return EXIT_USER_ERROR
     args = build_parser().parse_args(argv)
     try:
         return args.fn(args)
     except (UserError, ValueError, TypeError) as err:
         # bad input (unknown task, robot, config key): one line, no traceback
         print(f"swarm-mj {args.command}: error: {err}", file=sys.stderr)
-        return 2
+        return EXIT_USER_ERROR
 
 
 if __name__ == "__main__":

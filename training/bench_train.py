@@ -37,7 +37,7 @@ from training.train import (
     STREAM_ACTIONS,
     Comms,
     Policy,
-    _head_for,
+    head_for,
     _seed,
     collect_rollout,
     default_make_env,
@@ -77,7 +77,7 @@ def machine() -> str:
 def build(cfg: TrainConfig, codec_latent: int | None):
     """Env, policy, optimiser and storage as the trainer builds them (codec: random PISA)."""
     env = default_make_env(cfg, cfg.num_envs, cfg.seed)
-    head = _head_for(env)
+    head = head_for(env)
     if codec_latent is None:
         comms = Comms(cfg)
     else:

@@ -1,30 +1,25 @@
 """The one typed configuration of an IPPO run, its presets, and its command-line flags.
 
 Every field below is a flag of ``swarm-mj train`` (``num_envs`` -> ``--num-envs``); the
-string under each field is its ``--help`` text, read from this file so the help and the
-code cannot drift apart. ``--preset paper`` is the paper's VMAS table (facts.md section 5);
-the default preset is what learns Discovery within 2M env steps on our physics. Why each
-default differs from the paper is written next to the field and collected in ``PAPER``.
+string under each field is its ``--help`` text (``swarm_mj.flags``, shared by every
+command), so the help and the code cannot drift apart. ``--preset paper`` is the paper's
+VMAS table (facts.md section 5); the default preset is what learns Discovery within 2M
+env steps on our physics. Why each default differs from the paper is written next to the
+field and collected in ``PAPER``.
 """
 
 from __future__ import annotations
 
 import argparse
-import ast
 import dataclasses
-import inspect
 import math
-import types
-import typing
 from dataclasses import dataclass
-from functools import cache
 from typing import Any
 
+from swarm_mj import flags
+from swarm_mj.errors import ConfigError
+
 COMMS = ("none", "agnostic", "specific")
-
-
-class ConfigError(ValueError):
-    """A configuration a user can fix: one message naming the field and the fix."""
 
 
 @dataclass(frozen=True)
@@ -137,8 +132,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            kind = _base_type(f.type)
-            if value is None and _optional(f.type):
+            kind = flags.base_type(f.type)
+            if value is None and flags.is_optional(f.type):
                 continue
             if kind is float and isinstance(value, int) and not isinstance(value, bool):
                 object.__setattr__(self, f.name, float(value))
@@ -262,102 +257,23 @@ PRESETS: dict[str, dict[str, Any]] = {"default": {}, "paper": PAPER}
 
 
 # ---------------------------------------------------------------------- command line
-def _optional(tp: Any) -> bool:
-    tp = _resolved(tp)
-    return isinstance(tp, types.UnionType) and type(None) in typing.get_args(tp)
-
-
-def _base_type(tp: Any) -> type:
-    tp = _resolved(tp)
-    if isinstance(tp, types.UnionType):
-        (tp,) = [t for t in typing.get_args(tp) if t is not type(None)]
-    return tp
-
-
-def _resolved(tp: Any) -> Any:
-    """Annotations are strings under ``from __future__ import annotations``."""
-    return eval(tp, vars(typing), {}) if isinstance(tp, str) else tp
-
-
-@cache
 def field_docs() -> dict[str, str]:
     """Field name -> the docstring written under it in this file."""
-    tree = ast.parse(inspect.getsource(TrainConfig))
-    body = tree.body[0].body
-    docs = {}
-    for node, nxt in zip(body, body[1:], strict=False):
-        if (
-            isinstance(node, ast.AnnAssign)
-            and isinstance(nxt, ast.Expr)
-            and isinstance(nxt.value, ast.Constant)
-            and isinstance(nxt.value.value, str)
-        ):
-            docs[node.target.id] = " ".join(nxt.value.value.split())
-    return docs
-
-
-def _parse_bool(text: str) -> bool:
-    lowered = text.lower()
-    if lowered in ("1", "true", "yes", "on"):
-        return True
-    if lowered in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
-
-
-def _parser_for(kind: type, optional: bool):
-    def parse(text: str):
-        if optional and text.lower() in ("none", "null", ""):
-            return None
-        if kind is bool:
-            return _parse_bool(text)
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
-        if kind is float and not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-        return value
-
-    parse.__name__ = kind.__name__
-    return parse
+    return flags.field_docs(TrainConfig)
 
 
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
-    """One flag per TrainConfig field; absent flags stay absent (argparse.SUPPRESS) so a
+    """One flag per TrainConfig field (``swarm_mj.flags``); absent flags stay absent so a
     caller can tell "given" from "default" (needed by --preset and --resume)."""
-    docs = field_docs()
-    defaults = TrainConfig()
-    group = parser.add_argument_group("config (TrainConfig fields)")
-    for f in dataclasses.fields(TrainConfig):
-        tp = _resolved(f.type)
-        kind, optional = _base_type(tp), _optional(tp)
-        flag = "--" + f.name.replace("_", "-")
-        help_text = f"{docs.get(f.name, '')} (default: {getattr(defaults, f.name)})"
-        help_text = help_text.replace("%", "%%")
-        if kind is bool:
-            group.add_argument(
-                flag,
-                action=argparse.BooleanOptionalAction,
-                default=argparse.SUPPRESS,
-                help=help_text,
-            )
-        else:
-            choices = COMMS if f.name == "comms" else None
-            metavar = {"codec": "PATH", "comms": "{" + ",".join(COMMS) + "}"}.get(
-                f.name, kind.__name__.upper()
-            )
-            group.add_argument(
-                flag,
-                type=_parser_for(kind, optional),
-                default=argparse.SUPPRESS,
-                choices=choices,
-                metavar=metavar,
-                help=help_text,
-            )
+    flags.add_config_flags(
+        parser,
+        TrainConfig,
+        title="config (TrainConfig fields)",
+        choices={"comms": COMMS},
+        metavars={"codec": "PATH"},
+    )
 
 
 def config_overrides(namespace: argparse.Namespace) -> dict[str, Any]:
     """The TrainConfig fields given on the command line."""
-    names = {f.name for f in dataclasses.fields(TrainConfig)}
-    return {k: v for k, v in vars(namespace).items() if k in names}
+    return flags.given_fields(namespace, TrainConfig)

@@ -3,8 +3,9 @@
 ``swarm-mj evaluate RUN_OR_CHECKPOINT --episodes 20 [--seed S]`` runs one episode per world
 on fixed seeds, once with the policy's mean action (argmax when discrete) and once with
 uniform random actions on the same seeds, and prints both means with a 95% Student-t
-interval (mean +- t_{0.975, n-1} s / sqrt(n)). ``EpisodeSink`` is the hook through which a
-recorder (the MCAP writer) receives evaluation episodes; the default does nothing.
+interval (mean +- t_{0.975, n-1} s / sqrt(n)). The episodes run through the library's
+``swarm_mj.episodes.run_episodes``, whose ``EpisodeSink`` hook lets a recorder (the MCAP
+writer) receive them.
 """
 
 from __future__ import annotations
@@ -17,97 +18,74 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
-TRAINED_LINKS = "trained"
-"""The deploy-time link default: the conditions the policy trained with."""
-
-
-class EpisodeSink:
-    """Receives every evaluation step; subclass and override what you need.
-
-    All arrays are batched over the B evaluation worlds. Each world plays exactly one
-    episode; ``active[b]`` is False once world b's episode has ended (the env auto-resets
-    it, and later steps of that world belong to no evaluation episode).
-    """
-
-    def on_reset(
-        self, env: Any, obs: np.ndarray, info: dict, *, label: str, iteration: int, seed: int
-    ) -> None:
-        """All worlds were reset with ``seed``; ``label`` is "policy" or "random"."""
-
-    def on_step(
-        self,
-        env: Any,
-        t: int,
-        actions: np.ndarray,
-        obs: np.ndarray,
-        rewards: np.ndarray,
-        terminated: np.ndarray,
-        truncated: np.ndarray,
-        info: dict,
-        active: np.ndarray,
-    ) -> None:
-        """After control step ``t``; where an episode ended, its last obs is
-        ``info["final_obs"]`` and ``obs`` is already the next episode's."""
-
-    def on_episode_end(self, world: int, episode_return: float, episode_length: int) -> None:
-        """World ``world`` finished its evaluation episode."""
-
-    def close(self) -> None:
-        """No more episodes will come."""
+from swarm_mj.episodes import EpisodeSink, run_episodes
+from swarm_mj.errors import EXIT_USER_ERROR, UserError
+from training.checkpoint import resolve_checkpoint
+from training.policy import TRAINED, TRAINED_LINKS, Links, _Trained  # noqa: F401
+from training.policy import load_policy as policy_from_checkpoint
 
 
-NULL_SINK = EpisodeSink()
-
-
-def run_episodes(
-    env: Any,
-    act: Callable[[np.ndarray, np.ndarray], np.ndarray],
-    seed: int,
-    max_steps: int,
+# ---------------------------------------------------------------------- evaluation
+def evaluate_checkpoint(
+    path: Path,
+    episodes: int = 20,
+    seed: int | None = None,
+    n_agents: int | None = None,
+    make_env: Callable | None = None,
     sink: EpisodeSink | None = None,
-    label: str = "policy",
-    iteration: int = -1,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Play one episode in each of the env's worlds from ``env.reset(seed=seed)``.
-
-    ``act(obs [B,N,D], positions [B,N,2]) -> env actions``. Returns the episode returns and
-    lengths ``[B]`` as reported by the env.
-    """
-    sink = sink or NULL_SINK
-    obs, info = env.reset(seed=seed)
-    sink.on_reset(env, obs, info, label=label, iteration=iteration, seed=seed)
-    num = env.num_envs
-    returns = np.zeros(num, dtype=np.float64)
-    lengths = np.zeros(num, dtype=np.int64)
-    active = np.ones(num, dtype=bool)
-    for t in range(max_steps):
-        actions = act(obs, env.agent_positions())
-        obs, rewards, terminated, truncated, info = env.step(actions)
-        ended = (np.asarray(terminated) | np.asarray(truncated)) & active
-        if ended.any():
-            returns[ended] = np.asarray(info["episode_return"])[ended]
-            lengths[ended] = np.asarray(info["episode_length"])[ended]
-        sink.on_step(env, t, actions, obs, rewards, terminated, truncated, info, active.copy())
-        for world in np.flatnonzero(ended):
-            sink.on_episode_end(int(world), float(returns[world]), int(lengths[world]))
-        active &= ~ended
-        if not active.any():
-            return returns, lengths
-    raise RuntimeError(
-        f"{int(active.sum())} evaluation episodes did not end within {max_steps} steps; "
-        "the env's time limit should truncate them"
+    *,
+    links: Links | None = None,
+    comm_range: float | None | _Trained = TRAINED,
+    comm_dropout: float | None = None,
+) -> dict[str, Any]:
+    """Deterministic policy vs uniform-random actions on the same ``episodes`` seeds, with
+    the trained link conditions or those given (see ``training.policy.load_policy``)."""
+    checkpoint = resolve_checkpoint(path)
+    cfg, env, policy, ckpt = policy_from_checkpoint(
+        checkpoint,
+        make_env,
+        episodes,
+        n_agents,
+        links=links,
+        comm_range=comm_range,
+        comm_dropout=comm_dropout,
     )
+    torch.set_num_threads(cfg.threads)
+    seed = cfg.eval_seed if seed is None else seed
+    returns, _ = run_episodes(
+        env, policy.deterministic_act(seed), seed, cfg.max_steps, sink, iteration=ckpt["iteration"]
+    )
+    rng = np.random.default_rng(seed)
+    random_act = lambda obs, pos: policy.head.random(obs.shape[:2], rng)  # noqa: E731
+    random_returns, _ = run_episodes(
+        env, random_act, seed, cfg.max_steps, sink, label="random", iteration=ckpt["iteration"]
+    )
+    return {
+        "checkpoint": str(checkpoint),
+        "iteration": ckpt["iteration"],
+        "global_step": ckpt["global_step"],
+        "task": cfg.task,
+        "comms": cfg.comms,
+        "n_agents": env.n_agents,
+        "links": {
+            "trained": Links.of(cfg).to_dict(),
+            "evaluated": policy.comms.links.to_dict(),
+        },
+        "seed": seed,
+        "policy": summary(returns),
+        "random": summary(random_returns),
+        "returns": returns.tolist(),
+        "random_returns": random_returns.tolist(),
+    }
 
 
-# ---------------------------------------------------------------------- statistics
 def load_policy(path: str | Path, env) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-    """The deterministic policy of a run folder or checkpoint, acting in ``env``: the hook
-    ``swarm-mj record --policy CHECKPOINT`` uses. Returns ``act(obs, positions)``."""
-    from training.train import load_policy as load
-    from training.train import resolve_checkpoint
-
-    cfg, _, policy, _ = load(
+    """The deterministic policy of a run folder or checkpoint, acting in ``env``: the
+    ``swarm_mj.episodes.PolicyLoader`` that the front door hands to ``swarm-mj record
+    --policy CHECKPOINT``. Returns ``act(obs, positions)``."""
+    cfg, _, policy, _ = policy_from_checkpoint(
         resolve_checkpoint(Path(path)),
         make_env=lambda cfg, num_envs, seed, n_agents: env,
         num_envs=env.num_envs,
@@ -116,6 +94,7 @@ def load_policy(path: str | Path, env) -> Callable[[np.ndarray, np.ndarray], np.
     return policy.deterministic_act(cfg.eval_seed)
 
 
+# ---------------------------------------------------------------------- statistics
 def _t_cdf(x: float, df: int) -> float:
     """Student-t CDF for x >= 0 by Simpson integration of the density (no scipy here)."""
     log_norm = math.lgamma((df + 1) / 2) - math.lgamma(df / 2) - 0.5 * math.log(df * math.pi)
@@ -183,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--comm-range",
         type=_comm_range,
-        default=TRAINED_LINKS,
+        default=TRAINED,
         metavar="METRES|full",
         help="deploy with this communication range (default: the one it trained with)",
     )
@@ -197,9 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _comm_range(text: str) -> float | None | str:
-    if text == TRAINED_LINKS:
-        return TRAINED_LINKS
+def _comm_range(text: str) -> float | None | _Trained:
+    if text == "trained":
+        return TRAINED
     if text.strip().lower() in ("full", "none"):
         return None
     try:
@@ -212,12 +191,12 @@ def _comm_range(text: str) -> float | None | str:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``swarm-mj evaluate``; bad inputs exit with status 2 and one line."""
-    from training.train import UsageError, evaluate_checkpoint
-
     args = build_parser().parse_args(argv)
     try:
         if args.episodes < 1:
-            raise UsageError("--episodes must be >= 1")
+            raise UserError(f"--episodes must be >= 1, got {args.episodes}")
+        if args.n_agents is not None and args.n_agents < 1:
+            raise UserError(f"--n-agents must be >= 1, got {args.n_agents}")
         result = evaluate_checkpoint(
             Path(args.run),
             episodes=args.episodes,
@@ -226,9 +205,9 @@ def main(argv: list[str] | None = None) -> int:
             comm_range=args.comm_range,
             comm_dropout=args.comm_dropout,
         )
-    except UsageError as exc:
+    except UserError as exc:
         print(f"swarm-mj evaluate: error: {exc}", file=sys.stderr)
-        raise SystemExit(2) from None
+        raise SystemExit(EXIT_USER_ERROR) from None
     policy, random = result["policy"], result["random"]
     print(
         f"{result['checkpoint']} (iteration {result['iteration']}, "

@@ -32,7 +32,7 @@ import platform
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +40,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from swarm_mj import flags
 from swarm_mj.comms.pisa import SetAutoencoder
+from swarm_mj.errors import EXIT_USER_ERROR, UserError
+from swarm_mj.outputs import check_writable, hold
 
 DATA_SOURCES = ("uniform", "rollout")
 EnvFactory = Callable[..., Any]
@@ -50,7 +53,7 @@ Sampler = Callable[[int, torch.Generator], tuple[torch.Tensor, torch.Tensor]]
 """``sampler(num_sets, generator) -> (x [S, N, D] raw, mask [S, N])``."""
 
 
-class PretrainError(ValueError):
+class PretrainError(UserError):
     """A setting the user can fix (unknown task, impossible set sizes, ...)."""
 
 
@@ -97,6 +100,8 @@ class PretrainConfig:
         if self.data not in DATA_SOURCES:
             raise PretrainError(f"data must be one of {DATA_SOURCES}, got {self.data!r}")
         sizes = self.resolved_set_sizes
+        if min(sizes) < 1:
+            raise PretrainError(f"set sizes must be positive ints, got {list(self.set_sizes)}")
         if min(sizes) < 1 or max(sizes) > self.max_set_size:
             raise PretrainError(
                 f"set sizes {list(sizes)} must lie in 1..max_set_size={self.max_set_size}"
@@ -320,7 +325,19 @@ def train(
 def pretrain(
     config: PretrainConfig, env_factory: EnvFactory | None = None, progress: bool = True
 ) -> tuple[SetAutoencoder, dict[str, Any]]:
-    """Train, calibrate and save a codec; returns it with its held-out metrics."""
+    """Train, calibrate and save a codec; returns it with its held-out metrics.
+
+    The checkpoint and its metrics JSON are checked writable before any work, and held by
+    this process (a second pre-training into the same file is refused) until written."""
+    out = config.out_path
+    check_writable(out.with_suffix(".json"), what="metrics file")
+    with hold(out, what="codec file"):
+        return _pretrain(config, env_factory, progress)
+
+
+def _pretrain(
+    config: PretrainConfig, env_factory: EnvFactory | None, progress: bool
+) -> tuple[SetAutoencoder, dict[str, Any]]:
     factory = env_factory or functools.partial(default_env_factory, robot=config.robot)
     torch.set_num_threads(config.threads)
     sizes, n_agents = config.resolved_set_sizes, config.resolved_n_agents
@@ -452,48 +469,22 @@ def pretrain(
 
 
 # ----------------------------------------------------------------------------------- CLI
-def _set_sizes(text: str) -> tuple[int, ...]:
-    try:
-        sizes = tuple(int(s) for s in text.split(",") if s.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated ints, got {text!r}") from None
-    if not sizes or min(sizes) < 1:
-        raise argparse.ArgumentTypeError(f"set sizes must be positive ints, got {text!r}")
-    return sizes
-
-
 def build_parser() -> argparse.ArgumentParser:
-    defaults = {f.name: f.default for f in fields(PretrainConfig)}
     p = argparse.ArgumentParser(
         prog="swarm-mj pretrain",
         description="Reward-free pre-training of the PISA set autoencoder (the comms codec).",
     )
-    p.add_argument("--task", default=defaults["task"])
-    p.add_argument("--robot", default=defaults["robot"], help="built-in robot name or MJCF path")
-    p.add_argument(
-        "--set-sizes", type=_set_sizes, default=(), help="e.g. 1,2,3 (default 1..n_agents)"
+    # the same names as TrainConfig where the meaning is the same (--latent-dim), with the
+    # short names the README has always used
+    flags.add_config_flags(
+        p,
+        PretrainConfig,
+        title="config (PretrainConfig fields)",
+        aliases={"latent": ["--latent-dim"]},
+        choices={"data": DATA_SOURCES},
+        metavars={"out": "FILE.pt"},
     )
-    p.add_argument("--latent", type=int, default=defaults["latent"])
-    p.add_argument("--iters", type=int, default=defaults["iters"])
-    p.add_argument("--batch", type=int, default=defaults["batch"])
-    p.add_argument(
-        "--data",
-        choices=DATA_SOURCES,
-        default=defaults["data"],
-        help="training source; the OOD threshold judges only data like it (use rollout to "
-        "detect OOD during policy training)",
-    )
-    p.add_argument("--seed", type=int, default=defaults["seed"])
-    p.add_argument(
-        "--out", default="", help="checkpoint .pt (default logs/pisa/TASK-DATA-sSEED.pt)"
-    )
-    p.add_argument("--n-agents", type=int, default=None, help="agents per rollout world")
-    p.add_argument("--lr", type=float, default=defaults["lr"])
-    p.add_argument("--max-set-size", type=int, default=defaults["max_set_size"])
-    p.add_argument("--threads", type=int, default=defaults["threads"])
-    p.add_argument("--rollout-envs", type=int, default=defaults["rollout_envs"])
-    p.add_argument("--rollout-steps", type=int, default=defaults["rollout_steps"])
-    p.add_argument("--heldout-sets", type=int, default=defaults["heldout_sets"])
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
 
@@ -503,12 +494,16 @@ def main(argv: Sequence[str] | None = None, env_factory: EnvFactory | None = Non
     metrics). Bad settings exit with status 2 and a one-line message."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    settings = {k: v for k, v in vars(args).items() if k != "no_progress"}
     try:
-        config = PretrainConfig(**settings)
+        config = PretrainConfig(**flags.given_fields(args, PretrainConfig))
+        if config.out_path.exists() and not args.force:
+            raise UserError(
+                f"{config.out_path} exists; pass --force to overwrite it or choose another --out"
+            )
         _, metrics = pretrain(config, env_factory=env_factory, progress=not args.no_progress)
-    except PretrainError as exc:
-        parser.error(str(exc))
+    except UserError as exc:
+        print(f"swarm-mj pretrain: error: {exc}", file=sys.stderr)
+        raise SystemExit(EXIT_USER_ERROR) from None
     heldout, ood = metrics["heldout"], metrics["ood"]
     summary = {
         "checkpoint": str(config.out_path),

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm_mj.episodes import PolicyLoader
 from swarm_mj.record.reader import Recording, RecordingError, read_recording
 
 
@@ -72,25 +73,23 @@ def _settings(pairs: list[str]) -> dict[str, Any]:
     return settings
 
 
-def load_checkpoint_policy(path: Path, env: Any):
-    """The policy of a checkpoint, through the training module's hook
-    ``training.evaluate.load_policy(path, env) -> act(obs, positions)``; imported here, on
-    demand, so that recording random episodes needs no training code."""
-    try:
-        from training.evaluate import load_policy
-    except ImportError as err:
+def load_checkpoint_policy(path: Path, env: Any, loader: PolicyLoader | None):
+    """The policy of a checkpoint through ``loader`` (``swarm_mj.episodes.PolicyLoader``),
+    which the front door (``swarm_mj/cli.py``) hands in, so that this library never imports
+    the trainer; without one only ``--policy random`` works."""
+    if loader is None:
         raise UsageError(
-            f"--policy {path}: checkpoints need the training module's "
-            f"training.evaluate.load_policy(path, env), not available here "
-            f"({err}); use --policy random"
-        ) from None
+            f"--policy {path}: loading a checkpoint needs the training code; run it as "
+            "`swarm-mj record`, or use --policy random"
+        )
     try:
-        return load_policy(path, env)
+        return loader(str(path), env)
     except Exception as err:  # the training module's own errors: one line
         raise UsageError(f"--policy {path}: cannot load it ({err})") from None
 
 
-def main_record(argv: list[str] | None = None) -> int:
+def main_record(argv: list[str] | None = None, load_policy: PolicyLoader | None = None) -> int:
+    """``swarm-mj record``; ``load_policy`` loads ``--policy CHECKPOINT`` (see above)."""
     import swarm_mj
     from swarm_mj.record.writer import random_policy, record_episodes
 
@@ -115,7 +114,7 @@ def main_record(argv: list[str] | None = None) -> int:
             checkpoint = Path(args.policy)
             if not checkpoint.exists():
                 raise UsageError(f"--policy {args.policy}: no such checkpoint (or use random)")
-            policy = load_checkpoint_policy(checkpoint, env)
+            policy = load_checkpoint_policy(checkpoint, env, load_policy)
         result = record_episodes(
             env,
             policy,

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from training.evaluate import EpisodeSink
+from swarm_mj.episodes import EpisodeSink
 
 log = logging.getLogger("training.experiments")
 
@@ -417,7 +417,7 @@ class NoisyObservations:
 def env_factory(nthread: int, noise_agents: int = 0) -> Callable:
     """The trainer's ``make_env`` hook: swarm_mj's env with ``nthread`` physics threads (so
     parallel jobs do not oversubscribe the cores), optionally with noisy agents."""
-    from training.train import default_make_env
+    from training.envs import default_make_env
 
     def make(cfg, num_envs: int, seed: int, n_agents: int | None = None):
         env = default_make_env(cfg, num_envs, seed, n_agents, nthread=nthread)
@@ -526,8 +526,10 @@ def _evaluate(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any
     import torch
 
     from swarm_mj.record import McapEpisodeSink
-    from training.evaluate import run_episodes, summary
-    from training.train import CHECKPOINT, load_policy
+    from swarm_mj.episodes import run_episodes
+    from training.checkpoint import CHECKPOINT
+    from training.evaluate import summary
+    from training.policy import Links, load_policy
 
     source = root / job.source
     run_done = read_done(root, job.source)
@@ -537,8 +539,7 @@ def _evaluate(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any
         source / CHECKPOINT,
         make_env=env_factory(threads, noise),
         num_envs=episodes,
-        comm_range=job.config["comm_range"],
-        comm_dropout=job.config["comm_dropout"],
+        links=Links(job.config["comm_range"], job.config["comm_dropout"]),
     )
     torch.set_num_threads(threads)
     folder.mkdir(parents=True, exist_ok=True)

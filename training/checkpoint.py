@@ -1,0 +1,183 @@
+"""The run folder on disk: config, metric logs, checkpoints, and the frozen codec's identity.
+
+A run folder holds ``config.json`` (train + env config, the codec's identity),
+``metrics.jsonl`` (one line per iteration), ``eval.jsonl`` (one line per evaluation),
+``checkpoint.pt`` (the latest, written atomically) and ``codec.pt`` when ``--comms
+specific`` trains its encoder there. Every write that replaces a file goes through a
+temporary sibling and a rename, so a kill never leaves a torn file.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+import math
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from swarm_mj.errors import UserError
+from training.config import TrainConfig
+
+CHECKPOINT = "checkpoint.pt"
+CHECKPOINT_FORMAT = "swarm_mj.ippo/1"
+CODEC = "codec.pt"
+LATENT_STATS_SETS = 16384
+"""At most this many rollout sets (evenly strided) fit a task-specific codec's latent
+statistics when it is saved."""
+
+
+# ---------------------------------------------------------------------- plain files
+def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+    """Write to a temporary sibling then rename, so a kill never leaves a torn file."""
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with non-finite floats as None and numpy scalars as Python ones."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        return json_safe(value.item())
+    return value
+
+
+def append_jsonl(path: Path, row: dict) -> None:
+    with path.open("a") as f:
+        f.write(json.dumps(json_safe(row)) + "\n")
+
+
+def truncate_jsonl(path: Path, iterations: int) -> None:
+    """Drop rows logged after the checkpoint a resume starts from (and a torn last line)."""
+    if not path.exists():
+        return
+    kept = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line)["iteration"] <= iterations:
+                kept.append(line + "\n")
+        except (json.JSONDecodeError, KeyError, TypeError):
+            continue
+    atomic_write(path, lambda tmp: tmp.write_text("".join(kept)))
+
+
+def write_run_config(run: Path, run_config: dict[str, Any]) -> None:
+    atomic_write(
+        run / "config.json",
+        lambda tmp: tmp.write_text(json.dumps(json_safe(run_config), indent=2)),
+    )
+
+
+def read_run_config(run: Path) -> dict[str, Any]:
+    """The run's ``config.json``, or one clear error if it is missing or broken."""
+    path = run / "config.json"
+    if not path.is_file():
+        raise UserError(f"no {path}: {run} is not a run folder written by swarm-mj train")
+    try:
+        saved = json.loads(path.read_text())
+        if not isinstance(saved, dict) or not isinstance(saved.get("train"), dict):
+            raise ValueError("no 'train' section")
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise UserError(
+            f"{path} is not a readable run config ({exc}); restore it or start a new run"
+        ) from None
+    return saved
+
+
+# ---------------------------------------------------------------------- the frozen codec
+def sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def codec_record(cfg: TrainConfig) -> dict[str, Any] | None:
+    """The codec's identity as ``config.json`` keeps it: the path given, the absolute path
+    and the file's sha256."""
+    if cfg.codec is None:
+        return None
+    path = Path(cfg.codec)
+    return {
+        "path": str(path),
+        "abspath": str(path.resolve()),
+        "sha256": sha256(path) if path.is_file() else None,
+    }
+
+
+def saved_codec_record(run: Path) -> dict[str, Any] | None:
+    return read_run_config(run).get("codec")
+
+
+def check_codec_unchanged(cfg: TrainConfig, saved: dict[str, Any] | None) -> TrainConfig:
+    """Find the run's frozen codec (as given, else by absolute path) and refuse a changed one."""
+    if cfg.codec is None or saved is None:
+        return cfg
+    for candidate in (Path(saved["path"]), Path(saved["abspath"])):
+        if candidate.is_file():
+            if saved.get("sha256") and sha256(candidate) != saved["sha256"]:
+                raise UserError(
+                    f"codec {candidate} changed since this run started "
+                    "(sha256 differs); restore it or start a new run"
+                )
+            return dataclasses.replace(cfg, codec=str(candidate))
+    raise UserError(
+        f"the run's codec {saved['path']} is missing; restore it to resume or evaluate this run"
+    )
+
+
+# ---------------------------------------------------------------------- checkpoints
+def resolve_checkpoint(path: Path) -> Path:
+    """A run folder's ``checkpoint.pt``, or the checkpoint file given."""
+    if path.is_dir():
+        path = path / CHECKPOINT
+    if not path.is_file():
+        raise UserError(
+            f"no checkpoint at {path}; give a run folder written by swarm-mj "
+            "train or its checkpoint.pt"
+        )
+    return path
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise UserError(f"{path} is not a readable checkpoint ({type(exc).__name__})") from exc
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise UserError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint")
+    return ckpt
+
+
+def save_checkpoint(run: Path, state: dict[str, Any]) -> None:
+    """``state`` (networks, optimiser, generators, counters, config) as ``RUN/checkpoint.pt``."""
+    payload = {"format": CHECKPOINT_FORMAT, **state}
+    atomic_write(run / CHECKPOINT, lambda tmp: torch.save(payload, tmp))
+
+
+def ship_specific_codec(
+    run: Path,
+    codec,
+    set_x: torch.Tensor,
+    set_mask: torch.Tensor,
+    metadata: dict[str, Any],
+) -> None:
+    """Save a task-specific encoder as ``RUN/codec.pt``, loadable frozen by another run.
+
+    It ships latent statistics of this task's latest rollout sets (the agnostic codec's come
+    from its pre-training sets), so both kinds reach a frozen-codec policy scaled alike.
+    """
+    shipped = copy.deepcopy(codec)
+    x, mask = set_x.flatten(0, 2), set_mask.flatten(0, 2)
+    stride = max(1, x.shape[0] // LATENT_STATS_SETS)
+    shipped.fit_latent_normalisation(x[::stride], mask[::stride])
+    shipped.save(run / CODEC, metadata={"kind": "task-specific", "trained_by": "ppo", **metadata})

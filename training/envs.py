@@ -1,0 +1,43 @@
+"""Building the batched env a training run or a deployment acts in."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from swarm_mj.errors import UserError
+from training.config import TrainConfig
+
+MakeEnv = Callable[..., object]
+"""``make_env(cfg, num_envs, seed, n_agents) -> env``; ``default_make_env`` by default."""
+
+
+def default_make_env(
+    cfg: TrainConfig,
+    num_envs: int,
+    seed: int,
+    n_agents: int | None = None,
+    *,
+    nthread: int | None = None,
+):
+    """The real batched MuJoCo env for ``cfg``; ``nthread`` physics threads (None: every
+    core), so that parallel jobs need not oversubscribe the cores."""
+    import swarm_mj
+
+    return swarm_mj.make_env(
+        cfg.task,
+        num_envs=num_envs,
+        n_agents=n_agents or cfg.n_agents,
+        robot=cfg.robot,
+        seed=seed,
+        discrete_actions=cfg.discrete_actions,
+        max_steps=cfg.max_steps,
+        nthread=None if nthread is None else min(nthread, num_envs),
+    )
+
+
+def build_env(make_env: MakeEnv | None, cfg: TrainConfig, num_envs: int, seed: int, n_agents=None):
+    """``make_env``'s env, with a bad task, robot or setting reported as one UserError."""
+    try:
+        return (make_env or default_make_env)(cfg, num_envs, seed, n_agents)
+    except (ValueError, KeyError, TypeError, FileNotFoundError) as exc:
+        raise UserError(f"cannot build the {cfg.task!r} env: {exc}") from exc

@@ -1,0 +1,114 @@
+"""The rollout phase of an IPPO iteration: act in every world, store, bootstrap the values.
+
+``collect_rollout`` runs only the policy per step and leaves the values to ``fill_values``,
+one batched critic pass over every visited state (big matmuls are the fast ones).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+
+import numpy as np
+import torch
+
+from training.config import TrainConfig
+from training.ippo import RolloutStorage
+from training.policy import Policy
+
+
+def collect_rollout(
+    env,
+    policy: Policy,
+    storage: RolloutStorage,
+    generator: torch.Generator,
+    reset_seed: int,
+    cfg: TrainConfig,
+):
+    """Fill ``storage`` with one rollout from ``env.reset(seed=reset_seed)``.
+
+    Only the policy runs per step; the values are left to ``fill_values``, one batched pass
+    over every visited state. Returns the finished episodes' statistics and what
+    ``fill_values`` needs to bootstrap: the inputs after the last step and, per step with
+    a time-limit end, the inputs of the ended episodes' final obs.
+    """
+    T, B, N = storage.shape
+    head, comms = policy.head, policy.comms
+    obs, info = env.reset(seed=reset_seed)
+    returns, lengths, term_totals = [], [], defaultdict(list)
+    term_running: dict[str, np.ndarray] = {}
+    codec_rows: list[dict[str, float]] = []
+    final_inputs: list[tuple[int, torch.Tensor]] = []
+    for t in range(T):
+        out = policy.step(obs, env.agent_positions(), generator)
+        storage.obs[t] = out["obs"]
+        storage.inputs[t] = out["x"].reshape(B, N, -1)
+        if storage.set_x is not None:
+            storage.set_x[t] = out["sets"][0].reshape(B, N, N, -1)
+            storage.set_mask[t] = out["sets"][1].reshape(B, N, N)
+        storage.actions[t] = out["actions"].reshape(B, N, *head.action_shape)
+        storage.dist_params[t] = out["params"].reshape(B, N, -1)
+        storage.logprobs[t] = head.log_prob(out["params"], out["actions"]).reshape(B, N)
+        if out["sets"] is not None and t % cfg.codec_metrics_every == 0:
+            codec_rows.append(comms.metrics(*out["sets"]))
+
+        obs, rewards, terminated, truncated, info = env.step(out["env_actions"])
+        terminated, truncated = np.asarray(terminated), np.asarray(truncated)
+        storage.rewards[t] = torch.from_numpy(np.asarray(rewards, dtype=np.float32))
+        storage.terminated[t] = torch.from_numpy(terminated)
+        storage.truncated[t] = torch.from_numpy(truncated)
+        if truncated.any():  # time-limit ends bootstrap with V(final obs)
+            final_pos = _final_positions(info, env, comms.links.comm_range)
+            final_inputs.append((t, policy.observe(info["final_obs"], final_pos, generator)))
+        for name, term in info.get("reward_terms", {}).items():
+            term_running[name] = term_running.get(name, 0.0) + np.asarray(term)
+        done = terminated | truncated
+        if done.any():
+            returns += np.asarray(info["episode_return"])[done].tolist()
+            lengths += np.asarray(info["episode_length"])[done].tolist()
+            for name, running in term_running.items():
+                term_totals[name] += running[done].tolist()
+                running[done] = 0.0
+    last_inputs = policy.observe(obs, env.agent_positions(), generator)
+    episodes = {
+        "episode_return": float(np.mean(returns)) if returns else math.nan,
+        "episode_length": float(np.mean(lengths)) if lengths else math.nan,
+        "episodes": len(returns),
+        **{f"reward/{k}": float(np.mean(v)) for k, v in sorted(term_totals.items())},
+        **{
+            k: float(np.mean([r[k] for r in codec_rows]))
+            for k in (codec_rows[0] if codec_rows else {})
+        },
+    }
+    return episodes, (last_inputs, final_inputs)
+
+
+def fill_values(
+    policy: Policy,
+    storage: RolloutStorage,
+    last_inputs: torch.Tensor,
+    final_inputs: list[tuple[int, torch.Tensor]],
+) -> None:
+    """``values`` and ``next_values`` of the rollout in one batched critic pass."""
+    T, B, N = storage.shape
+    rows = storage.inputs.reshape(storage.num_samples, -1)
+    extra = torch.cat([last_inputs, *(x for _, x in final_inputs)])
+    values = policy.value_rows(torch.cat([rows, extra]))
+    storage.values.copy_(values[: storage.num_samples].reshape(T, B, N))
+    rest = values[storage.num_samples :].reshape(-1, B, N)
+    storage.next_values[:-1] = storage.values[1:]
+    storage.next_values[-1] = rest[0]
+    for k, (t, _) in enumerate(final_inputs):
+        storage.next_values[t] = torch.where(
+            storage.truncated[t, :, None], rest[k + 1], storage.next_values[t]
+        )
+
+
+def _final_positions(info: dict, env, comm_range: float | None) -> np.ndarray:
+    """Positions of the ended episodes' last states, for their sets' neighbourhoods."""
+    if comm_range is None:
+        return env.agent_positions()  # unused: full connectivity ignores positions
+    if "final_positions" in info:
+        return info["final_positions"]
+    # the observation carries the world-frame position (obs_fields["pos"])
+    return info["final_obs"][..., env.obs_fields["pos"]]
