@@ -10,6 +10,9 @@ if not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
 from swarm_mj.env import SwarmEnv, make_env  # noqa: E402
+from swarm_mj.gym_register import register_envs  # noqa: E402
+
+register_envs()  # gymnasium.make_vec("swarm_mj/Discovery-v1", num_envs=...)
 
 
 def __getattr__(name: str):
@@ -19,7 +22,11 @@ def __getattr__(name: str):
         from swarm_mj.pettingzoo import parallel_env
 
         return parallel_env
+    if name == "dm_env_view":  # dm-env is optional too
+        from swarm_mj.dm_env import dm_env_view
+
+        return dm_env_view
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["SwarmEnv", "make_env", "parallel_env", "__version__"]
+__all__ = ["SwarmEnv", "make_env", "parallel_env", "dm_env_view", "__version__"]

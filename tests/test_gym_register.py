@@ -1,0 +1,67 @@
+"""Gymnasium registration: make_vec for every task, per-world single spaces."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from helpers import random_actions
+
+import swarm_mj
+from swarm_mj.errors import UserError
+from swarm_mj.gym_register import env_id
+from swarm_mj.tasks import TASKS
+
+TASK_NAMES = sorted(TASKS)
+
+
+def test_ids_carry_each_tasks_version():
+    assert env_id("discovery") == "swarm_mj/Discovery-v1"
+    for task, cls in TASKS.items():
+        assert env_id(task).endswith("-v" + cls.version.rsplit("-v", 1)[1])
+        assert env_id(task) in gym.registry
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_make_vec_gives_the_batched_env(task):
+    envs = gym.make_vec(env_id(task), num_envs=3, n_agents=2, seed=0, max_steps=4)
+    assert isinstance(envs, swarm_mj.SwarmEnv)
+    assert envs.num_envs == 3 and envs.n_agents == 2 and envs.config.task == task
+    assert envs.config.max_steps == 4
+    assert envs.spec.id == env_id(task) and envs.unwrapped is envs
+    assert envs.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
+    # same seed, same trajectory as make_env
+    ref = swarm_mj.make_env(task, num_envs=3, n_agents=2, seed=0, max_steps=4)
+    np.testing.assert_array_equal(envs.reset()[0], ref.reset()[0])
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        action = random_actions(ref, rng)
+        np.testing.assert_array_equal(envs.step(action)[0], ref.step(action)[0])
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+def test_single_spaces_are_one_world_and_agent_spaces_unchanged(discrete):
+    env = swarm_mj.make_env("pursuit", num_envs=2, n_agents=3, seed=0, discrete_actions=discrete)
+    d = env.obs_dim
+    # the documented per-agent spaces stay as they are
+    assert env.observation_space.shape == (d,)
+    if discrete:
+        assert env.action_space == gym.spaces.Discrete(5)
+        assert env.single_action_space == gym.spaces.MultiDiscrete([5, 5, 5])
+    else:
+        assert env.action_space.shape == (2,)
+        assert env.single_action_space.shape == (3, 2)
+        np.testing.assert_array_equal(env.single_action_space.low[1], env.action_space.low)
+    assert env.single_observation_space.shape == (3, d)
+    np.testing.assert_array_equal(env.single_observation_space.high[2], env.observation_space.high)
+    assert env.single_observation_space is env.single_observation_space  # one object
+    obs, _ = env.reset()
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        assert all(env.single_observation_space.contains(world) for world in obs)
+        action = random_actions(env, rng)
+        assert all(env.single_action_space.contains(world) for world in action)
+        obs = env.step(action)[0]
+
+
+def test_single_env_make_points_to_make_vec():
+    with pytest.raises(UserError, match="make_vec"):
+        gym.make("swarm_mj/Discovery-v1")
