@@ -14,6 +14,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from swarm_mj.errors import UserError
+
 ASSETS_DIR = (Path(__file__).resolve().parent / "assets").resolve()
 """The robot files: in a checkout ``swarm_mj/assets`` links to the top-level ``assets/``; an
 installed package carries a copy (package data)."""
@@ -37,9 +39,18 @@ PLANAR_JOINTS = {
 }
 # Prefixes the scene gives its own elements; a robot name starting with one would clash.
 SCENE_PREFIXES = ("agent_", "arena/", "obstacle_", "target_", "evader/", "flock_target")
+FOOTPRINT_TOLERANCE = 0.01
+"""How far a geom may stick out of the declared footprint radius: half the clearance that
+spawns keep between footprints (``spawn.MARGIN``), so robots still never spawn overlapping."""
+CTRL_LIMIT = 1e3
+"""Largest control bound, and largest gear, a robot file may declare: beyond it an action
+means no physical command (the built-in robots use 1 and gears up to 2)."""
+MAX_TOP_SPEED = 10.0
+"""Largest top speed per axis (m/s), declared or force over damping: 25 times the built-in
+robots', five arena widths a second."""
 
 
-class RobotContractError(ValueError):
+class RobotContractError(UserError):
     """A robot file breaks the contract in ``assets/robots/README.md``."""
 
     def __init__(self, path: Path | str, problem: str, fix: str):
@@ -116,7 +127,18 @@ def resolve_robot_path(robot: str | Path) -> Path:
 def load_robot(robot: str | Path) -> RobotModel:
     """Load and validate a robot by built-in name or path (see assets/robots/README.md)."""
     path = resolve_robot_path(robot)
-    xml = path.read_text()
+    try:
+        xml = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise RobotContractError(
+            path,
+            f"not UTF-8 text (byte {err.object[err.start]:#04x} at offset {err.start})",
+            "save the file as UTF-8",
+        ) from None
+    except OSError as err:
+        raise RobotContractError(
+            path, f"cannot be read ({err.strerror})", "pass a readable MJCF file"
+        ) from None
     try:
         ET.fromstring(xml)
     except ET.ParseError as err:
@@ -237,17 +259,8 @@ def _check_contract(path: Path, model: mujoco.MjModel) -> None:
             "give every actuator ctrlrange and "
             'ctrllimited="true": the action space is read from them',
         )
-    try:
-        radius = model.numeric(RADIUS_NUMERIC).data
-    except KeyError:
-        radius = None
-    if radius is None or len(radius) != 1 or not radius[0] > 0:
-        raise RobotContractError(
-            path,
-            "footprint radius missing",
-            'add <custom><numeric name="radius" '
-            'data="R"/></custom> with R the radius of a circle enclosing the robot in the plane',
-        )
+    _check_actuators(path, model)
+    _check_radius(path, model)
     for kind, count in (
         ("body", model.nbody),
         ("geom", model.ngeom),
@@ -272,3 +285,142 @@ def _check_contract(path: Path, model: mujoco.MjModel) -> None:
                     f"{kind} name {name!r} clashes with the scene's names",
                     f"rename it so it does not start with any of {', '.join(SCENE_PREFIXES)}",
                 )
+
+
+def _check_radius(path: Path, model: mujoco.MjModel) -> None:
+    """A declared, positive footprint radius that encloses every geom in the plane."""
+    fix = (
+        'add <custom><numeric name="radius" data="R"/></custom> with R the radius of a circle '
+        "enclosing the robot in the plane"
+    )
+    try:
+        radius = model.numeric(RADIUS_NUMERIC).data
+    except KeyError:
+        raise RobotContractError(path, "footprint radius missing", fix) from None
+    if len(radius) != 1:
+        raise RobotContractError(
+            path, f"footprint radius must be one number, got {len(radius)}", fix
+        )
+    if not radius[0] > 0:
+        raise RobotContractError(
+            path, f"footprint radius {radius[0]:g} is not positive", f"make R > 0: {fix}"
+        )
+    extent, geom = _planar_extent(model)
+    if extent > radius[0] + FOOTPRINT_TOLERANCE:
+        raise RobotContractError(
+            path,
+            f"footprint radius {radius[0]:g} is smaller than the robot: geom {geom!r} reaches "
+            f"{extent:.4g} from the root in the plane",
+            f'declare <numeric name="radius" data="{extent:.3g}"/> or more, so that robots '
+            "spawn without overlapping",
+        )
+
+
+def _check_actuators(path: Path, model: mujoco.MjModel) -> None:
+    """Control ranges and gears that mean a physical command, and a sane top speed."""
+    for i in range(model.nu):
+        name = model.actuator(i).name or f"number {i}"
+        low, high = model.actuator_ctrlrange[i]
+        gear = model.actuator_gear[i, 0]
+        if not (np.isfinite([low, high]).all() and -CTRL_LIMIT <= low < high <= CTRL_LIMIT):
+            raise RobotContractError(
+                path,
+                f"actuator {name!r} has ctrlrange {low:g} {high:g}, outside "
+                f"[-{CTRL_LIMIT:g}, {CTRL_LIMIT:g}] or empty",
+                'give it a physical range, e.g. ctrlrange="-1 1" with the force in gear',
+            )
+        if not (np.isfinite(gear) and 0 < abs(gear) <= CTRL_LIMIT):
+            raise RobotContractError(
+                path,
+                f"actuator {name!r} has gear {gear:g}, outside (0, {CTRL_LIMIT:g}] in size",
+                "give it a gear that maps a command to a physical force or speed",
+            )
+    declared = _numeric(model, TOP_SPEED_NUMERIC)
+    if declared is not None and not 0 < declared <= MAX_TOP_SPEED:
+        raise RobotContractError(
+            path,
+            f"declared {TOP_SPEED_NUMERIC} {declared:g} m/s is outside (0, {MAX_TOP_SPEED:g}]",
+            "declare the speed per axis at full command, in m/s",
+        )
+    speed = _force_over_damping(model)
+    if speed is not None and speed > MAX_TOP_SPEED:
+        raise RobotContractError(
+            path,
+            f"full command gives a top speed of {speed:.3g} m/s (force over damping), above "
+            f"{MAX_TOP_SPEED:g} m/s",
+            "lower the gears or control ranges, or raise the damping of the x and y slides",
+        )
+
+
+def _force_over_damping(model: mujoco.MjModel) -> float | None:
+    """Top speed per axis of a robot whose motors push the root slides against their
+    damping; None when that does not describe it (no damping, other actuators)."""
+    slides = {model.joint(n).id for n in ("x", "y") if _has_joint(model, n)}
+    joint_trn = model.actuator_trntype == int(mujoco.mjtTrn.mjTRN_JOINT)
+    motors = (model.actuator_gaintype == int(mujoco.mjtGain.mjGAIN_FIXED)) & (
+        model.actuator_biastype == int(mujoco.mjtBias.mjBIAS_NONE)
+    )
+    if not (joint_trn.all() and motors.all() and set(model.actuator_trnid[:, 0]) <= slides):
+        return None
+    damping = min(model.dof_damping[model.jnt_dofadr[j]] for j in slides)
+    if damping <= 0:
+        return None
+    bound = np.maximum(
+        np.abs(model.actuator_ctrlrange[:, 0]), np.abs(model.actuator_ctrlrange[:, 1])
+    )
+    return float(np.max(np.abs(model.actuator_gear[:, 0]) * bound) / damping)
+
+
+def _has_joint(model: mujoco.MjModel, name: str) -> bool:
+    try:
+        model.joint(name)
+    except KeyError:
+        return False
+    return True
+
+
+def _planar_extent(model: mujoco.MjModel) -> tuple[float, str]:
+    """The largest distance in the plane from the root to any point of any geom (at the
+    model's reference pose), and that geom's name. Every geom counts: the scene makes each
+    one collide with the other robots."""
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    root = data.xpos[model.body(ROOT_BODY).id, :2]
+    best, which = 0.0, ""
+    for g in range(model.ngeom):
+        reach = _geom_reach(model, g, data.geom_xpos[g], data.geom_xmat[g].reshape(3, 3), root)
+        if reach > best:
+            best, which = reach, model.geom(g).name
+    return best, which
+
+
+def _geom_reach(model, g: int, centre: np.ndarray, rot: np.ndarray, root: np.ndarray) -> float:
+    """Largest planar distance from ``root`` to geom ``g``: exact for spheres, capsules and
+    boxes, the rims sampled finely for cylinders and ellipsoids, the vertices of meshes."""
+    size, kind, t = model.geom_size[g], model.geom_type[g], mujoco.mjtGeom
+
+    def reach(points: np.ndarray) -> float:
+        return float(np.linalg.norm(points[:, :2] - root, axis=1).max())
+
+    if kind == t.mjGEOM_SPHERE:
+        return reach(centre[None]) + size[0]
+    if kind == t.mjGEOM_CAPSULE:
+        ends = centre + np.outer([1, -1], rot[:, 2] * size[1])
+        return reach(ends) + size[0]
+    angle = np.linspace(0.0, 2 * np.pi, 256, endpoint=False)
+    if kind == t.mjGEOM_BOX:
+        local = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T * size
+    elif kind == t.mjGEOM_CYLINDER:
+        rim = np.stack([np.cos(angle), np.sin(angle), np.zeros_like(angle)], 1) * size[0]
+        local = np.concatenate([rim + [0, 0, size[1]], rim - [0, 0, size[1]]])
+    elif kind == t.mjGEOM_ELLIPSOID:
+        a, p = np.meshgrid(angle, np.linspace(0.0, np.pi, 129))
+        unit = np.stack([np.sin(p) * np.cos(a), np.sin(p) * np.sin(a), np.cos(p)], -1)
+        local = unit.reshape(-1, 3) * size
+    elif kind == t.mjGEOM_MESH:
+        mesh = model.geom_dataid[g]
+        start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+        local = model.mesh_vert[start : start + count].astype(float)
+    else:
+        return 0.0  # planes, height fields: no footprint of their own
+    return reach(local @ rot.T + centre)
