@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
+import json
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,11 +24,29 @@ import gymnasium as gym
 import numpy as np
 
 import swarm_mj
-from swarm_mj.config import build_config, config_dict
+from swarm_mj.config import at_least, build_config, check_fields, config_dict, positive
+from swarm_mj.errors import ConfigError, UnknownKeyError, UserError
 from swarm_mj.robots import load_robot
-from swarm_mj.scene import ARENA_HALF, build_scene
+from swarm_mj.scene import ARENA_HALF, WALL_HALF_THICKNESS, build_scene
 from swarm_mj.sim import BatchSim, lidar_directions
 from swarm_mj.tasks import get_task
+
+OUTSIDE_ARENA = ARENA_HALF + 2 * WALL_HALF_THICKNESS
+"""A robot centre beyond the walls' outer faces has passed through a wall: its world
+diverged."""
+
+
+class ActionError(UserError):
+    """Actions of the wrong shape, type or range, or not finite."""
+
+
+class ResetNeededError(UserError, RuntimeError):
+    """``step`` before the first ``reset``."""
+
+
+class StateMismatchError(UserError):
+    """``set_state`` given a snapshot of an env whose config gives the state another meaning."""
+
 
 DISCRETE_FORCES = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], dtype=np.float64)
 """The 5 discrete actions, as the authors used: no-op, -x, +x, -y, +y (full force)."""
@@ -62,15 +82,25 @@ class EnvConfig:
     """Physics threads; None uses every core (capped at num_envs)."""
 
     def __post_init__(self):
-        if self.num_envs < 1 or self.n_agents < 1:
-            raise ValueError("num_envs and n_agents must be at least 1")
-        if self.max_steps < 1:
-            raise ValueError("max_steps must be at least 1")
+        check_fields(
+            self,
+            {
+                "num_envs": at_least(1),
+                "n_agents": at_least(1),
+                "seed": at_least(0),
+                "max_steps": at_least(1),
+                "control_dt": positive,
+                "physics_dt": positive,
+                "lidar_rays": at_least(1),
+                "lidar_range": positive,
+                "nthread": at_least(1),
+            },
+        )
         ratio = self.control_dt / self.physics_dt
         if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
-            raise ValueError(
-                f"control_dt ({self.control_dt}) must be a whole multiple of physics_dt "
-                f"({self.physics_dt})"
+            raise ConfigError(
+                f"EnvConfig.control_dt = {self.control_dt!r} is invalid: must be a whole "
+                f"multiple (1, 2, ...) of physics_dt = {self.physics_dt!r}"
             )
 
     @property
@@ -88,7 +118,7 @@ class SwarmEnv:
         task_cls = get_task(config.task)
         self.robot = load_robot(config.robot)
         if config.discrete_actions and not (self.robot.holonomic and self.robot.act_dim == 2):
-            raise ValueError(
+            raise ConfigError(
                 f"discrete_actions needs a holonomic robot with two force actuators; "
                 f"{self.robot.name} has {self.robot.actuators}: use continuous actions"
             )
@@ -100,6 +130,12 @@ class SwarmEnv:
         self.scene = build_scene(self.robot, config.n_agents, self.task.props(), config.physics_dt)
         self.sim = BatchSim(self.scene, config.num_envs, config.nthread)
         self.task.bind(self.sim)
+        if self.top_speed > self.speed_limit / 2:
+            raise ConfigError(
+                f"robot {self.robot.name} reaches {self.top_speed:.3g} m/s, more than half of "
+                f"what physics_dt = {config.physics_dt} keeps inside the walls "
+                f"({self.speed_limit:.3g} m/s): lower physics_dt (and control_dt with it)"
+            )
         self._rays = lidar_directions(config.lidar_rays)
         self._lidar_mask = self.task.lidar_mask
 
@@ -183,6 +219,12 @@ class SwarmEnv:
         force = np.max(np.abs(model.actuator_gear[self.sim.agent_ctrl[0], 0]) * bound)
         return float(force / damping) if damping > 0 else float("inf")
 
+    @property
+    def speed_limit(self) -> float:
+        """Speed per axis beyond which a world counts as diverged: a body that fast crosses a
+        whole wall in one physics step, so contacts no longer hold it in the arena."""
+        return 2 * WALL_HALF_THICKNESS / self.config.physics_dt
+
     def _space_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         low = np.empty(self.obs_dim, np.float32)
         high = np.empty(self.obs_dim, np.float32)
@@ -232,19 +274,19 @@ class SwarmEnv:
         observation of every world. For APIs that reset worlds by mask (TorchRL's
         ``"_reset"``); ``step`` already starts ended worlds over by itself."""
         if self._needs_reset:
-            raise RuntimeError("call reset() before reset_worlds()")
+            raise ResetNeededError("call reset() before reset_worlds()")
         self._reset_worlds(np.asarray(ids, dtype=np.int64).reshape(-1))
         return self._observe()
 
     def step(self, actions: np.ndarray):
         """One control step of every world; see the module docstring for autoreset."""
         if self._needs_reset:
-            raise RuntimeError("call reset() before step()")
+            raise ResetNeededError("call reset() before step()")
         forces = self._forces(actions)
         sim = self.sim
         sim.ctrl[:, sim.agent_ctrl.reshape(-1)] = forces.reshape(self.num_envs, -1)
         self.task.control(self._step, self._rng)
-        diverged = sim.step(self.config.substeps)
+        diverged = sim.step(self.config.substeps) | self._impossible()
 
         terms, events = self.task.reward()
         # a diverged world earns nothing this step (its state may be non-finite)
@@ -288,12 +330,18 @@ class SwarmEnv:
             "return": self._return.copy(),
             "warnings_seen": self.sim._warnings_seen.copy(),
             "task": self.task.get_state(),
+            "meaning": dict(self._meaning),
         }
 
     def set_state(self, state: dict[str, Any]) -> None:
-        """Restore a ``get_state`` snapshot of an env of the same config."""
+        """Restore a ``get_state`` snapshot of an env of the same config (the seed and the
+        thread count aside). A snapshot of an env whose robot, task or settings give the
+        state another meaning is refused, naming what differs; snapshots from before the
+        ``meaning`` entry are taken as they are."""
+        if "meaning" in state:
+            self._check_meaning(state["meaning"])
         if state["physics"].shape != self.sim.batch.state.shape:
-            raise ValueError(
+            raise StateMismatchError(
                 f"state has physics rows {state['physics'].shape}, this env "
                 f"{self.sim.batch.state.shape}: make the env with the recorded config"
             )
@@ -314,6 +362,55 @@ class SwarmEnv:
         """Nothing to release: the batch frees itself; kept for API familiarity."""
 
     # --- internals ------------------------------------------------------------------------
+    @functools.cached_property
+    def _meaning(self) -> dict[str, Any]:
+        """What a snapshot's meaning depends on, as numbers (so that recordings keep them
+        exactly): the settings, and digests of the robot file and the task config."""
+        c = self.config
+        task = json.dumps(
+            {"task": self.task.version, "config": config_dict(self.task.config)}, sort_keys=True
+        )
+        return {
+            "n_agents": c.n_agents,
+            "max_steps": c.max_steps,
+            "control_dt": c.control_dt,
+            "physics_dt": c.physics_dt,
+            "discrete_actions": int(c.discrete_actions),
+            "lidar_rays": c.lidar_rays,
+            "lidar_range": c.lidar_range,
+            "robot_sha256": _digest(self.robot.xml),
+            "task_sha256": _digest(task),
+        }
+
+    def _check_meaning(self, theirs: dict[str, Any]) -> None:
+        ours, differ = self._meaning, []
+        for key in sorted(ours.keys() | theirs.keys()):
+            a, b = np.asarray(theirs.get(key)), np.asarray(ours.get(key))
+            if a.shape == b.shape and a.dtype != object and b.dtype != object and (a == b).all():
+                continue
+            if key == "robot_sha256":
+                differ.append(f"robot file (this env: {self.robot.path})")
+            elif key == "task_sha256":
+                differ.append(f"task or task config (this env: {self.task.version})")
+            else:
+                differ.append(f"{key} (state: {theirs.get(key)!r}, this env: {ours.get(key)!r})")
+        if differ:
+            raise StateMismatchError(
+                f"the state comes from an env with another {'; another '.join(differ)}: make "
+                "the env with the config the state was recorded with"
+            )
+
+    def _impossible(self) -> np.ndarray:
+        """[W] worlds whose robots (or evader) are outside the walls or faster than
+        ``speed_limit``: physics that the arena cannot hold, counted as diverged."""
+        sim = self.sim
+        pos, vel = sim.qpos[:, sim.agent_qpos], sim.qvel[:, sim.agent_dof]
+        if self.scene.props.evader:
+            pos = np.concatenate([pos, sim.qpos[:, None, sim.evader_qpos]], axis=1)
+            vel = np.concatenate([vel, sim.qvel[:, None, sim.evader_dof]], axis=1)
+        outside = (np.abs(pos) > OUTSIDE_ARENA).any(axis=(1, 2))
+        return outside | (np.abs(vel) > self.speed_limit).any(axis=(1, 2))
+
     def _forces(self, actions: np.ndarray) -> np.ndarray:
         actions = np.asarray(actions)
         if self.config.discrete_actions:
@@ -321,22 +418,22 @@ class SwarmEnv:
             if actions.shape[-1:] == (1,) and actions.ndim == 3:
                 actions = actions[..., 0]
             if actions.shape != want or not np.issubdtype(actions.dtype, np.integer):
-                raise ValueError(
+                raise ActionError(
                     f"discrete actions must be integers shaped {want} (num_envs, n_agents), "
                     f"got {actions.dtype} {actions.shape}"
                 )
             if actions.min() < 0 or actions.max() >= len(DISCRETE_FORCES):
-                raise ValueError(f"discrete actions must be in 0..{len(DISCRETE_FORCES) - 1}")
+                raise ActionError(f"discrete actions must be in 0..{len(DISCRETE_FORCES) - 1}")
             return DISCRETE_FORCES[actions]
         want = (self.num_envs, self.n_agents, self.act_dim)
         if actions.shape != want:
-            raise ValueError(
+            raise ActionError(
                 f"actions must be shaped {want} (num_envs, n_agents, act_dim), got {actions.shape}"
             )
         actions = actions.astype(np.float64)
         if not np.isfinite(actions).all():
             bad = np.unique(np.nonzero(~np.isfinite(actions))[0])
-            raise ValueError(
+            raise ActionError(
                 f"actions contain NaN or inf (worlds {bad[:5].tolist()}); "
                 "check the policy's outputs"
             )
@@ -389,7 +486,7 @@ def make_env(
     valid_task = {f.name for f in dataclasses.fields(task_cls.Config)}
     unknown = sorted(set(task_config) - valid_task)
     if unknown:
-        raise TypeError(
+        raise UnknownKeyError(
             f"unknown config key(s) {', '.join(map(repr, unknown))} for task {task!r}; env "
             f"keys: {', '.join(sorted(ENV_KEYS))}; {task} keys: {', '.join(sorted(valid_task))}"
         )
@@ -397,3 +494,8 @@ def make_env(
         task=task, num_envs=num_envs, n_agents=n_agents, robot=str(robot), seed=seed, **env_keys
     )
     return SwarmEnv(config, task_config)
+
+
+def _digest(text: str) -> np.ndarray:
+    """sha256 of ``text`` as 32 bytes, an array so that state comparisons treat it as data."""
+    return np.frombuffer(hashlib.sha256(text.encode()).digest(), dtype=np.uint8).copy()

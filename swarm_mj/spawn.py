@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from swarm_mj.errors import ConfigError
 from swarm_mj.scene import ARENA_HALF
 
 MARGIN = 0.02
@@ -22,13 +23,7 @@ def grid_spawn(
     """[n_worlds, len(radii), 2] positions, pairwise clear by MARGIN, inside the walls."""
     radii = np.asarray(radii, dtype=np.float64)
     n = len(radii)
-    cell = 2 * radii.max() + 2 * MARGIN
-    per_axis = int(np.floor(2 * half / cell))
-    if per_axis * per_axis < n:
-        raise ValueError(
-            f"cannot place {n} entities of radius up to {radii.max():.3g} in the arena "
-            f"({per_axis * per_axis} cells): use fewer agents or props"
-        )
+    per_axis = check_fits(radii, half)
     cell = 2 * half / per_axis
     cells = rng.random((n_worlds, per_axis * per_axis)).argsort(axis=1)[:, :n]
     row, col = np.divmod(cells, per_axis)
@@ -37,6 +32,21 @@ def grid_spawn(
     slack = cell / 2 - radii - MARGIN / 2
     jitter = rng.uniform(-1.0, 1.0, size=(n_worlds, n, 2)) * slack[None, :, None]
     return centre + jitter
+
+
+def check_fits(radii: np.ndarray, half: float = ARENA_HALF) -> int:
+    """Grid cells per axis for entities of ``radii``; a ``ConfigError`` when they cannot all
+    be placed, so a crowded config fails when the env is built, not at its first reset."""
+    radii = np.asarray(radii, dtype=np.float64)
+    n = len(radii)
+    cell = 2 * radii.max() + 2 * MARGIN
+    per_axis = int(np.floor(2 * half / cell))
+    if per_axis * per_axis < n:
+        raise ConfigError(
+            f"cannot place {n} entities of radius up to {radii.max():.3g} in the arena "
+            f"({per_axis * per_axis} cells): use fewer agents or props, or smaller props"
+        )
+    return per_axis
 
 
 def uniform_in_arena(

@@ -19,6 +19,8 @@ from typing import ClassVar, TypeVar
 
 import numpy as np
 
+from swarm_mj.config import Range, check_fields
+from swarm_mj.errors import ConfigError
 from swarm_mj.scene import (
     GROUP_OBSTACLE,
     GROUP_SCRIPTED,
@@ -27,7 +29,7 @@ from swarm_mj.scene import (
     SceneProps,
 )
 from swarm_mj.sim import BatchSim, group_mask
-from swarm_mj.spawn import grid_spawn
+from swarm_mj.spawn import check_fits, grid_spawn
 
 LIDAR_GROUPS = {
     "walls": GROUP_WALL,
@@ -45,11 +47,35 @@ class TaskConfig:
     lidar_sees: tuple[str, ...] = ()
     """What the lidar rays hit, from LIDAR_GROUPS."""
 
+    field_ranges: ClassVar[dict[str, Range]] = {}
+    """Valid interval of each numeric field a config class adds (merged along the class
+    hierarchy); every field is checked when the config is built."""
+
     def __post_init__(self):
-        object.__setattr__(self, "lidar_sees", tuple(self.lidar_sees))
+        sees = self.lidar_sees
+        if isinstance(sees, str) or not all(isinstance(s, str) for s in _iterable(sees)):
+            raise ConfigError(
+                f"{type(self).__name__}.lidar_sees = {sees!r} is invalid: must be a tuple of "
+                f"names from {sorted(LIDAR_GROUPS)}"
+            )
+        object.__setattr__(self, "lidar_sees", tuple(sees))
         bad = [s for s in self.lidar_sees if s not in LIDAR_GROUPS]
         if bad:
-            raise ValueError(f"lidar_sees: unknown {bad}; choose from {sorted(LIDAR_GROUPS)}")
+            raise ConfigError(
+                f"{type(self).__name__}.lidar_sees: unknown {bad}; choose from "
+                f"{sorted(LIDAR_GROUPS)}"
+            )
+        ranges: dict[str, Range] = {}
+        for cls in reversed(type(self).__mro__):
+            ranges.update(vars(cls).get("field_ranges", {}))
+        check_fields(self, ranges)
+
+
+def _iterable(value) -> tuple:
+    try:
+        return tuple(value)
+    except TypeError:
+        return (None,)  # not a sequence: the caller reports it
 
 
 TASKS: dict[str, type[Task]] = {}
@@ -96,8 +122,10 @@ class Task:
         return SceneProps()
 
     def bind(self, sim: BatchSim) -> None:
-        """Attach to the compiled batch; allocate per-world task state."""
+        """Attach to the compiled batch; allocate per-world task state. A config whose
+        robots and props cannot all be placed fails here, when the env is built."""
         self.sim = sim
+        check_fits(np.concatenate([np.full(n, r) for _, n, r in self._spawn_kinds()]))
 
     def reset(self, ids: np.ndarray, rng: np.random.Generator) -> None:
         self.place(ids, rng)
@@ -132,12 +160,7 @@ class Task:
         Returns the positions written, by kind, for subclasses that keep state from them.
         """
         sim, props = self.sim, self.sim.scene.props
-        kinds = [
-            ("agents", self.n_agents, self.robot_radius),
-            ("obstacles", props.n_obstacles, props.obstacle_radius),
-            ("targets", props.n_targets, props.target_radius),
-            ("evader", int(props.evader), self.robot_radius),
-        ]
+        kinds = self._spawn_kinds()
         radii = np.concatenate([np.full(n, r) for _, n, r in kinds])
         pos = grid_spawn(rng, len(ids), radii)
         placed, start = {}, 0
@@ -156,6 +179,16 @@ class Task:
         if props.evader:
             sim.qpos[rows, sim.evader_qpos] = placed["evader"][:, 0]
         return placed
+
+    def _spawn_kinds(self) -> list[tuple[str, int, float]]:
+        """(kind, count, radius) of everything ``place`` spawns, in spawn order."""
+        props = self.sim.scene.props
+        return [
+            ("agents", self.n_agents, self.robot_radius),
+            ("obstacles", props.n_obstacles, props.obstacle_radius),
+            ("targets", props.n_targets, props.target_radius),
+            ("evader", int(props.evader), self.robot_radius),
+        ]
 
     # --- helpers the tasks share ----------------------------------------------------------
     def agent_collisions(self, pos: np.ndarray) -> np.ndarray:

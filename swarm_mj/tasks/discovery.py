@@ -23,9 +23,11 @@ Version history: v1, the first.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
+from swarm_mj.config import Range, at_least, positive
 from swarm_mj.scene import SceneProps
 from swarm_mj.spawn import farthest_candidate, uniform_in_arena
 from swarm_mj.tasks.base import Task, TaskConfig, register_task
@@ -50,6 +52,13 @@ class DiscoveryConfig(TaskConfig):
     """Centre distance within which a robot counts towards covering a target."""
     agents_to_cover: int = AGENTS_TO_COVER
     """Robots needed within range at once to cover a target."""
+
+    field_ranges: ClassVar[dict[str, Range]] = {
+        "n_targets": at_least(1),
+        "target_radius": positive,
+        "covering_range": positive,
+        "agents_to_cover": at_least(1),
+    }
 
 
 @register_task

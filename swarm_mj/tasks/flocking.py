@@ -30,10 +30,12 @@ Version history: v1, the first.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
-from swarm_mj.scene import SceneProps
+from swarm_mj.config import Range, at_least, between, non_negative
+from swarm_mj.scene import ARENA_HALF, SceneProps
 from swarm_mj.tasks.base import register_task
 from swarm_mj.tasks.obstacles import ObstacleConfig, ObstacleTask
 
@@ -57,6 +59,13 @@ class FlockingConfig(ObstacleConfig):
     """Centre distance between teammates that the spacing term rewards."""
     collision_penalty: float = COLLISION_PENALTY
     """Penalty per teammate touched, per step."""
+
+    field_ranges: ClassVar[dict[str, Range]] = {
+        "path_radius": between(0.0, ARENA_HALF, high_inclusive=False),  # inside the walls
+        "path_period_steps": at_least(1),
+        "desired_spacing": non_negative,
+        "collision_penalty": non_negative,
+    }
 
 
 @register_task

@@ -13,10 +13,11 @@ for its config and ``ObstacleTask`` for the props and the obstacle positions.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
+from swarm_mj.config import Range, at_least, positive
 from swarm_mj.scene import SceneProps
 from swarm_mj.tasks.base import Task, TaskConfig
 
@@ -32,6 +33,11 @@ class ObstacleConfig(TaskConfig):
     """Static obstacles in the arena."""
     obstacle_radius: float = OBSTACLE_RADIUS
     """Radius of each obstacle (a sphere)."""
+
+    field_ranges: ClassVar[dict[str, Range]] = {
+        "n_obstacles": at_least(0),
+        "obstacle_radius": positive,
+    }
 
 
 class ObstacleTask(Task):

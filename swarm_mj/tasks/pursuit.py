@@ -33,9 +33,11 @@ Version history: v1, the first.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
+from swarm_mj.config import Range, at_least, between, non_negative, positive
 from swarm_mj.scene import ARENA_HALF, SceneProps
 from swarm_mj.spawn import MARGIN, farthest_candidate, uniform_in_arena
 from swarm_mj.tasks.base import register_task
@@ -71,6 +73,16 @@ class PursuitConfig(ObstacleConfig):
     """Force of the wandering evader, as a fraction of full force."""
     wall_margin: float = WALL_MARGIN
     """Distance from a wall within which the evader is pushed back."""
+
+    field_ranges: ClassVar[dict[str, Range]] = {
+        "visibility_radius": positive,
+        "catch_radius": positive,
+        "catchers": at_least(1),
+        "evader_sense_radius": non_negative,
+        "wander_noise": non_negative,
+        "wander_force": between(0.0, 1.0),
+        "wall_margin": Range(0.0, ARENA_HALF, low_inclusive=False),
+    }
 
 
 @register_task
