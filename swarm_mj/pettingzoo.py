@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from swarm_mj.env import SwarmEnv, make_env
+from swarm_mj.errors import UserError
 
 try:
     from pettingzoo import ParallelEnv
@@ -15,6 +16,10 @@ except ImportError as err:  # optional: the batched env needs no PettingZoo
         "swarm_mj.parallel_env needs PettingZoo, an optional dependency: "
         "pip install 'pettingzoo>=1.25' (or the package's dev extra)"
     ) from err
+
+
+class AgentActionError(UserError):
+    """An action dict with unknown or missing agents, or given after the episode ended."""
 
 
 class SwarmParallelEnv(ParallelEnv):
@@ -48,9 +53,17 @@ class SwarmParallelEnv(ParallelEnv):
         return self._split(obs[0]), {a: {} for a in self.agents}
 
     def step(self, actions: dict[str, Any]):
+        if not self.agents:
+            raise AgentActionError("no live agents: call reset() to start an episode")
+        unknown = sorted(set(actions) - set(self.agents), key=str)
+        if unknown:
+            raise AgentActionError(
+                f"actions for agents that do not exist: {unknown}; the agents are "
+                f"{self.agents[0]} .. {self.agents[-1]}"
+            )
         missing = [a for a in self.agents if a not in actions]
         if missing:
-            raise ValueError(f"no action for {missing}; give one action per live agent")
+            raise AgentActionError(f"no action for {missing}; give one action per live agent")
         if self.env.config.discrete_actions:
             batch = np.array([[int(actions[a]) for a in self.possible_agents]])
         else:

@@ -36,12 +36,18 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from swarm_mj.errors import UserError
+
 CHECKPOINT_FORMAT = "swarm_mj.pisa/1"
 """Tag stored in every checkpoint; bump it when the file layout changes."""
 
 _MIN_STD = 1e-6
 """Fields with a smaller standard deviation (constants, e.g. Discovery's zero task slot) are
 normalised with std 1 so they stay finite and keep raw units."""
+
+
+class NonFiniteInputError(UserError):
+    """A present set element holds NaN or inf: no latent or error of it means anything."""
 
 
 def _mlp(in_dim: int, out_dim: int, hidden: int | None = None) -> nn.Sequential:
@@ -149,7 +155,11 @@ class SetAutoencoder(nn.Module):
         return x * self.obs_std + self.obs_mean
 
     # ----------------------------------------------------------------------- encoder
-    def _check_inputs(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    def _check_inputs(
+        self, x: torch.Tensor, mask: torch.Tensor, finite: bool = True
+    ) -> tuple[torch.Tensor, ...]:
+        """Shapes, and (``finite``) no NaN or inf in a present element; padding may hold
+        anything."""
         x = torch.as_tensor(x, dtype=torch.float32)
         mask = torch.as_tensor(mask, dtype=torch.bool)
         if x.ndim != 3 or x.shape[-1] != self.obs_dim or mask.shape != x.shape[:2]:
@@ -162,6 +172,15 @@ class SetAutoencoder(nn.Module):
                 f"sets have up to {x.shape[1]} slots but this codec holds max_set_size="
                 f"{self.max_set_size}; pre-train with a larger --max-set-size"
             )
+        if finite:
+            bad = _nonfinite_sets(x, mask)
+            if bad.any():
+                sets = torch.nonzero(bad).flatten()[:5].tolist()
+                raise NonFiniteInputError(
+                    f"{int(bad.sum())} set(s) (e.g. {sets}) have NaN or inf in a present "
+                    "element: the codec encodes finite observations only; check the env's "
+                    "observations, or ask is_ood, which flags such sets"
+                )
         return x, mask
 
     def _sorted_normalised(self, x: torch.Tensor, mask: torch.Tensor):
@@ -287,14 +306,20 @@ class SetAutoencoder(nn.Module):
 
     @torch.no_grad()
     def is_ood(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """``[B]`` bool: the set's reconstruction error exceeds ``ood_threshold``."""
+        """``[B]`` bool: the set's reconstruction error exceeds ``ood_threshold``, or is not a
+        number. A set with NaN or inf in a present element is out of distribution by
+        definition: it is flagged (never False), where ``encode`` refuses it."""
         threshold = self.ood_threshold
         if threshold is None:
             raise RuntimeError(
                 "this SetAutoencoder has no OOD threshold: call calibrate(x, mask) on held-out "
                 "pre-training sets (swarm-mj pretrain does this) before is_ood"
             )
-        return self.reconstruction_error(x, mask) > threshold
+        x, mask = self._check_inputs(x, mask, finite=False)
+        bad = _nonfinite_sets(x, mask)
+        x = torch.where(bad[:, None, None], 0.0, x)  # scored as zeros, then flagged anyway
+        error = self.reconstruction_error(x, mask)
+        return ~(error <= threshold) | bad
 
     # ---------------------------------------------------------------------- checking
     def check_obs_dim(self, obs_dim: int, obs_fields: Mapping[str, Any] | None = None) -> None:
@@ -362,6 +387,11 @@ class SetAutoencoder(nn.Module):
             ) from exc
         model.metadata = {**payload.get("metadata", {}), "path": str(path)}
         return model
+
+
+def _nonfinite_sets(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``[B]`` bool: some present element of the set holds NaN or inf."""
+    return (mask & ~torch.isfinite(x).all(dim=-1)).any(dim=1)
 
 
 def _fields_to_json(fields: Mapping[str, Any]) -> dict[str, list[int]]:
