@@ -18,13 +18,13 @@ import functools
 import hashlib
 import json
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 
 import swarm_mj
-from swarm_mj.config import at_least, build_config, check_fields, config_dict, positive
+from swarm_mj.config import Range, at_least, build_config, check_fields, config_dict, positive
 from swarm_mj.errors import ConfigError, UnknownKeyError, UserError
 from swarm_mj.robots import load_robot
 from swarm_mj.scene import ARENA_HALF, WALL_HALF_THICKNESS, build_scene
@@ -81,21 +81,22 @@ class EnvConfig:
     nthread: int | None = None
     """Physics threads; None uses every core (capped at num_envs)."""
 
+    field_ranges: ClassVar[dict[str, Range]] = {
+        "num_envs": at_least(1),
+        "n_agents": at_least(1),
+        "seed": at_least(0),
+        "max_steps": at_least(1),
+        "control_dt": positive,
+        "physics_dt": positive,
+        "lidar_rays": at_least(1),
+        "lidar_range": positive,
+        "nthread": at_least(1),
+    }
+    """Valid interval of each numeric field, checked (with the types) when the config is
+    built."""
+
     def __post_init__(self):
-        check_fields(
-            self,
-            {
-                "num_envs": at_least(1),
-                "n_agents": at_least(1),
-                "seed": at_least(0),
-                "max_steps": at_least(1),
-                "control_dt": positive,
-                "physics_dt": positive,
-                "lidar_rays": at_least(1),
-                "lidar_range": positive,
-                "nthread": at_least(1),
-            },
-        )
+        check_fields(self, self.field_ranges)
         ratio = self.control_dt / self.physics_dt
         if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
             raise ConfigError(
@@ -130,7 +131,7 @@ class SwarmEnv:
         self.scene = build_scene(self.robot, config.n_agents, self.task.props(), config.physics_dt)
         self.sim = BatchSim(self.scene, config.num_envs, config.nthread)
         self.task.bind(self.sim)
-        if self.top_speed > self.speed_limit / 2:
+        if np.isfinite(self.top_speed) and self.top_speed > self.speed_limit / 2:
             raise ConfigError(
                 f"robot {self.robot.name} reaches {self.top_speed:.3g} m/s, more than half of "
                 f"what physics_dt = {config.physics_dt} keeps inside the walls "
