@@ -39,6 +39,7 @@ class _ViewContract(test_utils.EnvironmentTestMixin):
 for _name in sorted(TASKS):
     _cls = type(f"Test{_name.title()}DmEnv", (_ViewContract, unittest.TestCase), {"task": _name})
     globals()[_cls.__name__] = _cls
+del _cls, _name  # else pytest collects the last class twice
 TestDiscreteDmEnv = type(
     "TestDiscreteDmEnv",
     (_ViewContract, unittest.TestCase),
