@@ -1,5 +1,7 @@
 """The dm_env view passes dm_env's own EnvironmentTestMixin, on every task."""
 
+import subprocess
+import sys
 import unittest
 
 import numpy as np
@@ -81,3 +83,17 @@ def test_termination_has_zero_discount(monkeypatch):
 def test_one_world_only():
     with pytest.raises(UserError, match="one world"):
         swarm_mj.dm_env_view("discovery", num_envs=4)
+
+
+def test_without_dm_env_a_user_error_names_the_extra():
+    code = (
+        "import sys; sys.modules['dm_env'] = None\n"
+        "import swarm_mj\n"
+        "from swarm_mj.errors import UserError\n"
+        "try:\n"
+        "    swarm_mj.dm_env_view('discovery')\n"
+        "except UserError as e:\n"
+        "    print(e)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "pip install -e '.[dm-env]'" in out.stdout

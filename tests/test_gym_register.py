@@ -1,5 +1,8 @@
 """Gymnasium registration: make_vec for every task, per-world single spaces."""
 
+import subprocess
+import sys
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -65,3 +68,13 @@ def test_single_spaces_are_one_world_and_agent_spaces_unchanged(discrete):
 def test_single_env_make_points_to_make_vec():
     with pytest.raises(UserError, match="make_vec"):
         gym.make("swarm_mj/Discovery-v1")
+
+
+def test_import_registers_the_tasks_without_the_optional_libraries():
+    code = (
+        "import sys, gymnasium, swarm_mj\n"
+        "assert 'swarm_mj/Pursuit-v1' in gymnasium.registry\n"
+        "print(sorted({'torchrl', 'tensordict', 'benchmarl', 'dm_env'} & set(sys.modules)))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
