@@ -404,13 +404,17 @@ class SwarmEnv:
     def _impossible(self) -> np.ndarray:
         """[W] worlds whose robots (or evader) are outside the walls or faster than
         ``speed_limit``: physics that the arena cannot hold, counted as diverged."""
-        sim = self.sim
-        pos, vel = sim.qpos[:, sim.agent_qpos], sim.qvel[:, sim.agent_dof]
-        if self.scene.props.evader:
-            pos = np.concatenate([pos, sim.qpos[:, None, sim.evader_qpos]], axis=1)
-            vel = np.concatenate([vel, sim.qvel[:, None, sim.evader_dof]], axis=1)
-        outside = (np.abs(pos) > OUTSIDE_ARENA).any(axis=(1, 2))
-        return outside | (np.abs(vel) > self.speed_limit).any(axis=(1, 2))
+        qpos, dof = self._mobile
+        outside = (np.abs(self.sim.qpos[:, qpos]) > OUTSIDE_ARENA).any(axis=1)
+        return outside | (np.abs(self.sim.qvel[:, dof]) > self.speed_limit).any(axis=1)
+
+    @functools.cached_property
+    def _mobile(self) -> tuple[np.ndarray, np.ndarray]:
+        """qpos and dof addresses of the x, y slides of every robot and the evader."""
+        sim, evader = self.sim, self.scene.props.evader
+        qpos = [sim.agent_qpos.ravel()] + ([sim.evader_qpos] if evader else [])
+        dof = [sim.agent_dof.ravel()] + ([sim.evader_dof] if evader else [])
+        return np.concatenate(qpos), np.concatenate(dof)
 
     def _forces(self, actions: np.ndarray) -> np.ndarray:
         actions = np.asarray(actions)
