@@ -89,6 +89,22 @@ class BatchSim:
     def evader_vel(self) -> np.ndarray:
         return self.qvel[:, self.evader_dof]
 
+    def evader_yaw(self) -> np.ndarray:
+        """[W] evader heading."""
+        return self.qpos[:, self.evader_yaw_qpos].copy()
+
+    def obstacle_xy(self) -> np.ndarray:
+        """[W, n_obstacles, 2] obstacle centres (mocap bodies)."""
+        return self.mocap_pos[:, self.obstacle_mocap, :2]
+
+    def target_xy(self) -> np.ndarray:
+        """[W, n_targets, 2] target centres (mocap bodies)."""
+        return self.mocap_pos[:, self.target_mocap, :2]
+
+    def flock_target_xy(self) -> np.ndarray:
+        """[W, 2] the flocking target's centre (a mocap body)."""
+        return self.mocap_pos[:, self.flock_target_mocap, :2].copy()
+
     # --- stepping -------------------------------------------------------------------------
     def step(self, nstep: int) -> np.ndarray:
         """Advance every world by ``nstep`` substeps; return a [W] mask of diverged worlds.

@@ -17,6 +17,7 @@ from mcap.writer import Writer
 import swarm_mj
 from swarm_mj.record import EpisodeWriter, McapEpisodeSink, RecordingError, read_recording
 from swarm_mj.record.cli import main_record, main_replay
+from swarm_mj.record.replay import verify
 from swarm_mj.record.writer import record_episodes
 
 REPO = Path(__file__).resolve().parent.parent
@@ -143,8 +144,11 @@ def test_round_trip_field_by_field(tmp_path):
 
 
 def test_plain_mcap_reader_sees_foxglove_scene(tmp_path):
-    """The Foxglove scene channel, found with the plain mcap reader: exact schema names,
-    one scene message per control step, zstd chunks, metadata and attachments."""
+    """The Foxglove channels, found with the plain mcap reader: exact schema names, in
+    protobuf with the SDK's schemas, one scene message per control step, zstd chunks,
+    metadata and attachments. (Their contents: tests/test_mcap_views.py.)"""
+    from foxglove.messages import SceneUpdate
+
     path = tmp_path / "scene.mcap"
     _record(path, "flocking", num_envs=2, episodes=2, max_steps=6)
     with open(path, "rb") as f:
@@ -153,31 +157,22 @@ def test_plain_mcap_reader_sees_foxglove_scene(tmp_path):
         channels = {c.topic: c for c in summary.channels.values()}
         scene = channels["/foxglove/scene"]
         assert summary.schemas[scene.schema_id].name == "foxglove.SceneUpdate"
-        assert summary.schemas[scene.schema_id].encoding == "jsonschema"
-        assert scene.message_encoding == "json"
+        assert summary.schemas[scene.schema_id].encoding == "protobuf"
+        assert summary.schemas[scene.schema_id].data == SceneUpdate.get_schema().data
+        assert scene.message_encoding == "protobuf"
         tf = channels["/foxglove/tf"]
         assert summary.schemas[tf.schema_id].name == "foxglove.FrameTransforms"
+        for world in (0, 1):
+            robots = channels[f"/world_{world}/robots"]
+            assert summary.schemas[robots.schema_id].name == "foxglove.PosesInFrame"
+            lidar = channels[f"/world_{world}/lidar"]
+            assert summary.schemas[lidar.schema_id].name == "foxglove.PointCloud"
         counts = summary.statistics.channel_message_counts
         assert counts[scene.id] == counts[channels["/swarm/step"].id] == 12
+        assert counts[channels["/world_1/props"].id] == 12
         assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
-        messages = [
-            json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/foxglove/scene"])
-        ]
         assert {a.name for a in reader.iter_attachments()} == {"scene.xml", "robot/disc.xml"}
         assert "swarm_mj" in {m.name for m in reader.iter_metadata()}
-    assert len(messages) == 12
-    entities = {e["id"]: e for e in messages[0]["entities"]}
-    for world in (0, 1):
-        for part in ("arena", "agents", "obstacles", "flock_target", "lidar"):
-            assert f"world_{world}/{part}" in entities
-    agents = entities["world_0/agents"]
-    assert agents["frame_id"] == "world_0" and len(agents["cylinders"]) == 4
-    position = agents["cylinders"][0]["pose"]["position"]
-    assert set(position) == {"x", "y", "z"} and abs(position["x"]) < 1
-    assert len(entities["world_0/arena"]["cubes"]) == 5  # floor and four walls
-    lidar = entities["world_1/lidar"]["lines"][0]
-    assert lidar["type"] == 2 and len(lidar["indices"]) == 2 * 4 * 12
-    assert set(messages[0]) == {"deletions", "entities"}
 
 
 def test_every_episode_end_is_on_disk_before_close(tmp_path):
@@ -317,18 +312,50 @@ def test_truncated_files_recover_or_fail_in_one_line(tmp_path, capsys):
         out, err = capsys.readouterr()
         assert "INCOMPLETE" in out and err.count("\n") == 1 and "Traceback" not in err
     assert n_complete == sorted(n_complete) and n_complete[-1] >= 2
-    # a flipped byte in the third chunk (reset, episode 0, episode 1): the first two are kept
+    # a flipped byte in any one chunk loses that chunk only: the chunks after it are read
     with open(whole, "rb") as f:
         chunks = sorted(
             make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset
         )
-    corrupt = bytearray(data)
-    corrupt[chunks[2].chunk_start_offset + chunks[2].chunk_length // 2] ^= 0xFF
-    (tmp_path / "corrupt.mcap").write_bytes(bytes(corrupt))
-    rec = read_recording(tmp_path / "corrupt.mcap")
-    assert not rec.complete and rec.chunks == 2
-    assert "checksum" in rec.problem or "decompress" in rec.problem
-    assert sum(e.complete for e in rec.episodes) == 1
+    # a chunk per episode, each opening with the state it starts from; the last holds the
+    # state after the last episode
+    assert len(chunks) == 4
+    for k, chunk in enumerate(chunks):
+        corrupt = bytearray(data)
+        corrupt[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF
+        bad = tmp_path / f"corrupt{k}.mcap"
+        bad.write_bytes(bytes(corrupt))
+        rec = read_recording(bad)
+        assert not rec.complete and rec.chunks == 3 and len(rec.lost_chunks) == 1
+        assert "checksum" in rec.problem or "decompress" in rec.problem or "damaged" in rec.problem
+        kept = [e.episode for e in rec.episodes if e.complete]
+        assert kept == [e for e in (0, 1, 2) if e != k], (k, kept)
+        assert "Lost 1 damaged chunk" in rec.lost() and "steps" in rec.lost()
+        report = verify(rec)
+        assert report.exact and report.steps == (16 if k < 3 else 24), (k, report.deviations)
+        assert main_replay([str(bad)]) == 2
+        out, err = capsys.readouterr()
+        assert "damaged" in out and err.count("\n") == 1
+
+
+def test_trailing_bytes_or_a_second_copy_are_reported(tmp_path, capsys):
+    whole = tmp_path / "whole.mcap"
+    _record(whole, episodes=1, max_steps=4)
+    data = whole.read_bytes()
+    for name, tail, words in (
+        ("garbage", b"\x00junk after the end", "garbage"),
+        ("twice", data, "a second MCAP file appended"),
+    ):
+        path = tmp_path / f"{name}.mcap"
+        path.write_bytes(data + tail)
+        rec = read_recording(path)
+        assert not rec.complete and rec.trailing_bytes == len(tail)
+        assert words in rec.problem
+        assert [e.complete for e in rec.episodes] == [True]  # the first copy is all there
+        assert main_replay([str(path)]) == 2
+        out, err = capsys.readouterr()
+        assert "INCOMPLETE" not in out or "more bytes" in out
+        assert words in err and err.count("\n") == 1
 
 
 def test_foreign_files_get_one_clear_error(tmp_path, capsys):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -18,10 +19,11 @@ from typing import Any
 import numpy as np
 
 from swarm_mj.episodes import PolicyLoader
+from swarm_mj.errors import UserError
 from swarm_mj.record.reader import Recording, RecordingError, read_recording
 
 
-class UsageError(Exception):
+class UsageError(UserError):
     """Bad input: printed as one line, exit status 2."""
 
 
@@ -91,12 +93,13 @@ def load_checkpoint_policy(path: Path, env: Any, loader: PolicyLoader | None):
 def main_record(argv: list[str] | None = None, load_policy: PolicyLoader | None = None) -> int:
     """``swarm-mj record``; ``load_policy`` loads ``--policy CHECKPOINT`` (see above)."""
     import swarm_mj
-    from swarm_mj.record.writer import random_policy, record_episodes
+    from swarm_mj.record.writer import check_output, random_policy, record_episodes
 
     args = record_parser().parse_args(argv)
     try:
         if args.episodes < 1:
-            raise UsageError("--episodes must be at least 1")
+            raise UsageError(f"--episodes must be at least 1, not {args.episodes}")
+        check_output(args.out, args.force)  # before any work: a file we may and can write
         settings = _settings(args.set)
         if args.max_steps is not None:
             settings["max_steps"] = args.max_steps
@@ -124,7 +127,7 @@ def main_record(argv: list[str] | None = None, load_policy: PolicyLoader | None 
             force=args.force,
             scene=not args.no_scene,
         )
-    except (UsageError, FileExistsError, ValueError, TypeError) as err:
+    except (UserError, FileExistsError, ValueError, TypeError) as err:
         print(f"swarm-mj record: error: {err}", file=sys.stderr)
         return 2
     size = result.path.stat().st_size
@@ -229,10 +232,32 @@ def summary(rec: Recording) -> list[str]:
     return lines
 
 
+def check_render_output(out: str | Path) -> Path:
+    """Raise ``RecordingError`` unless frames (a folder) or an MP4 (a file) can be written
+    to ``out``: checked before the recording is read, by writing and removing a probe."""
+    out = Path(out)
+    folder = out.parent if out.suffix.lower() == ".mp4" else out
+    if out.suffix.lower() != ".mp4" and out.exists() and not out.is_dir():
+        raise RecordingError(f"--render {out} is a file; give a folder for PNG frames or an .mp4")
+    probe = folder / f".swarm-mj-write-test-{os.getpid()}"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise RecordingError(
+            f"--render {out}: cannot write to {folder} ({err.strerror or err}); choose a "
+            "folder you can write"
+        ) from None
+    return out
+
+
 def main_replay(argv: list[str] | None = None) -> int:
     args = replay_parser().parse_args(argv)
     status = 0
     try:
+        if args.render:
+            check_render_output(args.render)  # before any work
         rec = read_recording(args.file)
         print("\n".join(summary(rec)))
         if args.verify:
@@ -275,7 +300,11 @@ def main_replay(argv: list[str] | None = None) -> int:
                 )
             except RecordingError:
                 raise
-            except Exception as err:  # no usable OpenGL, an unwritable folder, ...
+            except OSError as err:  # the folder became unwritable (full disk, ...)
+                raise RecordingError(
+                    f"--render {args.render}: writing a frame failed ({err.strerror or err})"
+                ) from None
+            except Exception as err:  # no usable OpenGL
                 raise RecordingError(
                     f"rendering failed ({type(err).__name__}: {err}); headless rendering "
                     "needs EGL or OSMesa (MUJOCO_GL=egl or MUJOCO_GL=osmesa)"

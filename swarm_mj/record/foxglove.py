@@ -1,22 +1,55 @@
-"""Foxglove's 3D view of a recording: ``foxglove.SceneUpdate`` and ``foxglove.FrameTransforms``.
+"""Foxglove's and Rerun's view of a recording, in Foxglove's own schemas (protobuf).
 
-Foxglove draws a 3D scene only for its own schema names, exactly, so the channels carry
-``foxglove.SceneUpdate`` and ``foxglove.FrameTransforms`` with JSON messages whose field
-names are Foxglove's (``entities``, ``cubes``, ``pose.position``, ...). The JSON schemas
-below are built from the same parts Foxglove's published ones are made of; they describe
-only the fields this module writes (optional fields may be left out of a message).
+The schemas and their encoders come from the Foxglove SDK (``foxglove-sdk``):
+``foxglove.messages.SceneUpdate.get_schema()`` is registered as it is, and every message
+is encoded by the SDK. Messages written at every control step are encoded once, as a
+template whose moving numbers are placeholders; each step writes the new numbers into the
+template's bytes with one numpy assignment for all worlds (protobuf doubles are fixed
+8-byte fields) and prefixes the step's timestamp, also encoded by the SDK. So the cost of
+a step does not grow with the number of primitives, and every byte but the numbers is the
+SDK's own.
 
 Every world is its own frame, ``world_W``, placed side by side under ``swarm`` by the
-frame transforms, so a batch of worlds shows as a row of arenas. Each scene message
-carries everything of every world (walls included): Foxglove shows only the latest
-message of a topic after a seek, so nothing may depend on an earlier one.
+frame transforms, so a batch of worlds shows as a grid of arenas. Per step:
+
+- ``/foxglove/scene``, ``foxglove.SceneUpdate``: every world's arena, robots, props and
+  lidar rays (Foxglove's 3D panel). Each message carries everything (walls included):
+  Foxglove shows only the latest message of a topic after a seek.
+- ``/world_W/robots`` and ``/world_W/props``, ``foxglove.PosesInFrame``: the robots' and
+  the props' poses (Rerun turns them into poses; it has no SceneUpdate decoder).
+- ``/world_W/lidar``, ``foxglove.PointCloud``: where the rays hit something.
+
+and ``/foxglove/tf``, ``foxglove.FrameTransforms``, at every reset.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import struct
+from dataclasses import dataclass
 
 import numpy as np
+from foxglove.messages import (
+    Color,
+    CubePrimitive,
+    CylinderPrimitive,
+    Duration,
+    FrameTransform,
+    FrameTransforms,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    PackedElementField,
+    PackedElementFieldNumericType,
+    Point3,
+    PointCloud,
+    Pose,
+    PosesInFrame,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    SpherePrimitive,
+    Timestamp,
+    Vector3,
+)
 
 from swarm_mj.scene import ARENA_HALF, HEIGHT, WALL_HALF_THICKNESS
 
@@ -24,9 +57,6 @@ ROOT_FRAME = "swarm"
 WORLD_SPACING = 2 * (ARENA_HALF + 2 * WALL_HALF_THICKNESS) + 0.3
 """Distance between neighbouring worlds' centres in the root frame (metres)."""
 WORLDS_PER_ROW = 8
-DECIMALS = 4
-"""Scene coordinates are rounded to 0.1 mm: ample for viewing, and smaller files. The
-exact values are in ``/swarm/step``."""
 
 AGENT_COLOURS = [(0.2, 0.45, 0.9), (0.1, 0.6, 0.85), (0.35, 0.3, 0.85), (0.15, 0.35, 0.6)]
 EVADER_COLOUR = (0.9, 0.2, 0.2, 1.0)
@@ -37,231 +67,11 @@ WALL_COLOUR = (0.3, 0.3, 0.35, 1.0)
 FLOOR_COLOUR = (0.92, 0.92, 0.9, 1.0)
 LIDAR_COLOUR = (0.95, 0.3, 0.3, 0.6)
 
-
-# --- JSON schemas (jsonschema encoding), named as Foxglove names them -------------------------
-def _obj(title: str | None, description: str, **properties: dict) -> dict[str, Any]:
-    schema: dict[str, Any] = {
-        "type": "object",
-        "description": description,
-        "properties": properties,
-    }
-    if title:
-        schema["title"] = title
-    return schema
-
-
-def _num(description: str) -> dict[str, str]:
-    return {"type": "number", "description": description}
-
-
-def _array(items: dict, description: str) -> dict[str, Any]:
-    return {"type": "array", "items": items, "description": description}
-
-
-def _time(description: str) -> dict[str, Any]:
-    return {
-        "type": "object",
-        "title": "time",
-        "description": description,
-        "properties": {
-            "sec": {"type": "integer", "minimum": 0},
-            "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999},
-        },
-    }
-
-
-def _duration(description: str) -> dict[str, Any]:
-    return {
-        "type": "object",
-        "title": "duration",
-        "description": description,
-        "properties": {
-            "sec": {"type": "integer"},
-            "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999},
-        },
-    }
-
-
-def _vector3(description: str) -> dict[str, Any]:
-    return _obj(
-        "foxglove.Vector3",
-        description,
-        x=_num("x coordinate length"),
-        y=_num("y coordinate length"),
-        z=_num("z coordinate length"),
-    )
-
-
-def _quaternion(description: str) -> dict[str, Any]:
-    return _obj(
-        "foxglove.Quaternion",
-        description,
-        x=_num("x value"),
-        y=_num("y value"),
-        z=_num("z value"),
-        w=_num("w value"),
-    )
-
-
-def _pose(description: str) -> dict[str, Any]:
-    return _obj(
-        "foxglove.Pose",
-        description,
-        position=_vector3("Point denoting position in 3D space"),
-        orientation=_quaternion("Quaternion denoting orientation in 3D space"),
-    )
-
-
-def _color(description: str) -> dict[str, Any]:
-    return _obj(
-        "foxglove.Color",
-        description,
-        r=_num("Red value between 0 and 1"),
-        g=_num("Green value between 0 and 1"),
-        b=_num("Blue value between 0 and 1"),
-        a=_num("Alpha value between 0 and 1"),
-    )
-
-
-def _shape(title: str, what: str, noun: str, **extra: dict) -> dict[str, Any]:
-    return _obj(
-        title,
-        f"A primitive representing {what}",
-        pose=_pose(f"Position of the center of the {noun} and orientation of the {noun}"),
-        size=_vector3(f"Size of the {noun} along each axis"),
-        **extra,
-        color=_color(f"Color of the {noun}"),
-    )
-
-
-_LINE_TYPE = {
-    "title": "foxglove.LineType",
-    "description": "Drawing primitive to use for lines",
-    "oneOf": [
-        {"title": "LINE_STRIP", "const": 0},
-        {"title": "LINE_LOOP", "const": 1},
-        {"title": "LINE_LIST", "const": 2},
-    ],
+SCHEMAS = {
+    cls.get_schema().name: cls.get_schema()
+    for cls in (SceneUpdate, FrameTransforms, PosesInFrame, PointCloud)
 }
-LINE_LIST = 2
-
-_SCENE_ENTITY = _obj(
-    "foxglove.SceneEntity",
-    "A visual element in a 3D scene. An entity may be composed of multiple primitives which "
-    "all share the same frame of reference.",
-    timestamp=_time("Timestamp of the entity"),
-    frame_id={"type": "string", "description": "Frame of reference"},
-    id={"type": "string", "description": "Identifier for the entity"},
-    lifetime=_duration("Length of time after which the entity is removed; zero: never"),
-    frame_locked={"type": "boolean", "description": "Whether the entity follows its frame"},
-    metadata=_array(
-        _obj(
-            "foxglove.KeyValuePair",
-            "A key with its associated value",
-            key={"type": "string"},
-            value={"type": "string"},
-        ),
-        "Additional user-provided metadata associated with the entity",
-    ),
-    cubes=_array(
-        _shape("foxglove.CubePrimitive", "a cube or rectangular prism", "cube"), "Cube primitives"
-    ),
-    spheres=_array(
-        _shape("foxglove.SpherePrimitive", "a sphere or ellipsoid", "sphere"), "Sphere primitives"
-    ),
-    cylinders=_array(
-        _shape(
-            "foxglove.CylinderPrimitive",
-            "a cylinder or truncated cone",
-            "cylinder",
-            bottom_scale=_num("0-1, bottom face diameter ratio"),
-            top_scale=_num("0-1, top face diameter ratio"),
-        ),
-        "Cylinder primitives",
-    ),
-    lines=_array(
-        _obj(
-            "foxglove.LinePrimitive",
-            "A primitive representing a series of points connected by lines",
-            type=_LINE_TYPE,
-            pose=_pose("Origin of lines relative to reference frame"),
-            thickness=_num("Line thickness"),
-            scale_invariant={"type": "boolean", "description": "Thickness in screen pixels (true)"},
-            points=_array(
-                _obj(
-                    "foxglove.Point3", "A point in 3D space", x=_num("x"), y=_num("y"), z=_num("z")
-                ),
-                "Points along the line",
-            ),
-            color=_color("Solid color to use for the whole line"),
-            colors=_array(_color("Per-point color"), "Per-point colors"),
-            indices=_array(
-                {"type": "integer", "minimum": 0}, "Indices into the points and colors arrays"
-            ),
-        ),
-        "Line primitives",
-    ),
-)
-
-SCENE_UPDATE_SCHEMA = _obj(
-    "foxglove.SceneUpdate",
-    "An update to the entities displayed in a 3D scene",
-    deletions=_array(
-        _obj(
-            "foxglove.SceneEntityDeletion",
-            "Command to remove previously published entities",
-            timestamp=_time("Timestamp of the deletion"),
-            type={
-                "title": "foxglove.SceneEntityDeletionType",
-                "oneOf": [{"title": "MATCHING_ID", "const": 0}, {"title": "ALL", "const": 1}],
-            },
-            id={"type": "string"},
-        ),
-        "Scene entities to delete",
-    ),
-    entities=_array(_SCENE_ENTITY, "Scene entities to add or replace"),
-)
-
-FRAME_TRANSFORMS_SCHEMA = _obj(
-    "foxglove.FrameTransforms",
-    "An array of FrameTransform messages",
-    transforms=_array(
-        _obj(
-            "foxglove.FrameTransform",
-            "A transform between two reference frames in 3D space",
-            timestamp=_time("Timestamp of transform"),
-            parent_frame_id={"type": "string"},
-            child_frame_id={"type": "string"},
-            translation=_vector3("Translation component of the transform"),
-            rotation=_quaternion("Rotation component of the transform"),
-        ),
-        "Array of transforms",
-    ),
-)
-
-
-# --- messages ---------------------------------------------------------------------------
-def foxglove_time(ns: int) -> dict[str, int]:
-    sec, nsec = divmod(int(ns), 1_000_000_000)
-    return {"sec": sec, "nsec": nsec}
-
-
-def _rgba(colour: tuple) -> dict[str, float]:
-    r, g, b, *a = colour
-    return {"r": r, "g": g, "b": b, "a": a[0] if a else 1.0}
-
-
-def _vec(x: float, y: float, z: float) -> dict[str, float]:
-    return {"x": x, "y": y, "z": z}
-
-
-IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
-ZERO_DURATION = {"sec": 0, "nsec": 0}
-_DRAWN = ("agent_pos", "evader_pos", "obstacles", "targets", "flock_target")
-
-
-def _pose_xy(x: float, y: float, z: float) -> dict[str, Any]:
-    return {"position": _vec(x, y, z), "orientation": IDENTITY}
+"""The SDK's schemas (``name``, ``encoding="protobuf"``, ``data``: a FileDescriptorSet)."""
 
 
 def world_frame(world: int) -> str:
@@ -274,64 +84,278 @@ def world_offset(world: int) -> tuple[float, float]:
     return col * WORLD_SPACING, -row * WORLD_SPACING
 
 
-def frame_transforms(worlds: int, time_ns: int) -> dict[str, Any]:
+def timestamp(time_ns: int) -> Timestamp:
+    sec, nsec = divmod(int(time_ns), 1_000_000_000)
+    return Timestamp(sec=sec, nsec=nsec)
+
+
+def frame_transforms(worlds: int, time_ns: int) -> bytes:
     """``foxglove.FrameTransforms``: every world's frame under the root frame."""
-    stamp = foxglove_time(time_ns)
+    stamp = timestamp(time_ns)
     transforms = []
     for w in range(worlds):
         x, y = world_offset(w)
         transforms.append(
-            {
-                "timestamp": stamp,
-                "parent_frame_id": ROOT_FRAME,
-                "child_frame_id": world_frame(w),
-                "translation": _vec(x, y, 0.0),
-                "rotation": IDENTITY,
-            }
+            FrameTransform(
+                timestamp=stamp,
+                parent_frame_id=ROOT_FRAME,
+                child_frame_id=world_frame(w),
+                translation=Vector3(x=x, y=y, z=0.0),
+                rotation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
+            )
         )
-    return {"transforms": transforms}
+    return FrameTransforms(transforms=transforms).encode()
+
+
+# --- templates: SDK-encoded bytes with placeholders for the numbers that move ----------------
+_PLACEHOLDER = 0x7FE5_A5C3_0000_0000
+"""Bit pattern of the k-th placeholder double (plus k): finite, and not a value that a
+scene holds, so its 8 bytes are found exactly once in an encoded prototype."""
+
+
+class _Slots:
+    """Hands out distinct placeholder doubles, in the order the values will come."""
+
+    def __init__(self):
+        self.count = 0
+
+    def __call__(self) -> float:
+        value = struct.unpack("<d", struct.pack("<Q", _PLACEHOLDER + self.count))[0]
+        self.count += 1
+        return value
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while n >= 0x80:
+        out.append((n & 0x7F) | 0x80)
+        n >>= 7
+    out.append(n)
+    return bytes(out)
+
+
+class _Templates:
+    """Encoded prototypes laid end to end in one buffer; ``fill`` writes new values into
+    every placeholder of every prototype at once and returns the encoded bodies."""
+
+    def __init__(self, bodies: list[bytes], slots: list[int]):
+        self.buffer = np.frombuffer(b"".join(bodies), dtype=np.uint8).copy()
+        positions, self.bounds, start = [], [], 0
+        for body, count in zip(bodies, slots, strict=True):
+            for k in range(count):
+                pattern = struct.pack("<Q", _PLACEHOLDER + k)
+                at = body.find(pattern)
+                if at < 0 or body.find(pattern, at + 1) >= 0:
+                    raise AssertionError("a placeholder is not found exactly once")
+                positions.append(start + at)
+            self.bounds.append((start, start + len(body)))
+            start += len(body)
+        self.index = (np.array(positions, dtype=np.intp)[:, None] + np.arange(8)).reshape(-1)
+        self.lengths = [b - a for a, b in self.bounds]
+
+    def fill(self, values: np.ndarray) -> list[bytes]:
+        """``values``: float64, every placeholder's value in prototype order."""
+        self.buffer[self.index] = np.ascontiguousarray(values, dtype="<f8").view(np.uint8)
+        data = memoryview(self.buffer.tobytes())
+        return [data[a:b] for a, b in self.bounds]
+
+
+def _field_tag(encoded_with_one_empty_field: bytes, empty_tail: int) -> bytes:
+    """The tag bytes of a length-delimited field, from the SDK's encoding of a message with
+    only that field set to a value of ``empty_tail`` bytes (length prefix included)."""
+    return encoded_with_one_empty_field[:-empty_tail]
+
+
+_ENTITIES_TAG = _field_tag(SceneUpdate(entities=[SceneEntity()]).encode(), 1)
+_DATA_TAG = _field_tag(PointCloud(data=b"\0").encode(), 2)
+
+
+def _rgba(colour: tuple) -> Color:
+    r, g, b, *a = colour
+    return Color(r=r, g=g, b=b, a=a[0] if a else 1.0)
+
+
+def _pose(x: float, y: float, z: float, qz: float = 0.0, qw: float = 1.0) -> Pose:
+    return Pose(position=Vector3(x=x, y=y, z=z), orientation=Quaternion(x=0.0, y=0.0, z=qz, w=qw))
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """What the scene draws: sizes and counts of one env's robots and props."""
+
+    n_agents: int
+    robot_radius: float
+    n_obstacles: int = 0
+    obstacle_radius: float = 0.0
+    n_targets: int = 0
+    target_radius: float = 0.0
+    evader: bool = False
+    flock_target: bool = False
+    flock_target_radius: float = 0.0
+    lidar_rays: int = 0
+    """Rays per robot drawn in the scene (0: none)."""
+
+    @property
+    def has_props(self) -> bool:
+        return bool(self.evader or self.n_obstacles or self.n_targets or self.flock_target)
 
 
 class SceneBuilder:
-    """Turns the logged poses of one control step into one ``foxglove.SceneUpdate``.
+    """One control step's Foxglove messages for the first ``worlds`` worlds of a batch.
 
-    The arena (floor and walls) is built once; robots, props and lidar rays per call.
+    ``update(time_ns, values)`` takes the [W, ...] arrays the writer logs (``agent_pos``,
+    ``agent_yaw``, optional ``evader_pos``, ``evader_yaw``, ``obstacles``, ``targets``,
+    ``flock_target``) and the lidar ray ends [W, N, R, 2], and returns the messages by kind:
+    ``scene`` (bytes), ``robots``, ``props`` and ``lidar`` (one bytes per world).
     """
 
     def __init__(
         self,
-        *,
-        n_agents: int,
-        robot_radius: float,
-        obstacle_radius: float,
-        target_radius: float,
-        flock_target_radius: float,
-        lidar_rays: np.ndarray,
+        spec: SceneSpec,
         worlds: int,
-        lidar: bool = True,
+        lidar_directions: np.ndarray | None = None,
+        lidar_range: float = np.inf,
     ):
-        self.n_agents = n_agents
-        self.robot_radius = robot_radius
-        self.obstacle_radius = obstacle_radius
-        self.target_radius = target_radius
-        self.flock_target_radius = flock_target_radius
-        self.rays = np.asarray(lidar_rays, dtype=np.float64)
+        self.spec = spec
         self.worlds = worlds
-        self.lidar = lidar
-        self._arena = self._arena_cubes()
-        self._agent_colours = [
-            _rgba((*AGENT_COLOURS[k % len(AGENT_COLOURS)], 1.0)) for k in range(n_agents)
+        self.rays = None if lidar_directions is None else np.asarray(lidar_directions, float)
+        self.max_range = lidar_range
+        """Readings at or beyond this are misses: no point in the cloud."""
+        s = spec
+        n, r = s.n_agents, s.lidar_rays
+        self._ray_pairs = None
+        if r:
+            pairs = np.stack([np.repeat(np.arange(n), r), n + np.arange(n * r)], axis=1)
+            self._ray_pairs = pairs.reshape(-1).tolist()
+        # every prototype in one template: the scene's entities kind-major (every world's
+        # arena, every world's agents, ...), then every world's robots and props poses
+        self.kinds = ["agents"]
+        self.kinds += ["evader"] * s.evader + ["obstacles"] * bool(s.n_obstacles)
+        self.kinds += ["targets"] * bool(s.n_targets) + ["flock_target"] * s.flock_target
+        self.kinds += ["lidar"] * bool(r)
+        bodies, slots, shapes = [], [], {}
+        for kind in ["arena", *self.kinds]:
+            for w in range(worlds):
+                slot = _Slots()
+                bodies.append(self._entity(w, kind, slot))
+                slots.append(slot.count)
+            shapes[kind] = slot.count
+        self._n_entities = len(bodies)
+        self._poses = ["robots"] + ["props"] * s.has_props
+        for kind in self._poses:
+            for w in range(worlds):
+                slot = _Slots()
+                bodies.append(self._poses_body(w, kind, slot))
+                slots.append(slot.count)
+            shapes[kind] = slot.count
+        self._template = _Templates(bodies, slots)
+        self._heads: dict[int, list[bytes]] = {}
+        # writable views of the template's values, one per kind: [W, ...]
+        self._values = np.zeros(sum(slots))
+        self._view, start = {}, 0
+        for kind, count in shapes.items():
+            self._view[kind] = self._values[start : start + worlds * count].reshape(worlds, -1)
+            start += worlds * count
+        self._cloud_heads = [
+            PointCloud(
+                frame_id=world_frame(w),
+                pose=_pose(0.0, 0.0, 0.0),
+                point_stride=12,
+                fields=[
+                    PackedElementField(
+                        name=axis, offset=4 * k, type=PackedElementFieldNumericType.Float32
+                    )
+                    for k, axis in enumerate("xyz")
+                ],
+            ).encode()
+            for w in range(worlds)
         ]
-        self._evader = _rgba(EVADER_COLOUR)
-        self._obstacle = _rgba(OBSTACLE_COLOUR)
-        self._target = _rgba(TARGET_COLOUR)
-        self._target_size = _vec(2 * target_radius, 2 * target_radius, 0.01)
-        self._flock_target = _rgba(FLOCK_TARGET_COLOUR)
-        self._lidar_colour = _rgba(LIDAR_COLOUR)
-        self._ray_indices: list[int] | None = None
+        self._data_heads = [_DATA_TAG + _varint(12 * k) for k in range(n * r + 1)]
+
+    # --- prototypes ---------------------------------------------------------------------
+    def _entity(self, world: int, kind: str, slot: _Slots) -> bytes:
+        s, frame = self.spec, world_frame(world)
+        d = 2 * s.robot_radius
+        robot_size = Vector3(x=d, y=d, z=d)
+        parts: dict = {}
+        if kind == "arena":
+            parts["cubes"] = self._arena()
+        elif kind == "agents":
+            parts["cylinders"] = [
+                CylinderPrimitive(
+                    pose=_pose(slot(), slot(), HEIGHT, slot(), slot()),
+                    size=robot_size,
+                    bottom_scale=1.0,
+                    top_scale=1.0,
+                    color=_rgba((*AGENT_COLOURS[k % len(AGENT_COLOURS)], 1.0)),
+                )
+                for k in range(s.n_agents)
+            ]
+        elif kind == "evader":
+            parts["cylinders"] = [
+                CylinderPrimitive(
+                    pose=_pose(slot(), slot(), HEIGHT, slot(), slot()),
+                    size=robot_size,
+                    bottom_scale=1.0,
+                    top_scale=1.0,
+                    color=_rgba(EVADER_COLOUR),
+                )
+            ]
+        elif kind == "obstacles":
+            o = 2 * s.obstacle_radius
+            parts["spheres"] = [
+                SpherePrimitive(
+                    pose=_pose(slot(), slot(), HEIGHT),
+                    size=Vector3(x=o, y=o, z=o),
+                    color=_rgba(OBSTACLE_COLOUR),
+                )
+                for _ in range(s.n_obstacles)
+            ]
+        elif kind == "targets":
+            t = 2 * s.target_radius
+            parts["cylinders"] = [
+                CylinderPrimitive(
+                    pose=_pose(slot(), slot(), HEIGHT),
+                    size=Vector3(x=t, y=t, z=0.01),
+                    bottom_scale=1.0,
+                    top_scale=1.0,
+                    color=_rgba(TARGET_COLOUR),
+                )
+                for _ in range(s.n_targets)
+            ]
+        elif kind == "flock_target":
+            f = 2 * s.flock_target_radius
+            parts["spheres"] = [
+                SpherePrimitive(
+                    pose=_pose(slot(), slot(), HEIGHT),
+                    size=Vector3(x=f, y=f, z=f),
+                    color=_rgba(FLOCK_TARGET_COLOUR),
+                )
+            ]
+        elif kind == "lidar":
+            n = s.n_agents + s.n_agents * s.lidar_rays
+            parts["lines"] = [
+                LinePrimitive(
+                    type=LinePrimitiveLineType.LineList,
+                    pose=_pose(0.0, 0.0, 0.0),
+                    thickness=1.0,
+                    scale_invariant=True,
+                    points=[Point3(x=slot(), y=slot(), z=HEIGHT) for _ in range(n)],
+                    color=_rgba(LIDAR_COLOUR),
+                    indices=self._ray_pairs,
+                )
+            ]
+        # the timestamp is left out here: each message prefixes its own
+        return SceneEntity(
+            frame_id=frame,
+            id=f"{frame}/{kind}",
+            lifetime=Duration(sec=0, nsec=0),  # zero: until replaced
+            frame_locked=True,
+            **parts,
+        ).encode()
 
     @staticmethod
-    def _arena_cubes() -> list[dict[str, Any]]:
+    def _arena() -> list[CubePrimitive]:
         offset = ARENA_HALF + WALL_HALF_THICKNESS
         long_side = 2 * (ARENA_HALF + 2 * WALL_HALF_THICKNESS)
         thick = 2 * WALL_HALF_THICKNESS
@@ -342,175 +366,116 @@ class SceneBuilder:
             ((-offset, 0.0), (thick, long_side)),
         ]
         cubes = [
-            {
-                "pose": _pose_xy(0.0, 0.0, -0.005),
-                "size": _vec(long_side, long_side, 0.01),
-                "color": _rgba(FLOOR_COLOUR),
-            }
+            CubePrimitive(
+                pose=_pose(0.0, 0.0, -0.005),
+                size=Vector3(x=long_side, y=long_side, z=0.01),
+                color=_rgba(FLOOR_COLOUR),
+            )
         ]
         cubes += [
-            {
-                "pose": _pose_xy(x, y, 2 * HEIGHT),
-                "size": _vec(sx, sy, 4 * HEIGHT),
-                "color": _rgba(WALL_COLOUR),
-            }
+            CubePrimitive(
+                pose=_pose(x, y, 2 * HEIGHT),
+                size=Vector3(x=sx, y=sy, z=4 * HEIGHT),
+                color=_rgba(WALL_COLOUR),
+            )
             for (x, y), (sx, sy) in walls
         ]
         return cubes
 
-    def _spheres(self, xy: list, diameter: float, colour: dict) -> list[dict[str, Any]]:
-        size = _vec(diameter, diameter, diameter)
-        return [
-            {
-                "pose": {"position": _vec(x, y, HEIGHT), "orientation": IDENTITY},
-                "size": size,
-                "color": colour,
-            }
-            for x, y in xy
-        ]
+    def _poses_body(self, world: int, kind: str, slot: _Slots) -> bytes:
+        s = self.spec
+        if kind == "robots":
+            poses = [_pose(slot(), slot(), HEIGHT, slot(), slot()) for _ in range(s.n_agents)]
+        else:  # props: evader, obstacles, targets, flocking target, in this order
+            poses = [_pose(slot(), slot(), HEIGHT, slot(), slot()) for _ in range(s.evader)]
+            count = s.n_obstacles + s.n_targets + int(s.flock_target)
+            poses += [_pose(slot(), slot(), HEIGHT) for _ in range(count)]
+        return PosesInFrame(frame_id=world_frame(world), poses=poses).encode()
 
-    def _discs(
-        self, xy: list, quat_zw: list | None, size: dict, colours: list[dict[str, float]]
-    ) -> list[dict[str, Any]]:
-        if quat_zw is None:
-            quat_zw = [(0.0, 1.0)] * len(xy)
-        return [
-            {
-                "pose": {
-                    "position": _vec(x, y, HEIGHT),
-                    "orientation": {"x": 0.0, "y": 0.0, "z": qz, "w": qw},
-                },
-                "size": size,
-                "bottom_scale": 1.0,
-                "top_scale": 1.0,
-                "color": c,
-            }
-            for (x, y), (qz, qw), c in zip(xy, quat_zw, colours, strict=True)
-        ]
-
+    # --- per step -------------------------------------------------------------------------
     def update(
         self, time_ns: int, pose: dict[str, np.ndarray], lidar: np.ndarray | None
-    ) -> dict[str, Any]:
-        """The scene of every world at one instant.
-
-        ``pose`` holds the [W, ...] arrays the writer logs (``agent_pos``, ``agent_yaw``,
-        optional ``evader_pos``, ``obstacles``, ``targets``, ``flock_target``); ``lidar`` the
-        [W, N, R] ray readings, drawn as line segments from each robot.
-        """
-        stamp = foxglove_time(time_ns)
-        worlds = self.worlds
-        # whole-batch numpy first, then plain lists: the per-primitive loop stays cheap
-        xy = {k: np.round(pose[k][:worlds], DECIMALS).tolist() for k in _DRAWN if k in pose}
-        quat = {
-            k: np.round(
-                np.stack([np.sin(0.5 * pose[k][:worlds]), np.cos(0.5 * pose[k][:worlds])], axis=-1),
-                DECIMALS,
-            ).tolist()
-            for k in ("agent_yaw", "evader_yaw")
-            if k in pose
-        }
-        if self.lidar and lidar is not None:
-            rays = self._ray_points(pose["agent_pos"][:worlds], np.asarray(lidar)[:worlds])
-        robot_size = _vec(2 * self.robot_radius, 2 * self.robot_radius, 2 * self.robot_radius)
-        entities = []
-        for w in range(worlds):
-            frame = world_frame(w)
-
-            def entity(name: str, frame=frame, **primitives) -> dict[str, Any]:
-                return {
-                    "timestamp": stamp,
-                    "frame_id": frame,
-                    "id": f"{frame}/{name}",
-                    "lifetime": ZERO_DURATION,
-                    "frame_locked": True,
-                    **primitives,
-                }
-
-            entities.append(entity("arena", cubes=self._arena))
-            entities.append(
-                entity(
-                    "agents",
-                    cylinders=self._discs(
-                        xy["agent_pos"][w], quat["agent_yaw"][w], robot_size, self._agent_colours
-                    ),
-                )
+    ) -> dict[str, bytes | list[bytes]]:
+        """The messages of one instant; ``lidar`` the [W, N, R] readings (metres) or None."""
+        s, w, view = self.spec, self.worlds, self._view
+        stamp = timestamp(time_ns)
+        xy = pose["agent_pos"][:w]
+        agents = view["agents"].reshape(w, s.n_agents, 4)
+        _planar(agents, xy, pose["agent_yaw"][:w])
+        view["robots"][:] = view["agents"]
+        props = []
+        if s.evader:
+            _planar(
+                view["evader"].reshape(w, 1, 4),
+                pose["evader_pos"][:w, None],
+                pose["evader_yaw"][:w, None],
             )
-            if "evader_pos" in xy:
-                entities.append(
-                    entity(
-                        "evader",
-                        cylinders=self._discs(
-                            [xy["evader_pos"][w]],
-                            [quat["evader_yaw"][w]],
-                            robot_size,
-                            [self._evader],
-                        ),
-                    )
-                )
-            if "obstacles" in xy:
-                entities.append(
-                    entity(
-                        "obstacles",
-                        spheres=self._spheres(
-                            xy["obstacles"][w], 2 * self.obstacle_radius, self._obstacle
-                        ),
-                    )
-                )
-            if "targets" in xy:
-                targets = xy["targets"][w]
-                entities.append(
-                    entity(
-                        "targets",
-                        cylinders=self._discs(
-                            targets, None, self._target_size, [self._target] * len(targets)
-                        ),
-                    )
-                )
-            if "flock_target" in xy:
-                entities.append(
-                    entity(
-                        "flock_target",
-                        spheres=self._spheres(
-                            [xy["flock_target"][w]],
-                            2 * self.flock_target_radius,
-                            self._flock_target,
-                        ),
-                    )
-                )
-            if self.lidar and lidar is not None:
-                points, indices = rays[w]
-                entities.append(
-                    entity(
-                        "lidar",
-                        lines=[
-                            {
-                                "type": LINE_LIST,
-                                "pose": {"position": _vec(0.0, 0.0, 0.0), "orientation": IDENTITY},
-                                "thickness": 1.0,
-                                "scale_invariant": True,
-                                "points": points,
-                                "color": self._lidar_colour,
-                                "indices": indices,
-                            }
-                        ],
-                    )
-                )
-        return {"deletions": [], "entities": entities}
+            props.append(view["evader"])
+        for key in ("obstacles", "targets", "flock_target"):
+            if key in view:
+                view[key][:] = pose[key][:w].reshape(w, -1)
+                props.append(view[key])
+        if props:
+            view["props"][:] = np.concatenate(props, axis=1) if len(props) > 1 else props[0]
+        ends = None
+        if s.lidar_rays and lidar is not None:
+            ends = self.ray_ends(xy, lidar[:w])  # [W, N, R, 2]
+            rays = view["lidar"].reshape(w, -1, 2)
+            rays[:, : s.n_agents] = xy
+            rays[:, s.n_agents :] = ends.reshape(w, -1, 2)
+        bodies = self._template.fill(self._values)
+        n = self._n_entities
+        ts_entity = SceneEntity(timestamp=stamp).encode()
+        heads = self._heads.get(len(ts_entity))
+        if heads is None:
+            heads = [
+                _ENTITIES_TAG + _varint(len(ts_entity) + k) for k in self._template.lengths[:n]
+            ]
+            self._heads[len(ts_entity)] = heads
+        pieces = [b""] * (3 * n)
+        pieces[0::3] = heads
+        pieces[1::3] = [ts_entity] * n
+        pieces[2::3] = bodies[:n]
+        ts_poses = PosesInFrame(timestamp=stamp).encode()
+        out: dict[str, bytes | list[bytes]] = {"scene": b"".join(pieces)}
+        for k, kind in enumerate(self._poses):
+            out[kind] = [ts_poses + body for body in bodies[n + k * w : n + (k + 1) * w]]
+        if ends is not None:
+            out["lidar"] = self._clouds(stamp, lidar[:w], ends)
+        return out
 
-    def _ray_points(self, origins: np.ndarray, readings: np.ndarray) -> list[tuple[list, list]]:
-        """Per world, one LINE_LIST's points and indices: each robot's origin once, then
-        the end of every ray (the hit, or the range); index pairs join them."""
-        worlds, n, r = readings.shape
-        if self._ray_indices is None or len(self._ray_indices) != 2 * n * r:
-            pairs = np.stack([np.repeat(np.arange(n), r), n + np.arange(n * r)], axis=1)
-            self._ray_indices = pairs.reshape(-1).tolist()
-        points = np.empty((worlds, n + n * r, 2))
-        points[:, :n] = origins
-        ends = points[:, n:].reshape(worlds, n, r, 2)
-        np.multiply(readings[..., None], self.rays, out=ends)
+    def ray_ends(self, origins: np.ndarray, readings: np.ndarray) -> np.ndarray:
+        """[W, N, R, 2]: where every ray ends (its hit, or its range), in the world frame."""
+        ends = readings[..., None] * self.rays
         ends += origins[:, :, None]
-        np.round(points, DECIMALS, out=points)
-        return [
-            ([{"x": x, "y": y, "z": HEIGHT} for x, y in world], self._ray_indices)
-            for world in points.tolist()
-        ]
+        return ends
+
+    def _clouds(self, stamp: Timestamp, readings: np.ndarray, ends: np.ndarray) -> list[bytes]:
+        """Per world, a PointCloud of the ray ends that hit something (before the range)."""
+        w = readings.shape[0]
+        hit = readings < self.max_range
+        points = np.empty((*ends.shape[:-1], 3), dtype="<f4")
+        points[..., :2] = ends
+        points[..., 2] = HEIGHT
+        counts = hit.reshape(w, -1).sum(axis=1).tolist()
+        data = points[hit].tobytes()
+        ts = PointCloud(timestamp=stamp).encode()
+        out, start = [], 0
+        for world in range(w):
+            stop = start + 12 * counts[world]
+            out.append(ts + self._cloud_heads[world] + self._data_heads[counts[world]])
+            out[-1] += data[start:stop]
+            start = stop
+        return out
+
+
+PROP_KINDS = ("evader", "obstacles", "targets", "flock_target")
+"""The order of the props in ``/world_W/props``."""
+
+
+def _planar(out: np.ndarray, xy: np.ndarray, yaw: np.ndarray) -> None:
+    """``out`` [W, K, 4] := x, y and the quaternion's z, w of headings about the vertical."""
+    half = 0.5 * yaw
+    out[..., :2] = xy
+    np.sin(half, out=out[..., 2])
+    np.cos(half, out=out[..., 3])

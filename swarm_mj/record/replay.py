@@ -126,16 +126,26 @@ def deviation(logged: Any, now: Any) -> float:
 
 
 def _state_deviations(
-    prefix: str, logged: dict[str, Any], now: dict[str, Any], out: dict[str, float]
+    prefix: str,
+    logged: dict[str, Any],
+    now: dict[str, Any],
+    out: dict[str, float],
+    notes: list[str] | None = None,
 ) -> None:
     for key in logged.keys() | now.keys():
         name = f"{prefix}/{key}"
-        if key not in logged or key not in now:
+        if key not in logged and notes is not None and prefix.count("/") <= 1:
+            # a part of the state that this swarm-mj keeps and the recording's did not:
+            # nothing to compare (an older recording)
+            note = f"the recorded states have no {key!r}: not compared"
+            if note not in notes:
+                notes.append(note)
+        elif key not in logged or key not in now:
             out[name] = float("inf")
         elif key == "rng":
             out[name] = 0.0 if logged[key] == now[key] else float("inf")
         elif isinstance(logged[key], dict):
-            _state_deviations(name, logged[key], now[key], out)
+            _state_deviations(name, logged[key], now[key], out, notes)
         else:
             out[name] = deviation(logged[key], now[key])
 
@@ -169,11 +179,7 @@ def _step_deviations(env: Any, logged: dict[str, Any], result: tuple) -> dict[st
         "reward_terms": info["reward_terms"],
         "events": info["events"],
         "pose": pose,
-        "contacts": contacts(
-            pose,
-            env.robot.radius,
-            env.scene.props.obstacle_radius if env.scene.props.n_obstacles else 0.0,
-        ),
+        "contacts": contacts(env, pose),
     }
     for group, values in groups.items():
         for key in logged[group].keys() | values.keys():
@@ -215,13 +221,20 @@ def verify(rec: Recording) -> VerifyReport:
             state = message["state"]
             found: dict[str, float] = {}
             if message["reason"] == "reset" and reset_seed is not None:
-                _state_deviations("reset/state", state, env.get_state(), found)
+                _state_deviations("reset/state", state, env.get_state(), found, report.notes)
             elif message["reason"] == "autoreset" and ready:
-                _state_deviations("state", state, env.get_state(), found)
+                _state_deviations("state", state, env.get_state(), found, report.notes)
             _keep_max(report.deviations, found)
             env.set_state(state)
             ready = True
             report.segments += 1
+        elif kind == "gap":  # a damaged chunk was skipped: wait for the next snapshot
+            if ready:
+                report.notes.append(
+                    f"a damaged chunk at byte {message['offset']:,} was skipped: the steps "
+                    "after it are re-simulated from the next state snapshot"
+                )
+            ready = False
         elif ready:
             actions = message["actions"]
             result = env.step(actions)
@@ -330,6 +343,8 @@ def frames(rec: Recording, world: int = 0) -> Iterator[tuple[int, int, dict[str,
     for kind, message in rec.timeline:
         if kind == "reset":
             before = message["pose"]
+        elif kind == "gap":
+            before = None  # the poses before the next step were lost
         elif kind == "step":
             if before is not None:
                 yield (int(message["episode"][world]), int(message["t"][world]), before)

@@ -17,47 +17,59 @@ episode boundaries, the exact state from the env. ``record_episodes`` runs a pol
 through this loop; ``McapEpisodeSink`` is the same writer behind the trainer's
 evaluation-episode hooks (``on_reset`` / ``on_step`` / ``close``).
 
-What a file holds (JSON messages; the scene in Foxglove's schemas):
+What a file holds (the step in protobuf, exact; the views in Foxglove's own schemas, in
+protobuf, from the Foxglove SDK; the rare records in JSON):
 
-========================  ========================  ======================================
-topic                     schema                    one message
-========================  ========================  ======================================
-``/swarm/reset``          ``swarm_mj.Reset``        per ``reset``: seed, label, iteration,
-                                                    observations, poses
-``/swarm/step``           ``swarm_mj.Step``         per control step, all worlds: actions,
-                                                    rewards, named reward terms, events,
-                                                    contacts, termination, observations,
-                                                    poses (x, y, yaw, every joint's qpos,
-                                                    props), velocities; optional latents,
-                                                    reconstruction error, OOD flag
-``/swarm/episode``        ``swarm_mj.Episode``      per episode start and end (return,
-                                                    length, why it ended)
-``/swarm/state``          ``swarm_mj.State``        ``env.get_state()`` at every reset and
-                                                    after every step that began an episode
-``/foxglove/scene``       ``foxglove.SceneUpdate``  per control step: the state its action
-                                                    was taken in (robots, walls, props,
-                                                    lidar rays)
+========================  ==========================  ====================================
+topic                     schema                      one message
+========================  ==========================  ====================================
+``/swarm/reset``          ``swarm_mj.Reset`` (JSON)   per ``reset``: seed, label,
+                                                      iteration, observations, poses
+``/swarm/step``           ``swarm_mj.Step``           per control step, all worlds:
+                          (protobuf)                  actions, rewards, named reward
+                                                      terms, events, contacts,
+                                                      termination, observations, poses
+                                                      (x, y, yaw, every joint's qpos,
+                                                      props), velocities; optional
+                                                      latents, reconstruction error, OOD
+``/swarm/episode``        ``swarm_mj.Episode`` (JSON) per episode start and end (return,
+                                                      length, why it ended)
+``/swarm/state``          ``swarm_mj.State`` (JSON)   ``env.get_state()`` at every reset
+                                                      and after every step that began an
+                                                      episode
+``/foxglove/scene``       ``foxglove.SceneUpdate``    per control step: the state its
+                                                      action was taken in (robots, walls,
+                                                      props, lidar rays)
+``/world_W/robots``       ``foxglove.PosesInFrame``   per control step: world W's robots
+``/world_W/props``        ``foxglove.PosesInFrame``   ... its evader, obstacles, targets,
+                                                      flocking target (tasks with props)
+``/world_W/lidar``        ``foxglove.PointCloud``     ... where its lidar rays hit
 ``/foxglove/tf``          ``foxglove.FrameTransforms``  per reset: each world's frame
-========================  ========================  ======================================
+========================  ==========================  ====================================
 
-A step message at time ``T`` describes the control step that starts at ``T``: the scene
-at ``T`` shows the state the actions were chosen in, the step message the actions and
-what followed (poses and observations after the step; after an autoreset, of the new
-episode, as the env returns them). Times advance by ``control_dt`` per step from the
-recording's start (wall clock).
+``/swarm/step`` holds each array's raw bytes (``swarm_mj.record.arrays``): exact, in the
+env's own dtypes. A step message at time ``T`` describes the control step that starts at
+``T``: the scene at ``T`` shows the state the actions were chosen in, the step message the
+actions and what followed (poses and observations after the step; after an autoreset, of
+the new episode, as the env returns them). Times advance by ``control_dt`` per step from
+the recording's start (wall clock).
 
 The file also carries the metadata record ``swarm_mj`` (resolved config, seed, task,
-robot, package versions) and the compiled scene MJCF and robot file as attachments.
-Chunks are zstd-compressed and closed (written and flushed to the OS) at every episode
-end and whenever ``chunk_size`` bytes of messages are pending, so a killed process loses
-at most the chunk in progress; ``swarm_mj.record.reader`` recovers the rest.
+robot, package versions) and the compiled scene MJCF and robot file as attachments. It is
+written by the Foxglove SDK's MCAP writer (native code) in zstd chunks, each closed (written
+and flushed to the OS) at every episode end and once ``chunk_size`` bytes of messages are
+pending, so a killed process loses at most the chunk in progress;
+``swarm_mj.record.reader`` recovers the rest. The file is locked (``flock``) while it is
+written: a second writer of the same file is refused.
 """
 
 from __future__ import annotations
 
 import base64
 import datetime
+import fcntl
 import json
+import os
 import platform
 import time
 from collections.abc import Callable
@@ -66,23 +78,23 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
+import foxglove
 import numpy as np
 import orjson
-from mcap.writer import CompressionType, Writer
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 import swarm_mj
 from swarm_mj.episodes import EpisodeSink
-from swarm_mj.record.foxglove import (
-    FRAME_TRANSFORMS_SCHEMA,
-    SCENE_UPDATE_SCHEMA,
-    SceneBuilder,
-    frame_transforms,
-)
+from swarm_mj.errors import UserError
+from swarm_mj.record.arrays import LAYOUT_KEY, Layout
+from swarm_mj.record.foxglove import SCHEMAS, SceneBuilder, SceneSpec, frame_transforms
 from swarm_mj.scene import ARENA_HALF
 from swarm_mj.sim import lidar_directions
 
 FORMAT = "swarm-mj-episodes"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""1: every message JSON (read still); 2: ``/swarm/step`` in protobuf, Foxglove's schemas in
+protobuf, per-world poses and lidar points."""
 METADATA_NAME = "swarm_mj"
 """Name of the metadata record every recording has: how a reader knows the file is ours."""
 SCENE_ATTACHMENT = "scene.xml"
@@ -94,6 +106,13 @@ TOPIC_EPISODE = "/swarm/episode"
 TOPIC_STATE = "/swarm/state"
 TOPIC_SCENE = "/foxglove/scene"
 TOPIC_TF = "/foxglove/tf"
+STEP_SCHEMA = "swarm_mj.Step"
+
+
+def world_topic(world: int, kind: str) -> str:
+    """``/world_W/robots``, ``/world_W/props``, ``/world_W/lidar``."""
+    return f"/world_{world}/{kind}"
+
 
 TOUCH_TOLERANCE = 1e-3
 """Centre distances within this of touching count as contact (as the tasks count it)."""
@@ -112,33 +131,6 @@ SWARM_SCHEMAS: dict[str, dict[str, Any]] = {
             "obs": _ARRAY,
             "pose": {"type": "object"},
             "contacts": {"type": "object"},
-        },
-    },
-    "swarm_mj.Step": {
-        "title": "swarm_mj.Step",
-        "type": "object",
-        "description": "One control step of every world; arrays are [W, ...].",
-        "properties": {
-            "step": {"type": "integer"},
-            "episode": _ARRAY,
-            "t": _ARRAY,
-            "time": _ARRAY,
-            "actions": _ARRAY,
-            "rewards": _ARRAY,
-            "reward_terms": {"type": "object"},
-            "events": {"type": "object"},
-            "contacts": {"type": "object"},
-            "terminated": _ARRAY,
-            "truncated": _ARRAY,
-            "diverged": _ARRAY,
-            "episode_return": _ARRAY,
-            "episode_length": _ARRAY,
-            "final_obs": {"type": ["array", "null"]},
-            "obs": _ARRAY,
-            "pose": {"type": "object"},
-            "latents": {"type": ["array", "null"]},
-            "recon_error": {"type": ["array", "null"]},
-            "ood": {"type": ["array", "null"]},
         },
     },
     "swarm_mj.Episode": {
@@ -166,6 +158,85 @@ SWARM_SCHEMAS: dict[str, dict[str, Any]] = {
         },
     },
 }
+
+
+class RecordingError(UserError):
+    """A file that cannot be read or written as a recording; the message names the file,
+    the problem and what to do."""
+
+
+class OutputExistsError(RecordingError, FileExistsError):
+    """The output file exists and ``force`` was not given."""
+
+
+class OutputLockedError(RecordingError):
+    """Another process is writing the output file."""
+
+
+# --- the output file: checked before any work, held by one writer ---------------------------
+def check_output(path: str | Path, force: bool = False) -> Path:
+    """Raise ``RecordingError`` unless a recording can be written to ``path`` (creating its
+    folder): call it before the work that fills the file. Creates nothing but the folder."""
+    path = Path(path)
+    if path.is_dir():
+        raise RecordingError(
+            f"--out {path} is a folder; give a file path such as {path / 'episodes.mcap'}"
+        )
+    if path.exists() and not force:
+        raise OutputExistsError(
+            f"{path} exists; choose another path or pass force=True (--force) to overwrite it"
+        )
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise RecordingError(
+            f"cannot create the folder of {path} ({err.strerror or err}); choose a path in "
+            "a folder you can write"
+        ) from None
+    if not os.access(path.parent, os.W_OK):
+        raise RecordingError(
+            f"cannot write to the folder {path.parent}; choose a path in a folder you can write"
+        )
+    return path
+
+
+def _holder(fd: int) -> str:
+    """Which process holds the lock of the open file ``fd`` (Linux: /proc/locks)."""
+    inode = os.fstat(fd).st_ino
+    try:
+        for line in Path("/proc/locks").read_text().splitlines():
+            parts = line.split()
+            if len(parts) > 5 and parts[1] == "FLOCK" and parts[5].endswith(f":{inode}"):
+                return f"process {parts[4]}"
+    except OSError:
+        pass
+    return "another process"
+
+
+def claim_output(path: Path, force: bool) -> int:
+    """Open ``path`` for writing and lock it (``flock``): the file descriptor that holds
+    the lock. Nothing is truncated before the lock is held."""
+    flags = os.O_WRONLY | os.O_CREAT | (0 if force else os.O_EXCL)
+    check_output(path, force)
+    try:
+        fd = os.open(path, flags, 0o644)
+    except FileExistsError:
+        raise OutputExistsError(
+            f"{path} exists; choose another path or pass force=True (--force) to overwrite it"
+        ) from None
+    except OSError as err:
+        raise RecordingError(
+            f"cannot write {path} ({err.strerror or err}); choose a path in a folder you can write"
+        ) from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = _holder(fd)
+        os.close(fd)
+        raise OutputLockedError(
+            f"{path} is being written by {holder}; wait for it to finish or choose another path"
+        ) from None
+    return fd
 
 
 # --- exact, JSON-ready encoding of env states -------------------------------------------------
@@ -201,7 +272,7 @@ def decode_state(value: Any) -> Any:
 
 # --- what is logged of the env, shared with the verifier -------------------------------------
 def read_poses(env: Any) -> dict[str, np.ndarray]:
-    """[W, ...] poses and velocities of robots and props, as the env's physics holds them."""
+    """[W, ...] poses and velocities of robots and props, through ``BatchSim``'s views."""
     sim, props = env.sim, env.scene.props
     pose = {
         "agent_pos": sim.agent_pos(),
@@ -210,34 +281,29 @@ def read_poses(env: Any) -> dict[str, np.ndarray]:
         "qpos": sim.qpos.copy(),  # every joint: enough to draw any robot exactly
     }
     if props.evader:
-        yaw_adr = int(sim.model.joint("evader/yaw").qposadr[0])
         pose["evader_pos"] = sim.evader_pos()
-        pose["evader_yaw"] = sim.qpos[:, yaw_adr].copy()
+        pose["evader_yaw"] = sim.evader_yaw()
         pose["evader_vel"] = sim.evader_vel()
     if props.n_obstacles:
-        pose["obstacles"] = sim.mocap_pos[:, sim.obstacle_mocap, :2].copy()
+        pose["obstacles"] = sim.obstacle_xy()
     if props.n_targets:
-        pose["targets"] = sim.mocap_pos[:, sim.target_mocap, :2].copy()
+        pose["targets"] = sim.target_xy()
     if props.flock_target:
-        pose["flock_target"] = sim.mocap_pos[:, sim.flock_target_mocap, :2].copy()
+        pose["flock_target"] = sim.flock_target_xy()
     return pose
 
 
-def contacts(
-    pose: dict[str, np.ndarray], robot_radius: float, obstacle_radius: float
-) -> dict[str, np.ndarray]:
-    """[W] contact counts from the poses: robot pairs touching, robots touching a wall or an
-    obstacle. The env reports only what its task rewards; these hold for every task."""
-    pos = pose["agent_pos"]
-    n = pos.shape[1]
-    gap = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)
-    touching = gap < 2 * robot_radius + TOUCH_TOLERANCE
-    pairs = (touching.sum(axis=(1, 2)) - n) // 2
-    wall = (np.abs(pos) >= ARENA_HALF - robot_radius - TOUCH_TOLERANCE).any(axis=2).sum(axis=1)
+def contacts(env: Any, pose: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """[W] contact counts: robot pairs touching (the task's own ``agent_collisions``), robots
+    touching a wall or an obstacle. The env reports only what its task rewards; these hold
+    for every task."""
+    pos, radius, props = pose["agent_pos"], env.robot.radius, env.scene.props
+    pairs = env.task.agent_collisions(pos).sum(axis=1) // 2
+    wall = (np.abs(pos) >= ARENA_HALF - radius - TOUCH_TOLERANCE).any(axis=2).sum(axis=1)
     out = {"robot_robot": pairs.astype(np.int64), "robot_wall": wall.astype(np.int64)}
     if "obstacles" in pose:
         d = np.linalg.norm(pos[:, :, None] - pose["obstacles"][:, None], axis=-1)
-        hit = d < robot_radius + obstacle_radius + TOUCH_TOLERANCE
+        hit = d < radius + props.obstacle_radius + TOUCH_TOLERANCE
         out["robot_obstacle"] = hit.sum(axis=(1, 2)).astype(np.int64)
     return out
 
@@ -245,7 +311,7 @@ def contacts(
 def package_versions() -> dict[str, str]:
     """Versions that decide whether a re-simulation can be exact."""
     versions = {"swarm_mj": swarm_mj.__version__, "python": platform.python_version()}
-    for package in ("mujoco", "mcap", "numpy"):
+    for package in ("mujoco", "mcap", "numpy", "foxglove-sdk"):
         try:
             versions[package] = version(package)
         except PackageNotFoundError:
@@ -268,16 +334,20 @@ def _exact_all(d: dict[str, Any]) -> dict[str, np.ndarray]:
     return {k: exact(v) for k, v in d.items()}
 
 
+_OPTIONAL = ("latents", "recon_error", "ood")
+
+
 class EpisodeWriter:
     """Logs one env's episodes to an MCAP file; see the module docstring.
 
-    ``path`` must not exist unless ``force``: the writer writes to it directly (no temporary
-    file), so a crash leaves a partial file that the reader recovers. ``scene`` turns the
-    Foxglove scene off (smaller, faster files); ``scene_worlds`` limits it to the first
-    worlds of a large batch; ``lidar`` draws the rays in it. A chunk closes at every
-    episode end and once ``chunk_size`` bytes of messages are pending: what a crash can
-    lose. ``metadata`` adds string key-values (e.g. a run name) as the ``swarm_mj.extra``
-    metadata record; ``start_time_ns`` fixes the first message's time (default: now).
+    ``path`` must not exist unless ``force``; it is locked while written, and written
+    directly (no temporary file), so a crash leaves a partial file that the reader
+    recovers. ``scene`` turns the Foxglove and Rerun views off (smaller, faster files);
+    ``scene_worlds`` limits them to the first worlds of a large batch; ``lidar`` draws the
+    rays and their hits. A chunk closes at every episode end and once ``chunk_size`` bytes
+    of messages are pending: what a crash can lose. ``metadata`` adds string key-values
+    (e.g. a run name) as the ``swarm_mj.extra`` metadata record; ``start_time_ns`` fixes the
+    first message's time (default: now).
     """
 
     def __init__(
@@ -295,22 +365,11 @@ class EpisodeWriter:
     ):
         self.path = Path(path)
         self.env = env
-        self.chunk_size = chunk_size
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            self._file = open(self.path, "wb" if force else "xb")
-        except FileExistsError:
-            raise FileExistsError(
-                f"{self.path} exists; choose another path or pass force=True "
-                "(--force) to overwrite it"
-            ) from None
-        # chunks end when this writer says so (flush), never by the library's size rule
-        self._mcap = Writer(self._file, chunk_size=1 << 62, compression=CompressionType.ZSTD)
+        self._lock = claim_output(self.path, force)
         self._closed = False
         self._start_ns = time.time_ns() if start_time_ns is None else int(start_time_ns)
         self._dt_ns = round(env.config.control_dt * 1e9)
         self._k = 0
-        self._pending_bytes = 0
         self._has_reset = False
         num = env.num_envs
         self._episode = np.full(num, -1, dtype=np.int64)  # -1: begun, not yet announced
@@ -318,52 +377,64 @@ class EpisodeWriter:
         self._next_episode = 0
         self._context: dict[str, Any] = {"label": None, "iteration": None, "seed": None}
         self._pending_scene: tuple[dict[str, np.ndarray], np.ndarray] | None = None
-        props = env.scene.props
-        self._obstacle_radius = props.obstacle_radius if props.n_obstacles else 0.0
         self._lidar_slice = env.obs_fields["lidar"]
+        self._step_layout: Layout | None = None
         self._scene = None
         if scene:
+            props = env.scene.props
+            rays = env.config.lidar_rays if lidar else 0
             self._scene = SceneBuilder(
-                n_agents=env.n_agents,
-                robot_radius=env.robot.radius,
-                obstacle_radius=props.obstacle_radius,
-                target_radius=props.target_radius,
-                flock_target_radius=props.flock_target_radius,
-                lidar_rays=lidar_directions(env.config.lidar_rays),
+                SceneSpec(
+                    n_agents=env.n_agents,
+                    robot_radius=env.robot.radius,
+                    n_obstacles=props.n_obstacles,
+                    obstacle_radius=props.obstacle_radius,
+                    n_targets=props.n_targets,
+                    target_radius=props.target_radius,
+                    evader=bool(props.evader),
+                    flock_target=bool(props.flock_target),
+                    flock_target_radius=props.flock_target_radius,
+                    lidar_rays=rays,
+                ),
                 worlds=min(num, scene_worlds or num),
-                lidar=lidar,
+                lidar_directions=lidar_directions(env.config.lidar_rays) if rays else None,
+                lidar_range=env.config.lidar_range,
             )
+        self._context_fox = foxglove.Context()
         try:
+            self._mcap = foxglove.open_mcap(
+                self.path,
+                allow_overwrite=True,  # the file is ours: created or claimed (locked) above
+                context=self._context_fox,
+                writer_options=MCAPWriteOptions(
+                    compression=MCAPCompression.Zstd,
+                    profile="",
+                    chunk_size=chunk_size,
+                    compression_threads=0,  # on this thread: no pool to compete with physics
+                ),
+            )
             self._start(metadata or {})
         except BaseException:
-            self._file.close()
+            self._release()
             raise
 
     # --- file layout ----------------------------------------------------------------------
+    def _channel(self, topic: str, name: str, encoding: str, data: bytes, **meta: str):
+        message_encoding = "json" if encoding == "jsonschema" else encoding
+        return foxglove.Channel(
+            topic,
+            message_encoding=message_encoding,
+            schema=foxglove.Schema(name=name, encoding=encoding, data=data),
+            context=self._context_fox,
+            metadata=meta or None,
+        )
+
     def _start(self, extra: dict[str, str]) -> None:
         env, w = self.env, self._mcap
-        w.start(profile="", library=f"swarm-mj {swarm_mj.__version__}")
-        self._channels = {}
-        topics = [
-            (TOPIC_RESET, "swarm_mj.Reset"),
-            (TOPIC_STEP, "swarm_mj.Step"),
-            (TOPIC_EPISODE, "swarm_mj.Episode"),
-            (TOPIC_STATE, "swarm_mj.State"),
-        ]
-        schemas = dict(SWARM_SCHEMAS)
-        if self._scene is not None:
-            topics += [
-                (TOPIC_SCENE, "foxglove.SceneUpdate"),
-                (TOPIC_TF, "foxglove.FrameTransforms"),
-            ]
-            schemas["foxglove.SceneUpdate"] = SCENE_UPDATE_SCHEMA
-            schemas["foxglove.FrameTransforms"] = FRAME_TRANSFORMS_SCHEMA
-        for topic, name in topics:
-            schema_id = w.register_schema(name, "jsonschema", json.dumps(schemas[name]).encode())
-            self._channels[topic] = w.register_channel(topic, "json", schema_id)
         config = env.config_dict()
         robot = env.robot
-        w.add_metadata(
+        # the metadata first: a reader knows the file is ours before any data
+        w.write_metadata(
             METADATA_NAME,
             {
                 "format": FORMAT,
@@ -384,21 +455,46 @@ class EpisodeWriter:
             },
         )
         if extra:
-            w.add_metadata(f"{METADATA_NAME}.extra", {str(k): str(v) for k, v in extra.items()})
-        w.add_attachment(
-            self._start_ns,
-            self._start_ns,
-            SCENE_ATTACHMENT,
-            "application/xml",
-            env.scene.xml.encode(),
-        )
-        w.add_attachment(
-            self._start_ns,
-            self._start_ns,
-            ROBOT_ATTACHMENT_PREFIX + robot.path.name,
-            "application/xml",
-            robot.xml.encode(),
-        )
+            w.write_metadata(f"{METADATA_NAME}.extra", {str(k): str(v) for k, v in extra.items()})
+        for name, media, data in (
+            (SCENE_ATTACHMENT, "application/xml", env.scene.xml.encode()),
+            (ROBOT_ATTACHMENT_PREFIX + robot.path.name, "application/xml", robot.xml.encode()),
+        ):
+            w.attach(
+                log_time=self._start_ns,
+                create_time=self._start_ns,
+                name=name,
+                media_type=media,
+                data=data,
+            )
+        self._channels = {
+            topic: self._channel(
+                topic, name, "jsonschema", json.dumps(SWARM_SCHEMAS[name]).encode()
+            )
+            for topic, name in (
+                (TOPIC_RESET, "swarm_mj.Reset"),
+                (TOPIC_EPISODE, "swarm_mj.Episode"),
+                (TOPIC_STATE, "swarm_mj.State"),
+            )
+        }
+        self._world_channels: dict[str, list] = {}
+        if self._scene is not None:
+            fox = {
+                TOPIC_SCENE: "foxglove.SceneUpdate",
+                TOPIC_TF: "foxglove.FrameTransforms",
+            }
+            for topic, name in fox.items():
+                self._channels[topic] = self._channel(topic, name, "protobuf", SCHEMAS[name].data)
+            kinds = {"robots": "foxglove.PosesInFrame"}
+            if self._scene.spec.has_props:
+                kinds["props"] = "foxglove.PosesInFrame"
+            if self._scene.spec.lidar_rays:
+                kinds["lidar"] = "foxglove.PointCloud"
+            for kind, name in kinds.items():
+                self._world_channels[kind] = [
+                    self._channel(world_topic(world, kind), name, "protobuf", SCHEMAS[name].data)
+                    for world in range(self._scene.worlds)
+                ]
         self.flush()
 
     def _time(self, k: int) -> int:
@@ -408,13 +504,18 @@ class EpisodeWriter:
         # orjson: ~20x the standard library's speed on numbers, and it writes numpy arrays
         # directly; float64 text is the shortest that reads back to the same bits
         data = orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
-        self._mcap.add_message(self._channels[topic], time_ns, data, time_ns)
-        self._pending_bytes += len(data)
+        self._channels[topic].log(data, log_time=time_ns)
+
+    def _write_scene(self, time_ns: int) -> None:
+        messages = self._scene.update(time_ns, *self._pending_scene)
+        self._channels[TOPIC_SCENE].log(messages.pop("scene"), log_time=time_ns)
+        for kind, per_world in messages.items():
+            for channel, data in zip(self._world_channels[kind], per_world, strict=True):
+                channel.log(data, log_time=time_ns)
 
     def flush(self) -> None:
         """Close the chunk in progress and hand everything to the OS (survives SIGKILL)."""
         self._mcap.flush()
-        self._pending_bytes = 0
 
     # --- logging --------------------------------------------------------------------------
     def write_reset(
@@ -441,18 +542,17 @@ class EpisodeWriter:
                 "iteration": iteration,
                 "obs": exact(obs),
                 "pose": _exact_all(pose),
-                "contacts": _exact_all(contacts(pose, env.robot.radius, self._obstacle_radius)),
+                "contacts": _exact_all(contacts(env, pose)),
             },
             t,
         )
         self._snapshot(self._k, "reset")
         if self._scene is not None:
-            self._write(TOPIC_TF, frame_transforms(self._scene.worlds, t), t)
+            self._channels[TOPIC_TF].log(frame_transforms(self._scene.worlds, t), log_time=t)
         self._episode[:] = -1
         self._episode_t[:] = 0
         self._pending_scene = (pose, np.asarray(obs)[..., self._lidar_slice])
         self._has_reset = True
-        self.flush()
 
     def write_step(
         self,
@@ -470,7 +570,8 @@ class EpisodeWriter:
         """Log the ``env.step(actions)`` that just returned the other arguments.
 
         ``latents`` [W, N, L], ``recon_error`` [W, N] and ``ood`` [W, N] come from a
-        communication layer, when one is used; they are logged as given.
+        communication layer, when one is used; they are logged as given (every step of a
+        recording with them, or none).
         """
         self._check_open()
         if not self._has_reset:
@@ -478,7 +579,7 @@ class EpisodeWriter:
         env, k = self.env, self._k
         t = self._time(k)
         if self._scene is not None and self._pending_scene is not None:
-            self._write(TOPIC_SCENE, self._scene.update(t, *self._pending_scene), t)
+            self._write_scene(t)
         for world in np.flatnonzero(self._episode < 0):
             self._episode[world] = self._next_episode
             self._next_episode += 1
@@ -494,36 +595,39 @@ class EpisodeWriter:
                 t,
             )
         pose = read_poses(env)
-        obs = np.asarray(obs)
         terminated, truncated = np.asarray(terminated), np.asarray(truncated)
         done = terminated | truncated
-        final_obs = exact(info["final_obs"]) if done.any() else None
-        self._write(
-            TOPIC_STEP,
-            {
-                "step": k,
-                "episode": self._episode.copy(),
-                "t": self._episode_t.copy(),
-                "time": self._episode_t * env.config.control_dt,
-                "actions": exact(actions),
-                "rewards": exact(rewards),
-                "reward_terms": _exact_all(info["reward_terms"]),
-                "events": _exact_all(info["events"]),
-                "contacts": _exact_all(contacts(pose, env.robot.radius, self._obstacle_radius)),
-                "terminated": exact(terminated),
-                "truncated": exact(truncated),
-                "diverged": exact(info["diverged"]),
-                "episode_return": exact(info["episode_return"]),
-                "episode_length": exact(info["episode_length"]),
-                "final_obs": final_obs,
-                "obs": exact(obs),
-                "pose": _exact_all(pose),
-                "latents": exact(latents),
-                "recon_error": exact(recon_error),
-                "ood": exact(ood),
-            },
-            t,
-        )
+        diverged = info["diverged"]
+        message = {
+            "step": np.int64(k),
+            "episode": self._episode,
+            "t": self._episode_t,
+            "time": self._episode_t * env.config.control_dt,
+            "actions": actions,
+            "rewards": rewards,
+            "reward_terms": info["reward_terms"],
+            "events": info["events"],
+            "contacts": contacts(env, pose),
+            "terminated": terminated,
+            "truncated": truncated,
+            "diverged": diverged,
+            "episode_return": info["episode_return"],
+            "episode_length": info["episode_length"],
+            "final_obs": info["final_obs"] if done.any() else None,
+            "obs": obs,
+            "pose": pose,
+            "latents": latents,
+            "recon_error": recon_error,
+            "ood": ood,
+        }
+        if self._step_layout is None:
+            self._start_steps(message)
+        elif self._missing and any(message[key] is not None for key in self._missing):
+            raise UserError(
+                f"{self.path}: {', '.join(k for k in self._missing if message[k] is not None)} "
+                "given now but not at the first step: log them at every step or at none"
+            )
+        self._step_channel.log(self._step_layout.encode(message), log_time=t)
         self._episode_t += 1
         for world in np.flatnonzero(done):
             self._write(
@@ -536,7 +640,7 @@ class EpisodeWriter:
                     "complete": True,
                     "reason": "terminated"
                     if terminated[world]
-                    else ("diverged" if info["diverged"][world] else "truncated"),
+                    else ("diverged" if diverged[world] else "truncated"),
                     "return": float(info["episode_return"][world]),
                     "length": int(info["episode_length"][world]),
                     **self._context,
@@ -546,20 +650,34 @@ class EpisodeWriter:
         self._episode[done] = -1
         self._episode_t[done] = 0
         self._k += 1
-        self._pending_scene = (pose, obs[..., self._lidar_slice])
+        self._pending_scene = (pose, np.asarray(obs)[..., self._lidar_slice])
         if done.any():
+            # the chunk closes with the episode end; the next one opens with the state its
+            # steps start from, so that every chunk re-simulates on its own
+            self.flush()
             self._snapshot(self._k, "autoreset")
-            self.flush()
-        elif self._pending_bytes >= self.chunk_size:
-            self.flush()
+
+    def _start_steps(self, message: dict[str, Any]) -> None:
+        """The step channel, laid out by the first step (final observations as the
+        observations; the communication fields as given)."""
+        first = dict(message)
+        first["final_obs"] = np.asarray(message["obs"])
+        self._missing = [key for key in _OPTIONAL if message[key] is None]
+        self._step_layout = Layout.of(STEP_SCHEMA, first)
+        self._step_channel = self._channel(
+            TOPIC_STEP,
+            STEP_SCHEMA,
+            "protobuf",
+            self._step_layout.schema(),
+            **{LAYOUT_KEY: self._step_layout.to_json()},
+        )
 
     def _snapshot(self, k: int, reason: str) -> None:
         # the standard library's JSON: the generator state holds 128-bit integers
         t = self._time(k)
         state = {"step": k, "reason": reason, "state": encode_state(self.env.get_state())}
         data = json.dumps(state, separators=(",", ":")).encode()
-        self._mcap.add_message(self._channels[TOPIC_STATE], t, data, t)
-        self._pending_bytes += len(data)
+        self._channels[TOPIC_STATE].log(data, log_time=t)
 
     def _end_open_episodes(self, reason: str) -> None:
         """Episodes cut short by a reset or the end of the recording: marked incomplete."""
@@ -585,16 +703,23 @@ class EpisodeWriter:
         if self._closed:
             raise RuntimeError(f"the writer of {self.path} is closed")
 
+    def _release(self) -> None:
+        self._closed = True
+        mcap = getattr(self, "_mcap", None)
+        try:
+            if mcap is not None:
+                mcap.close()
+        finally:
+            os.close(self._lock)  # the lock goes with it
+
     def close(self) -> None:
         """End open episodes (as incomplete), write the summary and footer, close the file."""
         if self._closed:
             return
         try:
             self._end_open_episodes("recording stopped")
-            self._mcap.finish()
         finally:
-            self._closed = True
-            self._file.close()
+            self._release()
 
     def __enter__(self) -> EpisodeWriter:
         return self
@@ -704,7 +829,7 @@ def record_episodes(
 ) -> RecordResult:
     """Play until every world has completed ``episodes`` episodes, logging all of it."""
     if episodes < 1:
-        raise ValueError("episodes must be at least 1")
+        raise UserError(f"episodes must be at least 1, not {episodes}")
     result = RecordResult(Path(path), 0)
     completed = np.zeros(env.num_envs, dtype=np.int64)
     with EpisodeWriter(path, env, **writer_options) as writer:
