@@ -370,3 +370,19 @@ def test_configs_outside_the_ranges_fail_with_the_field_name(data):
     value = data.draw(st.one_of(_outside(valid), st.just(math.nan), st.just(True), st.just("1")))
     with pytest.raises(ConfigError, match=rf"\.{re.escape(name)} = "):
         swarm_mj.make_env(task, **{name: value})
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        (b"\x00garbage" * 100, r"garbage\.pt is not a readable PISA checkpoint \(torch reads it"),
+        (None, r"no PISA checkpoint at .*garbage\.pt"),
+    ],
+)
+def test_codec_file_errors_are_user_errors_without_torch_advice(tmp_path, content, message):
+    path = tmp_path / "garbage.pt"
+    if content is not None:
+        path.write_bytes(content)
+    with pytest.raises(UserError, match=message) as err:
+        SetAutoencoder.load(path)
+    assert "weights_only" not in str(err.value)

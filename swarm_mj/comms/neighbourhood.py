@@ -12,6 +12,12 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from swarm_mj.errors import UserError
+
+
+class LinkError(UserError):
+    """Sets asked for with shapes or link settings that mean nothing."""
+
 
 def build_sets(
     obs: np.ndarray | torch.Tensor,
@@ -30,16 +36,16 @@ def build_sets(
     obs = torch.as_tensor(obs, dtype=torch.float32)
     positions = torch.as_tensor(positions, dtype=torch.float32)
     if obs.ndim != 3 or positions.ndim != 3 or positions.shape[:2] != obs.shape[:2]:
-        raise ValueError(
+        raise LinkError(
             f"expected obs [B, N, D] and positions [B, N, 2] with the same B and N, got "
             f"{tuple(obs.shape)} and {tuple(positions.shape)}"
         )
     if comm_range is not None and not comm_range >= 0:
-        raise ValueError(f"comm_range must be >= 0 or None, got {comm_range}")
+        raise LinkError(f"comm_range must be >= 0 or None, got {comm_range}")
     if not 0.0 <= dropout <= 1.0:
-        raise ValueError(f"dropout must be in [0, 1], got {dropout}")
+        raise LinkError(f"dropout must be in [0, 1], got {dropout}")
     if dropout > 0 and generator is None:
-        raise ValueError("dropout > 0 needs an explicit torch.Generator (generator=...)")
+        raise LinkError("dropout > 0 needs an explicit torch.Generator (generator=...)")
 
     n_worlds, n_agents, obs_dim = obs.shape
     own = torch.eye(n_agents, dtype=torch.bool, device=obs.device).expand(n_worlds, -1, -1)

@@ -46,8 +46,16 @@ _MIN_STD = 1e-6
 normalised with std 1 so they stay finite and keep raw units."""
 
 
-class NonFiniteInputError(UserError):
+class CodecError(UserError):
+    """A codec used with inputs, settings or a file it cannot take."""
+
+
+class NonFiniteInputError(CodecError):
     """A present set element holds NaN or inf: no latent or error of it means anything."""
+
+
+class CodecNotFoundError(CodecError, FileNotFoundError):
+    """No codec file at the given path."""
 
 
 def _mlp(in_dim: int, out_dim: int, hidden: int | None = None) -> nn.Sequential:
@@ -78,7 +86,7 @@ class SetAutoencoder(nn.Module):
     ):
         super().__init__()
         if obs_dim < 1 or latent_dim < 1 or max_set_size < 1:
-            raise ValueError(
+            raise CodecError(
                 f"obs_dim, latent_dim and max_set_size must be >= 1, got {obs_dim}, "
                 f"{latent_dim}, {max_set_size}"
             )
@@ -133,7 +141,7 @@ class SetAutoencoder(nn.Module):
         """Set the per-dimension mean/std from raw observations ``[M, obs_dim]``."""
         samples = torch.as_tensor(samples, dtype=torch.float32).reshape(-1, self.obs_dim)
         if samples.shape[0] < 2 or not torch.isfinite(samples).all():
-            raise ValueError("fit_normalisation needs >= 2 finite samples of shape [M, obs_dim]")
+            raise CodecError("fit_normalisation needs >= 2 finite samples of shape [M, obs_dim]")
         std = samples.std(dim=0)
         self.obs_mean.copy_(samples.mean(dim=0))
         self.obs_std.copy_(torch.where(std < _MIN_STD, torch.ones_like(std), std))
@@ -143,7 +151,7 @@ class SetAutoencoder(nn.Module):
         """Set the per-dimension latent mean/std from sets ``x``, ``mask`` (>= 2 of them)."""
         z = self.encode(x, mask)
         if z.shape[0] < 2 or not torch.isfinite(z).all():
-            raise ValueError("fit_latent_normalisation needs >= 2 sets with finite latents")
+            raise CodecError("fit_latent_normalisation needs >= 2 sets with finite latents")
         std = z.std(dim=0)
         self.latent_mean.copy_(z.mean(dim=0))
         self.latent_std.copy_(torch.where(std < _MIN_STD, torch.ones_like(std), std))
@@ -163,12 +171,12 @@ class SetAutoencoder(nn.Module):
         x = torch.as_tensor(x, dtype=torch.float32)
         mask = torch.as_tensor(mask, dtype=torch.bool)
         if x.ndim != 3 or x.shape[-1] != self.obs_dim or mask.shape != x.shape[:2]:
-            raise ValueError(
+            raise CodecError(
                 f"expected x [B, N, {self.obs_dim}] and mask [B, N], got x {tuple(x.shape)} "
                 f"and mask {tuple(mask.shape)}"
             )
         if x.shape[1] > self.max_set_size:
-            raise ValueError(
+            raise CodecError(
                 f"sets have up to {x.shape[1]} slots but this codec holds max_set_size="
                 f"{self.max_set_size}; pre-train with a larger --max-set-size"
             )
@@ -293,7 +301,7 @@ class SetAutoencoder(nn.Module):
         """
         error = self.reconstruction_error(x, mask)
         if error.numel() < 2 or not torch.isfinite(error).all():
-            raise ValueError("calibrate needs >= 2 held-out sets with finite error")
+            raise CodecError("calibrate needs >= 2 held-out sets with finite error")
         self.error_stats.copy_(torch.stack([error.mean(), error.std()]))
         return float(self.error_stats[0]), float(self.error_stats[1])
 
@@ -327,7 +335,7 @@ class SetAutoencoder(nn.Module):
         both sides know it)."""
         source = self.metadata.get("path", "this codec")
         if int(obs_dim) != self.obs_dim:
-            raise ValueError(
+            raise CodecError(
                 f"{source} was pre-trained on {self.obs_dim}-dim observations but the env gives "
                 f"{obs_dim}; pre-train a codec for this task and robot (swarm-mj pretrain)"
             )
@@ -335,7 +343,7 @@ class SetAutoencoder(nn.Module):
         if obs_fields is not None and stored is not None:
             given = _fields_to_json(obs_fields)
             if given != stored:
-                raise ValueError(
+                raise CodecError(
                     f"{source} was pre-trained on the observation layout {stored} but the env "
                     f"has {given}; pre-train a codec for this task and robot"
                 )
@@ -374,19 +382,29 @@ class SetAutoencoder(nn.Module):
         path = Path(path)
         fix = "re-run `swarm-mj pretrain --out PATH` to write a fresh codec"
         if not path.is_file():
-            raise FileNotFoundError(f"no PISA checkpoint at {path}; {fix}")
+            raise CodecNotFoundError(f"no PISA checkpoint at {path}; {fix}")
         try:
             payload = torch.load(path, map_location="cpu", weights_only=True)
             if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-                raise ValueError(f"not a {CHECKPOINT_FORMAT} checkpoint")
+                raise CodecError(f"not a {CHECKPOINT_FORMAT} checkpoint")
             model = cls(**payload["config"])
             model.load_state_dict(payload["state_dict"])
         except Exception as exc:
-            raise ValueError(
-                f"{path} is not a readable PISA checkpoint ({type(exc).__name__}: {exc}); {fix}"
+            raise CodecError(
+                f"{path} is not a readable PISA checkpoint ({_reason(exc)}); {fix}"
             ) from exc
         model.metadata = {**payload.get("metadata", {}), "path": str(path)}
         return model
+
+
+def _reason(exc: Exception) -> str:
+    """A short reason a file would not load: torch's own advice to load untrusted files
+    with ``weights_only=False`` is not passed on."""
+    text = str(exc).strip()
+    if "weights only load failed" in text.lower():
+        return "torch reads it as no file of plain tensors written by torch.save"
+    first = text.splitlines()[0][:200] if text else ""
+    return f"{type(exc).__name__}: {first}" if first else type(exc).__name__
 
 
 def _nonfinite_sets(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
