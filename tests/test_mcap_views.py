@@ -83,12 +83,10 @@ def test_every_foxglove_channel_is_valid_against_the_official_schemas(tmp_path, 
             jsonschema.validate(_foxglove_json(decoded), official[schema.name])
             checked[channel.topic] = checked.get(channel.topic, 0) + 1
     steps = 5
-    assert checked["/foxglove/scene"] == steps and checked["/foxglove/tf"] == 1
+    assert checked["/foxglove/scene"] == steps
+    assert checked["/foxglove/tf"] == checked["/foxglove/arena"] == 1
     for world in range(env.num_envs):
-        assert checked[f"/world_{world}/robots"] == steps
-        assert checked[f"/world_{world}/lidar"] == steps
-        if task != "discovery" or env.scene.props.n_targets:
-            assert checked[f"/world_{world}/props"] == steps
+        assert checked[f"/world_{world}/poses"] == checked[f"/world_{world}/lidar"] == steps
 
 
 def test_foxglove_messages_hold_the_logged_poses(tmp_path):
@@ -107,8 +105,9 @@ def test_foxglove_messages_hold_the_logged_poses(tmp_path):
     scene = by_topic["/foxglove/scene"][2]  # drawn before step 2: the poses after step 1
     pose = steps[1]["pose"]
     entities = {e.id: e for e in scene.entities}
+    arena = {e.id: e for e in by_topic["/foxglove/arena"][0].entities}
     for world in (0, 1):
-        for part in ("arena", "agents", "evader", "obstacles", "lidar"):
+        for part in ("agents", "evader", "obstacles"):
             assert f"world_{world}/{part}" in entities
         agents = entities[f"world_{world}/agents"]
         assert agents.frame_id == f"world_{world}" and len(agents.cylinders) == env.n_agents
@@ -116,24 +115,20 @@ def test_foxglove_messages_hold_the_logged_poses(tmp_path):
         assert np.array_equal(xy, pose["agent_pos"][world])
         qz = [c.pose.orientation.z for c in agents.cylinders]
         assert np.allclose(qz, np.sin(0.5 * pose["agent_yaw"][world]))
-        robots = by_topic[f"/world_{world}/robots"][2]
-        assert robots.frame_id == f"world_{world}"
-        assert np.array_equal(
-            [(p.position.x, p.position.y) for p in robots.poses], pose["agent_pos"][world]
-        )
-        props = by_topic[f"/world_{world}/props"][2]
-        assert (props.poses[0].position.x, props.poses[0].position.y) == tuple(
-            pose["evader_pos"][world]
-        )
-        assert len(props.poses) == 1 + env.scene.props.n_obstacles
+        poses = by_topic[f"/world_{world}/poses"][2]  # robots, evader, obstacles
+        assert poses.frame_id == f"world_{world}"
+        xy = [(p.position.x, p.position.y) for p in poses.poses]
+        n = env.n_agents
+        assert np.array_equal(xy[:n], pose["agent_pos"][world])
+        assert xy[n] == tuple(pose["evader_pos"][world])
+        assert np.array_equal(xy[n + 1 :], pose["obstacles"][world])
+        assert len(xy) == n + 1 + env.scene.props.n_obstacles
         cloud = by_topic[f"/world_{world}/lidar"][2]
         points = np.frombuffer(cloud.data, "<f4").reshape(-1, 3)
         readings = steps[1]["obs"][world][:, env.obs_fields["lidar"]]
         assert len(points) == (readings < env.config.lidar_range).sum()
         assert cloud.point_stride == 12 and [f.name for f in cloud.fields] == ["x", "y", "z"]
-        assert len(entities[f"world_{world}/arena"].cubes) == 5  # floor and four walls
-        lidar = entities[f"world_{world}/lidar"].lines[0]
-        assert lidar.type == 2 and len(lidar.indices) == 2 * env.n_agents * 12
+        assert len(arena[f"world_{world}/arena"].cubes) == 5  # floor and four walls
     assert scene.entities[0].timestamp.seconds > 0
 
 
@@ -196,7 +191,7 @@ def test_rerun_shows_every_world(tmp_path):
     ).stdout
     assert "Entities: {}" not in stats
     for world in range(3):
-        for kind in ("robots", "props", "lidar"):
+        for kind in ("poses", "lidar"):
             assert f"/world_{world}/{kind}" in stats, (world, kind, stats[:2000])
     assert "/foxglove/tf" in stats
     for component in ("InstancePoses3D", "Transform3D", "Points3D"):

@@ -163,13 +163,18 @@ def test_plain_mcap_reader_sees_foxglove_scene(tmp_path):
         tf = channels["/foxglove/tf"]
         assert summary.schemas[tf.schema_id].name == "foxglove.FrameTransforms"
         for world in (0, 1):
-            robots = channels[f"/world_{world}/robots"]
-            assert summary.schemas[robots.schema_id].name == "foxglove.PosesInFrame"
+            poses = channels[f"/world_{world}/poses"]
+            assert summary.schemas[poses.schema_id].name == "foxglove.PosesInFrame"
+            assert json.loads(poses.metadata["names"])[:5] == [
+                *(f"agent_{k}" for k in range(4)),
+                "obstacle_0",
+            ]
             lidar = channels[f"/world_{world}/lidar"]
             assert summary.schemas[lidar.schema_id].name == "foxglove.PointCloud"
         counts = summary.statistics.channel_message_counts
         assert counts[scene.id] == counts[channels["/swarm/step"].id] == 12
-        assert counts[channels["/world_1/props"].id] == 12
+        assert counts[channels["/world_1/poses"].id] == 12
+        assert counts[channels["/foxglove/arena"].id] == counts[tf.id] == 1
         assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
         assert {a.name for a in reader.iter_attachments()} == {"scene.xml", "robot/disc.xml"}
         assert "swarm_mj" in {m.name for m in reader.iter_metadata()}

@@ -98,6 +98,7 @@ class Layout:
 
     def __post_init__(self):
         self._by_number = {f.number: f for f in self.fields}
+        self._fast: _Fast | bool | None = None
 
     @classmethod
     def of(cls, name: str, message: dict[str, Any]) -> Layout:
@@ -173,14 +174,46 @@ class Layout:
 
     # --- messages ---------------------------------------------------------------------------
     def encode(self, message: dict[str, Any]) -> bytes:
-        """``message`` as bytes; None values are left out (read back as None)."""
+        """``message`` as bytes; None values are left out (read back as None).
+
+        Every array has a fixed place in a preallocated message (the layout fixes every
+        length), so encoding is one copy per array into it; a top-level field that is None
+        in some messages (``final_obs``) is kept apart and appended when present.
+        """
+        if self._fast is None:
+            nested = any(g.group for f in self.fields if f.group for g in f.group.fields)
+            self._fast = False if nested else _Fast(self)
+        fast = self._fast
+        if not fast:
+            return self._encode(message)
+        try:
+            for top, sub, view, dtype, shape in fast.plan:
+                value = message[top] if sub is None else message[top][sub]
+                if getattr(value, "dtype", None) != dtype or value.shape != shape:
+                    return self._encode(message)
+                view[...] = value
+        except (KeyError, TypeError, AttributeError):  # a None or a missing array
+            return self._encode(message)
+        parts = [fast.fixed.tobytes()]
+        for key, buffer, view, dtype, shape in fast.optional:
+            value = message.get(key)
+            if value is None:
+                continue
+            if getattr(value, "dtype", None) != dtype or value.shape != shape:
+                return self._encode(message)
+            view[...] = value
+            parts.append(buffer.tobytes())
+        return b"".join(parts)
+
+    def _encode(self, message: dict[str, Any]) -> bytes:
+        """The general path: any field may be None; dtypes are checked and widened."""
         parts = []
         for f in self.fields:
             value = message.get(f.key)
             if value is None:
                 continue
             if f.group is not None:
-                body = f.group.encode(value)
+                body = f.group._encode(value)
                 parts += (f.tag, _varint(len(body)), body)
                 continue
             array = np.asarray(value)
@@ -221,3 +254,48 @@ class Layout:
             if f.group is not None and out[f.key] is None:
                 out[f.key] = {g.key: None for g in f.group.fields}
         return out
+
+
+OPTIONAL = ("final_obs",)
+"""Top-level fields that only some messages hold."""
+
+
+class _Fast:
+    """A layout's preallocated message: tags, lengths and a numpy view per array, at fixed
+    offsets in one buffer (and a small buffer per optional field)."""
+
+    def __init__(self, layout: Layout):
+        pieces: list[tuple[str, str | None, Field] | bytes] = []
+        self.optional = []
+        for f in layout.fields:
+            if f.key in OPTIONAL and f.group is None:
+                buffer = np.frombuffer(f.head + bytes(f.wire.itemsize * _size(f)), np.uint8).copy()
+                view = np.ndarray(f.shape, f.wire, buffer=buffer, offset=len(f.head))
+                self.optional.append((f.key, buffer, view, np.dtype(f.dtype), f.shape))
+            elif f.group is not None:
+                members = [g for g in f.group.fields if g.group is None]
+                body = sum(len(g.head) + g.wire.itemsize * _size(g) for g in members)
+                pieces.append(f.tag + _varint(body))
+                for g in members:
+                    pieces += [g.head, (f.key, g.key, g)]
+            else:
+                pieces += [f.head, (f.key, None, f)]
+        size = sum(
+            len(p) if isinstance(p, bytes) else p[2].wire.itemsize * _size(p[2]) for p in pieces
+        )
+        self.fixed = np.zeros(size, np.uint8)
+        self.plan = []
+        at = 0
+        for p in pieces:
+            if isinstance(p, bytes):
+                self.fixed[at : at + len(p)] = np.frombuffer(p, np.uint8)
+                at += len(p)
+                continue
+            top, sub, f = p
+            view = np.ndarray(f.shape, f.wire, buffer=self.fixed, offset=at)
+            self.plan.append((top, sub, view, np.dtype(f.dtype), f.shape))
+            at += f.wire.itemsize * _size(f)
+
+
+def _size(f: Field) -> int:
+    return int(np.prod(f.shape, dtype=np.int64))

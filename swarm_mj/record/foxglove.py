@@ -10,16 +10,19 @@ a step does not grow with the number of primitives, and every byte but the numbe
 SDK's own.
 
 Every world is its own frame, ``world_W``, placed side by side under ``swarm`` by the
-frame transforms, so a batch of worlds shows as a grid of arenas. Per step:
+frame transforms, so a batch of worlds shows as a grid of arenas. Per control step:
 
-- ``/foxglove/scene``, ``foxglove.SceneUpdate``: every world's arena, robots, props and
-  lidar rays (Foxglove's 3D panel). Each message carries everything (walls included):
-  Foxglove shows only the latest message of a topic after a seek.
-- ``/world_W/robots`` and ``/world_W/props``, ``foxglove.PosesInFrame``: the robots' and
-  the props' poses (Rerun turns them into poses; it has no SceneUpdate decoder).
-- ``/world_W/lidar``, ``foxglove.PointCloud``: where the rays hit something.
+- ``/foxglove/scene``, ``foxglove.SceneUpdate``: every world's robots and props (Foxglove's
+  3D panel draws them). Each message carries all of them: Foxglove shows the latest
+  message of a topic after a seek.
+- ``/world_W/poses``, ``foxglove.PosesInFrame``: world W's robots, then its props (the
+  channel's ``names`` metadata lists them), which Rerun turns into poses (it has no
+  SceneUpdate decoder).
+- ``/world_W/lidar``, ``foxglove.PointCloud``: where world W's lidar rays hit something
+  (both draw it).
 
-and ``/foxglove/tf``, ``foxglove.FrameTransforms``, at every reset.
+and per reset ``/foxglove/tf``, ``foxglove.FrameTransforms`` (each world's frame) and
+``/foxglove/arena``, a ``foxglove.SceneUpdate`` of the floors and walls, which never move.
 """
 
 from __future__ import annotations
@@ -35,11 +38,8 @@ from foxglove.messages import (
     Duration,
     FrameTransform,
     FrameTransforms,
-    LinePrimitive,
-    LinePrimitiveLineType,
     PackedElementField,
     PackedElementFieldNumericType,
-    Point3,
     PointCloud,
     Pose,
     PosesInFrame,
@@ -181,7 +181,7 @@ def _pose(x: float, y: float, z: float, qz: float = 0.0, qw: float = 1.0) -> Pos
 
 @dataclass(frozen=True)
 class SceneSpec:
-    """What the scene draws: sizes and counts of one env's robots and props."""
+    """What the views draw: sizes and counts of one env's robots and props."""
 
     n_agents: int
     robot_radius: float
@@ -192,21 +192,28 @@ class SceneSpec:
     evader: bool = False
     flock_target: bool = False
     flock_target_radius: float = 0.0
-    lidar_rays: int = 0
-    """Rays per robot drawn in the scene (0: none)."""
 
     @property
-    def has_props(self) -> bool:
-        return bool(self.evader or self.n_obstacles or self.n_targets or self.flock_target)
+    def pose_names(self) -> list[str]:
+        """Who is who in ``/world_W/poses``: robots, then props."""
+        names = [f"agent_{k}" for k in range(self.n_agents)]
+        names += ["evader"] * self.evader + [f"obstacle_{k}" for k in range(self.n_obstacles)]
+        names += [f"target_{k}" for k in range(self.n_targets)]
+        return names + ["flock_target"] * self.flock_target
+
+
+PROP_KINDS = ("evader", "obstacles", "targets", "flock_target")
+"""The props, in the order of ``/world_W/poses`` (after the robots)."""
 
 
 class SceneBuilder:
     """One control step's Foxglove messages for the first ``worlds`` worlds of a batch.
 
-    ``update(time_ns, values)`` takes the [W, ...] arrays the writer logs (``agent_pos``,
-    ``agent_yaw``, optional ``evader_pos``, ``evader_yaw``, ``obstacles``, ``targets``,
-    ``flock_target``) and the lidar ray ends [W, N, R, 2], and returns the messages by kind:
-    ``scene`` (bytes), ``robots``, ``props`` and ``lidar`` (one bytes per world).
+    ``update(time_ns, pose, lidar)`` takes the [W, ...] arrays the writer logs
+    (``agent_pos``, ``agent_yaw``, optional ``evader_pos``, ``evader_yaw``, ``obstacles``,
+    ``targets``, ``flock_target``) and the [W, N, R] lidar readings, and returns the
+    messages: ``scene`` (bytes), ``poses`` and ``lidar`` (one bytes per world).
+    ``arena(time_ns)`` is the static scene, for every reset.
     """
 
     def __init__(
@@ -222,40 +229,34 @@ class SceneBuilder:
         self.max_range = lidar_range
         """Readings at or beyond this are misses: no point in the cloud."""
         s = spec
-        n, r = s.n_agents, s.lidar_rays
-        self._ray_pairs = None
-        if r:
-            pairs = np.stack([np.repeat(np.arange(n), r), n + np.arange(n * r)], axis=1)
-            self._ray_pairs = pairs.reshape(-1).tolist()
-        # every prototype in one template: the scene's entities kind-major (every world's
-        # arena, every world's agents, ...), then every world's robots and props poses
-        self.kinds = ["agents"]
-        self.kinds += ["evader"] * s.evader + ["obstacles"] * bool(s.n_obstacles)
-        self.kinds += ["targets"] * bool(s.n_targets) + ["flock_target"] * s.flock_target
-        self.kinds += ["lidar"] * bool(r)
+        # one template for everything: the scene's entities kind-major (every world's
+        # agents, every world's evader, ...), then every world's poses
+        self.kinds = ["agents", *(k for k in PROP_KINDS if self._count(k))]
         bodies, slots, shapes = [], [], {}
-        for kind in ["arena", *self.kinds]:
+        for kind in [*self.kinds, "poses"]:
             for w in range(worlds):
                 slot = _Slots()
-                bodies.append(self._entity(w, kind, slot))
+                bodies.append(
+                    self._poses_body(w, slot) if kind == "poses" else self._entity(w, kind, slot)
+                )
                 slots.append(slot.count)
             shapes[kind] = slot.count
-        self._n_entities = len(bodies)
-        self._poses = ["robots"] + ["props"] * s.has_props
-        for kind in self._poses:
-            for w in range(worlds):
-                slot = _Slots()
-                bodies.append(self._poses_body(w, kind, slot))
-                slots.append(slot.count)
-            shapes[kind] = slot.count
+        self._n_entities = len(self.kinds) * worlds
         self._template = _Templates(bodies, slots)
         self._heads: dict[int, list[bytes]] = {}
-        # writable views of the template's values, one per kind: [W, ...]
+        # writable views of the template's values, one per kind: [W, slots]
         self._values = np.zeros(sum(slots))
         self._view, start = {}, 0
         for kind, count in shapes.items():
             self._view[kind] = self._values[start : start + worlds * count].reshape(worlds, -1)
             start += worlds * count
+        # the poses repeat the scene's numbers, kind by kind: x, y (and qz, qw of a heading)
+        self._pose_parts = []
+        at = 0
+        for kind in self.kinds:
+            width = self._view[kind].shape[1]
+            self._pose_parts.append((kind, at, at + width))
+            at += width
         self._cloud_heads = [
             PointCloud(
                 frame_id=world_frame(w),
@@ -270,46 +271,43 @@ class SceneBuilder:
             ).encode()
             for w in range(worlds)
         ]
+        n, r = s.n_agents, 0 if self.rays is None else len(self.rays)
         self._data_heads = [_DATA_TAG + _varint(12 * k) for k in range(n * r + 1)]
+        self._points = np.empty((worlds, n, r, 3), dtype="<f4")
+        self._points[..., 2] = HEIGHT
+
+    def _count(self, kind: str) -> int:
+        s = self.spec
+        return {
+            "agents": s.n_agents,
+            "evader": int(s.evader),
+            "obstacles": s.n_obstacles,
+            "targets": s.n_targets,
+            "flock_target": int(s.flock_target),
+        }[kind]
 
     # --- prototypes ---------------------------------------------------------------------
     def _entity(self, world: int, kind: str, slot: _Slots) -> bytes:
+        """An entity of ``kind`` in world ``world``, its moving numbers as placeholders:
+        x, y (and the heading's quaternion z, w for robots) of each primitive, in order."""
         s, frame = self.spec, world_frame(world)
         d = 2 * s.robot_radius
-        robot_size = Vector3(x=d, y=d, z=d)
         parts: dict = {}
-        if kind == "arena":
-            parts["cubes"] = self._arena()
-        elif kind == "agents":
+        if kind in ("agents", "evader"):
+            colours = (
+                [(*AGENT_COLOURS[k % len(AGENT_COLOURS)], 1.0) for k in range(s.n_agents)]
+                if kind == "agents"
+                else [EVADER_COLOUR]
+            )
             parts["cylinders"] = [
                 CylinderPrimitive(
                     pose=_pose(slot(), slot(), HEIGHT, slot(), slot()),
-                    size=robot_size,
+                    size=Vector3(x=d, y=d, z=d),
                     bottom_scale=1.0,
                     top_scale=1.0,
-                    color=_rgba((*AGENT_COLOURS[k % len(AGENT_COLOURS)], 1.0)),
+                    color=_rgba(colour),
                 )
-                for k in range(s.n_agents)
-            ]
-        elif kind == "evader":
-            parts["cylinders"] = [
-                CylinderPrimitive(
-                    pose=_pose(slot(), slot(), HEIGHT, slot(), slot()),
-                    size=robot_size,
-                    bottom_scale=1.0,
-                    top_scale=1.0,
-                    color=_rgba(EVADER_COLOUR),
-                )
-            ]
-        elif kind == "obstacles":
-            o = 2 * s.obstacle_radius
-            parts["spheres"] = [
-                SpherePrimitive(
-                    pose=_pose(slot(), slot(), HEIGHT),
-                    size=Vector3(x=o, y=o, z=o),
-                    color=_rgba(OBSTACLE_COLOUR),
-                )
-                for _ in range(s.n_obstacles)
+                for colour in colours
             ]
         elif kind == "targets":
             t = 2 * s.target_radius
@@ -323,106 +321,72 @@ class SceneBuilder:
                 )
                 for _ in range(s.n_targets)
             ]
-        elif kind == "flock_target":
-            f = 2 * s.flock_target_radius
+        else:  # obstacles, flock_target: spheres
+            radius, colour, count = (
+                (s.obstacle_radius, OBSTACLE_COLOUR, s.n_obstacles)
+                if kind == "obstacles"
+                else (s.flock_target_radius, FLOCK_TARGET_COLOUR, 1)
+            )
+            o = 2 * radius
             parts["spheres"] = [
                 SpherePrimitive(
                     pose=_pose(slot(), slot(), HEIGHT),
-                    size=Vector3(x=f, y=f, z=f),
-                    color=_rgba(FLOCK_TARGET_COLOUR),
+                    size=Vector3(x=o, y=o, z=o),
+                    color=_rgba(colour),
                 )
+                for _ in range(count)
             ]
-        elif kind == "lidar":
-            n = s.n_agents + s.n_agents * s.lidar_rays
-            parts["lines"] = [
-                LinePrimitive(
-                    type=LinePrimitiveLineType.LineList,
-                    pose=_pose(0.0, 0.0, 0.0),
-                    thickness=1.0,
-                    scale_invariant=True,
-                    points=[Point3(x=slot(), y=slot(), z=HEIGHT) for _ in range(n)],
-                    color=_rgba(LIDAR_COLOUR),
-                    indices=self._ray_pairs,
-                )
-            ]
-        # the timestamp is left out here: each message prefixes its own
-        return SceneEntity(
-            frame_id=frame,
-            id=f"{frame}/{kind}",
-            lifetime=Duration(sec=0, nsec=0),  # zero: until replaced
-            frame_locked=True,
-            **parts,
-        ).encode()
+        return _entity(frame, kind, **parts)
 
-    @staticmethod
-    def _arena() -> list[CubePrimitive]:
-        offset = ARENA_HALF + WALL_HALF_THICKNESS
-        long_side = 2 * (ARENA_HALF + 2 * WALL_HALF_THICKNESS)
-        thick = 2 * WALL_HALF_THICKNESS
-        walls = [
-            ((0.0, offset), (long_side, thick)),
-            ((0.0, -offset), (long_side, thick)),
-            ((offset, 0.0), (thick, long_side)),
-            ((-offset, 0.0), (thick, long_side)),
-        ]
-        cubes = [
-            CubePrimitive(
-                pose=_pose(0.0, 0.0, -0.005),
-                size=Vector3(x=long_side, y=long_side, z=0.01),
-                color=_rgba(FLOOR_COLOUR),
-            )
-        ]
-        cubes += [
-            CubePrimitive(
-                pose=_pose(x, y, 2 * HEIGHT),
-                size=Vector3(x=sx, y=sy, z=4 * HEIGHT),
-                color=_rgba(WALL_COLOUR),
-            )
-            for (x, y), (sx, sy) in walls
-        ]
-        return cubes
-
-    def _poses_body(self, world: int, kind: str, slot: _Slots) -> bytes:
-        s = self.spec
-        if kind == "robots":
-            poses = [_pose(slot(), slot(), HEIGHT, slot(), slot()) for _ in range(s.n_agents)]
-        else:  # props: evader, obstacles, targets, flocking target, in this order
-            poses = [_pose(slot(), slot(), HEIGHT, slot(), slot()) for _ in range(s.evader)]
-            count = s.n_obstacles + s.n_targets + int(s.flock_target)
-            poses += [_pose(slot(), slot(), HEIGHT) for _ in range(count)]
+    def _poses_body(self, world: int, slot: _Slots) -> bytes:
+        poses = []
+        for kind in self.kinds:
+            heading = kind in ("agents", "evader")
+            for _ in range(self._count(kind)):
+                if heading:
+                    poses.append(_pose(slot(), slot(), HEIGHT, slot(), slot()))
+                else:
+                    poses.append(_pose(slot(), slot(), HEIGHT))
         return PosesInFrame(frame_id=world_frame(world), poses=poses).encode()
+
+    def arena(self, time_ns: int) -> bytes:
+        """``foxglove.SceneUpdate`` of every world's floor and walls."""
+        stamp = timestamp(time_ns)
+        cubes = _arena_cubes()
+        return SceneUpdate(
+            entities=[
+                SceneEntity(
+                    timestamp=stamp,
+                    frame_id=world_frame(w),
+                    id=f"{world_frame(w)}/arena",
+                    lifetime=Duration(sec=0, nsec=0),
+                    frame_locked=True,
+                    cubes=cubes,
+                )
+                for w in range(self.worlds)
+            ]
+        ).encode()
 
     # --- per step -------------------------------------------------------------------------
     def update(
         self, time_ns: int, pose: dict[str, np.ndarray], lidar: np.ndarray | None
     ) -> dict[str, bytes | list[bytes]]:
         """The messages of one instant; ``lidar`` the [W, N, R] readings (metres) or None."""
-        s, w, view = self.spec, self.worlds, self._view
+        w, view = self.worlds, self._view
         stamp = timestamp(time_ns)
         xy = pose["agent_pos"][:w]
-        agents = view["agents"].reshape(w, s.n_agents, 4)
-        _planar(agents, xy, pose["agent_yaw"][:w])
-        view["robots"][:] = view["agents"]
-        props = []
-        if s.evader:
-            _planar(
-                view["evader"].reshape(w, 1, 4),
-                pose["evader_pos"][:w, None],
-                pose["evader_yaw"][:w, None],
-            )
-            props.append(view["evader"])
-        for key in ("obstacles", "targets", "flock_target"):
-            if key in view:
-                view[key][:] = pose[key][:w].reshape(w, -1)
-                props.append(view[key])
-        if props:
-            view["props"][:] = np.concatenate(props, axis=1) if len(props) > 1 else props[0]
-        ends = None
-        if s.lidar_rays and lidar is not None:
-            ends = self.ray_ends(xy, lidar[:w])  # [W, N, R, 2]
-            rays = view["lidar"].reshape(w, -1, 2)
-            rays[:, : s.n_agents] = xy
-            rays[:, s.n_agents :] = ends.reshape(w, -1, 2)
+        _planar(view["agents"].reshape(w, -1, 4), xy, pose["agent_yaw"][:w])
+        poses = view["poses"]
+        for kind, start, stop in self._pose_parts:
+            if kind == "agents":
+                poses[:, start:stop] = view["agents"]
+                continue
+            if kind == "evader":
+                e = view["evader"].reshape(w, 1, 4)
+                _planar(e, pose["evader_pos"][:w, None], pose["evader_yaw"][:w, None])
+                poses[:, start:stop] = view["evader"]
+                continue
+            view[kind][:] = poses[:, start:stop] = pose[kind][:w].reshape(w, -1)
         bodies = self._template.fill(self._values)
         n = self._n_entities
         ts_entity = SceneEntity(timestamp=stamp).encode()
@@ -437,40 +401,71 @@ class SceneBuilder:
         pieces[1::3] = [ts_entity] * n
         pieces[2::3] = bodies[:n]
         ts_poses = PosesInFrame(timestamp=stamp).encode()
-        out: dict[str, bytes | list[bytes]] = {"scene": b"".join(pieces)}
-        for k, kind in enumerate(self._poses):
-            out[kind] = [ts_poses + body for body in bodies[n + k * w : n + (k + 1) * w]]
-        if ends is not None:
-            out["lidar"] = self._clouds(stamp, lidar[:w], ends)
+        out: dict[str, bytes | list[bytes]] = {
+            "scene": b"".join(pieces),
+            "poses": [ts_poses + body for body in bodies[n:]],
+        }
+        if self.rays is not None and lidar is not None:
+            out["lidar"] = self._clouds(stamp, xy, lidar[:w])
         return out
 
-    def ray_ends(self, origins: np.ndarray, readings: np.ndarray) -> np.ndarray:
-        """[W, N, R, 2]: where every ray ends (its hit, or its range), in the world frame."""
-        ends = readings[..., None] * self.rays
-        ends += origins[:, :, None]
-        return ends
-
-    def _clouds(self, stamp: Timestamp, readings: np.ndarray, ends: np.ndarray) -> list[bytes]:
-        """Per world, a PointCloud of the ray ends that hit something (before the range)."""
-        w = readings.shape[0]
+    def _clouds(self, stamp: Timestamp, origins: np.ndarray, readings: np.ndarray) -> list[bytes]:
+        """Per world, a PointCloud of where the rays hit something (before their range)."""
+        points = self._points
+        np.multiply(readings[..., None], self.rays, out=points[..., :2])
+        points[..., :2] += origins[:, :, None]  # float32 x, y; z was set once
         hit = readings < self.max_range
-        points = np.empty((*ends.shape[:-1], 3), dtype="<f4")
-        points[..., :2] = ends
-        points[..., 2] = HEIGHT
-        counts = hit.reshape(w, -1).sum(axis=1).tolist()
         data = points[hit].tobytes()
         ts = PointCloud(timestamp=stamp).encode()
+        heads, starts = self._cloud_heads, self._data_heads
+        if self.worlds == 1:
+            return [ts + heads[0] + starts[len(data) // 12] + data]
+        counts = hit.reshape(self.worlds, -1).sum(axis=1).tolist()
         out, start = [], 0
-        for world in range(w):
-            stop = start + 12 * counts[world]
-            out.append(ts + self._cloud_heads[world] + self._data_heads[counts[world]])
-            out[-1] += data[start:stop]
+        for world, count in enumerate(counts):
+            stop = start + 12 * count
+            out.append(ts + heads[world] + starts[count] + data[start:stop])
             start = stop
         return out
 
 
-PROP_KINDS = ("evader", "obstacles", "targets", "flock_target")
-"""The order of the props in ``/world_W/props``."""
+def _entity(frame: str, kind: str, **primitives) -> bytes:
+    # the timestamp is left out: each message prefixes its own
+    return SceneEntity(
+        frame_id=frame,
+        id=f"{frame}/{kind}",
+        lifetime=Duration(sec=0, nsec=0),  # zero: until replaced
+        frame_locked=True,
+        **primitives,
+    ).encode()
+
+
+def _arena_cubes() -> list[CubePrimitive]:
+    offset = ARENA_HALF + WALL_HALF_THICKNESS
+    long_side = 2 * (ARENA_HALF + 2 * WALL_HALF_THICKNESS)
+    thick = 2 * WALL_HALF_THICKNESS
+    walls = [
+        ((0.0, offset), (long_side, thick)),
+        ((0.0, -offset), (long_side, thick)),
+        ((offset, 0.0), (thick, long_side)),
+        ((-offset, 0.0), (thick, long_side)),
+    ]
+    cubes = [
+        CubePrimitive(
+            pose=_pose(0.0, 0.0, -0.005),
+            size=Vector3(x=long_side, y=long_side, z=0.01),
+            color=_rgba(FLOOR_COLOUR),
+        )
+    ]
+    cubes += [
+        CubePrimitive(
+            pose=_pose(x, y, 2 * HEIGHT),
+            size=Vector3(x=sx, y=sy, z=4 * HEIGHT),
+            color=_rgba(WALL_COLOUR),
+        )
+        for (x, y), (sx, sy) in walls
+    ]
+    return cubes
 
 
 def _planar(out: np.ndarray, xy: np.ndarray, yaw: np.ndarray) -> None:

@@ -38,13 +38,13 @@ topic                     schema                      one message
                                                       and after every step that began an
                                                       episode
 ``/foxglove/scene``       ``foxglove.SceneUpdate``    per control step: the state its
-                                                      action was taken in (robots, walls,
-                                                      props, lidar rays)
-``/world_W/robots``       ``foxglove.PosesInFrame``   per control step: world W's robots
-``/world_W/props``        ``foxglove.PosesInFrame``   ... its evader, obstacles, targets,
-                                                      flocking target (tasks with props)
+                                                      action was taken in (robots, props)
+``/world_W/poses``        ``foxglove.PosesInFrame``   per control step: world W's robots,
+                                                      then its props (channel metadata
+                                                      ``names``)
 ``/world_W/lidar``        ``foxglove.PointCloud``     ... where its lidar rays hit
 ``/foxglove/tf``          ``foxglove.FrameTransforms``  per reset: each world's frame
+``/foxglove/arena``       ``foxglove.SceneUpdate``    per reset: floors and walls
 ========================  ==========================  ====================================
 
 ``/swarm/step`` holds each array's raw bytes (``swarm_mj.record.arrays``): exact, in the
@@ -106,11 +106,12 @@ TOPIC_EPISODE = "/swarm/episode"
 TOPIC_STATE = "/swarm/state"
 TOPIC_SCENE = "/foxglove/scene"
 TOPIC_TF = "/foxglove/tf"
+TOPIC_ARENA = "/foxglove/arena"
 STEP_SCHEMA = "swarm_mj.Step"
 
 
 def world_topic(world: int, kind: str) -> str:
-    """``/world_W/robots``, ``/world_W/props``, ``/world_W/lidar``."""
+    """``/world_W/poses``, ``/world_W/lidar``."""
     return f"/world_{world}/{kind}"
 
 
@@ -299,11 +300,12 @@ def contacts(env: Any, pose: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     for every task."""
     pos, radius, props = pose["agent_pos"], env.robot.radius, env.scene.props
     pairs = env.task.agent_collisions(pos).sum(axis=1) // 2
-    wall = (np.abs(pos) >= ARENA_HALF - radius - TOUCH_TOLERANCE).any(axis=2).sum(axis=1)
+    wall = (np.abs(pos).max(axis=2) >= ARENA_HALF - radius - TOUCH_TOLERANCE).sum(axis=1)
     out = {"robot_robot": pairs.astype(np.int64), "robot_wall": wall.astype(np.int64)}
     if "obstacles" in pose:
-        d = np.linalg.norm(pos[:, :, None] - pose["obstacles"][:, None], axis=-1)
-        hit = d < radius + props.obstacle_radius + TOUCH_TOLERANCE
+        gap = pos[:, :, None] - pose["obstacles"][:, None]
+        reach = radius + props.obstacle_radius + TOUCH_TOLERANCE
+        hit = np.einsum("wnok,wnok->wno", gap, gap) < reach * reach
         out["robot_obstacle"] = hit.sum(axis=(1, 2)).astype(np.int64)
     return out
 
@@ -373,6 +375,7 @@ class EpisodeWriter:
         self._has_reset = False
         num = env.num_envs
         self._episode = np.full(num, -1, dtype=np.int64)  # -1: begun, not yet announced
+        self._unannounced = True
         self._episode_t = np.zeros(num, dtype=np.int64)
         self._next_episode = 0
         self._context: dict[str, Any] = {"label": None, "iteration": None, "seed": None}
@@ -382,7 +385,6 @@ class EpisodeWriter:
         self._scene = None
         if scene:
             props = env.scene.props
-            rays = env.config.lidar_rays if lidar else 0
             self._scene = SceneBuilder(
                 SceneSpec(
                     n_agents=env.n_agents,
@@ -394,10 +396,9 @@ class EpisodeWriter:
                     evader=bool(props.evader),
                     flock_target=bool(props.flock_target),
                     flock_target_radius=props.flock_target_radius,
-                    lidar_rays=rays,
                 ),
                 worlds=min(num, scene_worlds or num),
-                lidar_directions=lidar_directions(env.config.lidar_rays) if rays else None,
+                lidar_directions=lidar_directions(env.config.lidar_rays) if lidar else None,
                 lidar_range=env.config.lidar_range,
             )
         self._context_fox = foxglove.Context()
@@ -420,14 +421,17 @@ class EpisodeWriter:
 
     # --- file layout ----------------------------------------------------------------------
     def _channel(self, topic: str, name: str, encoding: str, data: bytes, **meta: str):
+        """A channel's ``log(data: bytes, log_time_ns, sink)``: the SDK's native call."""
         message_encoding = "json" if encoding == "jsonschema" else encoding
-        return foxglove.Channel(
+        channel = foxglove.Channel(
             topic,
             message_encoding=message_encoding,
             schema=foxglove.Schema(name=name, encoding=encoding, data=data),
             context=self._context_fox,
             metadata=meta or None,
         )
+        self._opened.append(channel)
+        return channel.base.log
 
     def _start(self, extra: dict[str, str]) -> None:
         env, w = self.env, self._mcap
@@ -467,6 +471,7 @@ class EpisodeWriter:
                 media_type=media,
                 data=data,
             )
+        self._opened: list = []
         self._channels = {
             topic: self._channel(
                 topic, name, "jsonschema", json.dumps(SWARM_SCHEMAS[name]).encode()
@@ -482,17 +487,23 @@ class EpisodeWriter:
             fox = {
                 TOPIC_SCENE: "foxglove.SceneUpdate",
                 TOPIC_TF: "foxglove.FrameTransforms",
+                TOPIC_ARENA: "foxglove.SceneUpdate",
             }
             for topic, name in fox.items():
                 self._channels[topic] = self._channel(topic, name, "protobuf", SCHEMAS[name].data)
-            kinds = {"robots": "foxglove.PosesInFrame"}
-            if self._scene.spec.has_props:
-                kinds["props"] = "foxglove.PosesInFrame"
-            if self._scene.spec.lidar_rays:
+            kinds = {"poses": "foxglove.PosesInFrame"}
+            if self._scene.rays is not None:
                 kinds["lidar"] = "foxglove.PointCloud"
+            names = {"names": json.dumps(self._scene.spec.pose_names)}
             for kind, name in kinds.items():
                 self._world_channels[kind] = [
-                    self._channel(world_topic(world, kind), name, "protobuf", SCHEMAS[name].data)
+                    self._channel(
+                        world_topic(world, kind),
+                        name,
+                        "protobuf",
+                        SCHEMAS[name].data,
+                        **(names if kind == "poses" else {}),
+                    )
                     for world in range(self._scene.worlds)
                 ]
         self.flush()
@@ -504,14 +515,14 @@ class EpisodeWriter:
         # orjson: ~20x the standard library's speed on numbers, and it writes numpy arrays
         # directly; float64 text is the shortest that reads back to the same bits
         data = orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
-        self._channels[topic].log(data, log_time=time_ns)
+        self._channels[topic](data, time_ns, None)
 
     def _write_scene(self, time_ns: int) -> None:
         messages = self._scene.update(time_ns, *self._pending_scene)
-        self._channels[TOPIC_SCENE].log(messages.pop("scene"), log_time=time_ns)
+        self._channels[TOPIC_SCENE](messages.pop("scene"), time_ns, None)
         for kind, per_world in messages.items():
-            for channel, data in zip(self._world_channels[kind], per_world, strict=True):
-                channel.log(data, log_time=time_ns)
+            for log, data in zip(self._world_channels[kind], per_world, strict=True):
+                log(data, time_ns, None)
 
     def flush(self) -> None:
         """Close the chunk in progress and hand everything to the OS (survives SIGKILL)."""
@@ -548,8 +559,10 @@ class EpisodeWriter:
         )
         self._snapshot(self._k, "reset")
         if self._scene is not None:
-            self._channels[TOPIC_TF].log(frame_transforms(self._scene.worlds, t), log_time=t)
+            self._channels[TOPIC_TF](frame_transforms(self._scene.worlds, t), t, None)
+            self._channels[TOPIC_ARENA](self._scene.arena(t), t, None)
         self._episode[:] = -1
+        self._unannounced = True
         self._episode_t[:] = 0
         self._pending_scene = (pose, np.asarray(obs)[..., self._lidar_slice])
         self._has_reset = True
@@ -580,23 +593,26 @@ class EpisodeWriter:
         t = self._time(k)
         if self._scene is not None and self._pending_scene is not None:
             self._write_scene(t)
-        for world in np.flatnonzero(self._episode < 0):
-            self._episode[world] = self._next_episode
-            self._next_episode += 1
-            self._write(
-                TOPIC_EPISODE,
-                {
-                    "event": "start",
-                    "episode": int(self._episode[world]),
-                    "world": int(world),
-                    "step": k,
-                    **self._context,
-                },
-                t,
-            )
+        if self._unannounced:  # episodes that began with the last reset or step
+            self._unannounced = False
+            for world in np.flatnonzero(self._episode < 0):
+                self._episode[world] = self._next_episode
+                self._next_episode += 1
+                self._write(
+                    TOPIC_EPISODE,
+                    {
+                        "event": "start",
+                        "episode": int(self._episode[world]),
+                        "world": int(world),
+                        "step": k,
+                        **self._context,
+                    },
+                    t,
+                )
         pose = read_poses(env)
         terminated, truncated = np.asarray(terminated), np.asarray(truncated)
         done = terminated | truncated
+        any_done = bool(done.any())
         diverged = info["diverged"]
         message = {
             "step": np.int64(k),
@@ -613,7 +629,7 @@ class EpisodeWriter:
             "diverged": diverged,
             "episode_return": info["episode_return"],
             "episode_length": info["episode_length"],
-            "final_obs": info["final_obs"] if done.any() else None,
+            "final_obs": info["final_obs"] if any_done else None,
             "obs": obs,
             "pose": pose,
             "latents": latents,
@@ -622,13 +638,19 @@ class EpisodeWriter:
         }
         if self._step_layout is None:
             self._start_steps(message)
-        elif self._missing and any(message[key] is not None for key in self._missing):
-            raise UserError(
-                f"{self.path}: {', '.join(k for k in self._missing if message[k] is not None)} "
-                "given now but not at the first step: log them at every step or at none"
-            )
-        self._step_channel.log(self._step_layout.encode(message), log_time=t)
+        elif self._missing and (latents is not None or recon_error is not None or ood is not None):
+            given = [key for key in self._missing if message[key] is not None]
+            if given:
+                raise UserError(
+                    f"{self.path}: {', '.join(given)} given now but not at the first step: "
+                    "log them at every step or at none"
+                )
+        self._step_channel(self._step_layout.encode(message), t, None)
         self._episode_t += 1
+        self._k += 1
+        self._pending_scene = (pose, np.asarray(obs)[..., self._lidar_slice])
+        if not any_done:
+            return
         for world in np.flatnonzero(done):
             self._write(
                 TOPIC_EPISODE,
@@ -648,14 +670,12 @@ class EpisodeWriter:
                 t,
             )
         self._episode[done] = -1
+        self._unannounced = True
         self._episode_t[done] = 0
-        self._k += 1
-        self._pending_scene = (pose, np.asarray(obs)[..., self._lidar_slice])
-        if done.any():
-            # the chunk closes with the episode end; the next one opens with the state its
-            # steps start from, so that every chunk re-simulates on its own
-            self.flush()
-            self._snapshot(self._k, "autoreset")
+        # the chunk closes with the episode end; the next one opens with the state its
+        # steps start from, so that every chunk re-simulates on its own
+        self.flush()
+        self._snapshot(self._k, "autoreset")
 
     def _start_steps(self, message: dict[str, Any]) -> None:
         """The step channel, laid out by the first step (final observations as the
@@ -677,7 +697,7 @@ class EpisodeWriter:
         t = self._time(k)
         state = {"step": k, "reason": reason, "state": encode_state(self.env.get_state())}
         data = json.dumps(state, separators=(",", ":")).encode()
-        self._channels[TOPIC_STATE].log(data, log_time=t)
+        self._channels[TOPIC_STATE](data, t, None)
 
     def _end_open_episodes(self, reason: str) -> None:
         """Episodes cut short by a reset or the end of the recording: marked incomplete."""
@@ -709,6 +729,8 @@ class EpisodeWriter:
         try:
             if mcap is not None:
                 mcap.close()
+            for channel in getattr(self, "_opened", ()):
+                channel.close()
         finally:
             os.close(self._lock)  # the lock goes with it
 
