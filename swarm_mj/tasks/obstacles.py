@@ -7,15 +7,14 @@ Props              5 static spheres, radius 0.1 (mocap bodies that robots collid
 =================  ============================================================
 
 Not a task (it registers nothing): a task with obstacles subclasses ``ObstacleConfig``
-for its config and ``ObstacleTask`` for the props and the obstacle positions.
+for its config and ``ObstacleTask`` for the props; ``BatchSim.obstacle_xy`` reads the
+obstacles' positions.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Any, ClassVar
-
-import numpy as np
 
 from swarm_mj.config import Range, at_least, positive
 from swarm_mj.scene import SceneProps
@@ -51,7 +50,3 @@ class ObstacleTask(Task):
         return SceneProps(
             n_obstacles=c.n_obstacles, obstacle_radius=c.obstacle_radius, **other_props
         )
-
-    def obstacle_pos(self, worlds: np.ndarray | slice = slice(None)) -> np.ndarray:
-        """[len(worlds), n_obstacles, 2] obstacle centres."""
-        return self.sim.mocap_pos[worlds][:, self.sim.obstacle_mocap, :2]

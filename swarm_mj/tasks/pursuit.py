@@ -145,7 +145,7 @@ class Pursuit(ObstacleTask):
             return
         sim, c, r = self.sim, self.config, self.robot_radius
         candidates = uniform_in_arena(rng, (len(worlds), RESPAWN_CANDIDATES), r)
-        others = np.concatenate([sim.agent_pos()[worlds], self.obstacle_pos(worlds)], axis=1)
+        others = np.concatenate([sim.agent_pos()[worlds], sim.obstacle_xy()[worlds]], axis=1)
         clearance = np.concatenate(
             [
                 np.full(self.n_agents, 2 * r + MARGIN),
