@@ -16,6 +16,7 @@ from helpers import random_actions
 from mcap.reader import make_reader
 
 import swarm_mj
+import swarm_mj.robots
 from swarm_mj.record import read_recording
 from swarm_mj.record.cli import main_replay
 from swarm_mj.record.replay import frames, verify
@@ -196,3 +197,18 @@ def test_rerun_shows_every_world(tmp_path):
     assert "/foxglove/tf" in stats
     for component in ("InstancePoses3D", "Transform3D", "Points3D"):
         assert component in stats, component
+
+
+ROBOTS = sorted(p.stem for p in swarm_mj.robots.ROBOTS_DIR.glob("*.xml"))
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_verify_is_exact_for_every_task_and_robot(tmp_path, task, robot):
+    """The protobuf step messages re-simulate with 0 deviation on every task and robot."""
+    path = tmp_path / f"{task}-{robot}.mcap"
+    _record(path, task, num_envs=2, episodes=2, max_steps=4, robot=robot)
+    rec = read_recording(path)
+    assert rec.channels["/swarm/step"].message_encoding == "protobuf"
+    report = verify(rec)
+    assert report.steps == 8 and report.exact, {k: v for k, v in report.deviations.items() if v}

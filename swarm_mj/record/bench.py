@@ -2,8 +2,10 @@
 
 ``python -m swarm_mj.record.bench [--task discovery] [--num-envs 1] [--steps 2000]`` steps
 the same env with the same precomputed random actions three ways: not recording,
-recording everything (Foxglove scene with lidar rays included), and recording without
-the scene; each is timed ``--repeats`` times and the best kept.
+recording everything (the Foxglove scene, every world's poses and lidar points), and
+recording without them (``scene=False``: the exact data only); each is timed
+``--repeats`` times and the best kept. The time of a recording includes opening and
+closing the file.
 """
 
 from __future__ import annotations

@@ -151,11 +151,19 @@ class _Templates:
             self.bounds.append((start, start + len(body)))
             start += len(body)
         self.index = (np.array(positions, dtype=np.intp)[:, None] + np.arange(8)).reshape(-1)
+        self.source: np.ndarray | None = None
         self.lengths = [b - a for a, b in self.bounds]
 
+    def share(self, sources: np.ndarray) -> None:
+        """Placeholder k takes value ``sources[k]``: prototypes that repeat numbers (the
+        poses repeat the scene's) read them from one short vector."""
+        self.source = (np.asarray(sources, np.intp)[:, None] * 8 + np.arange(8)).reshape(-1)
+
     def fill(self, values: np.ndarray) -> list[bytes]:
-        """``values``: float64, every placeholder's value in prototype order."""
-        self.buffer[self.index] = np.ascontiguousarray(values, dtype="<f8").view(np.uint8)
+        """``values``: float64, every placeholder's value in prototype order (or the
+        vector that ``share`` indexes)."""
+        raw = np.ascontiguousarray(values, dtype="<f8").view(np.uint8)
+        self.buffer[self.index] = raw if self.source is None else raw[self.source]
         data = memoryview(self.buffer.tobytes())
         return [data[a:b] for a, b in self.bounds]
 
@@ -244,19 +252,22 @@ class SceneBuilder:
         self._n_entities = len(self.kinds) * worlds
         self._template = _Templates(bodies, slots)
         self._heads: dict[int, list[bytes]] = {}
-        # writable views of the template's values, one per kind: [W, slots]
-        self._values = np.zeros(sum(slots))
-        self._view, start = {}, 0
-        for kind, count in shapes.items():
+        # the scene's values, a writable [W, slots] view per kind; the poses repeat them,
+        # world by world, kind by kind: x, y (and qz, qw of a heading) of each
+        n_scene = sum(slots[: self._n_entities])
+        self._values = np.zeros(n_scene)
+        self._view, start, first = {}, 0, {}
+        for kind in self.kinds:
+            count = shapes[kind]
+            first[kind] = start
             self._view[kind] = self._values[start : start + worlds * count].reshape(worlds, -1)
             start += worlds * count
-        # the poses repeat the scene's numbers, kind by kind: x, y (and qz, qw of a heading)
-        self._pose_parts = []
-        at = 0
-        for kind in self.kinds:
-            width = self._view[kind].shape[1]
-            self._pose_parts.append((kind, at, at + width))
-            at += width
+        poses = [
+            first[kind] + w * shapes[kind] + np.arange(shapes[kind])
+            for w in range(worlds)
+            for kind in self.kinds
+        ]
+        self._template.share(np.concatenate([np.arange(n_scene), *poses]))
         self._cloud_heads = [
             PointCloud(
                 frame_id=world_frame(w),
@@ -376,17 +387,12 @@ class SceneBuilder:
         stamp = timestamp(time_ns)
         xy = pose["agent_pos"][:w]
         _planar(view["agents"].reshape(w, -1, 4), xy, pose["agent_yaw"][:w])
-        poses = view["poses"]
-        for kind, start, stop in self._pose_parts:
-            if kind == "agents":
-                poses[:, start:stop] = view["agents"]
-                continue
+        for kind in self.kinds[1:]:
             if kind == "evader":
                 e = view["evader"].reshape(w, 1, 4)
                 _planar(e, pose["evader_pos"][:w, None], pose["evader_yaw"][:w, None])
-                poses[:, start:stop] = view["evader"]
-                continue
-            view[kind][:] = poses[:, start:stop] = pose[kind][:w].reshape(w, -1)
+            else:
+                view[kind][:] = pose[kind][:w].reshape(w, -1)
         bodies = self._template.fill(self._values)
         n = self._n_entities
         ts_entity = SceneEntity(timestamp=stamp).encode()
