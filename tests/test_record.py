@@ -343,6 +343,28 @@ def test_truncated_files_recover_or_fail_in_one_line(tmp_path, capsys):
         assert "damaged" in out and err.count("\n") == 1
 
 
+def test_a_damaged_chunk_of_a_cut_off_file_is_skipped_by_scanning(tmp_path):
+    """No footer, so no chunk index: a chunk whose length field is damaged is skipped by
+    scanning for the next chunk whose checksum holds."""
+    whole = tmp_path / "whole.mcap"
+    _record(whole, episodes=4, max_steps=6)
+    data = whole.read_bytes()
+    with open(whole, "rb") as f:
+        chunks = sorted(
+            make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset
+        )
+    cut = bytearray(data[: chunks[3].chunk_start_offset + 50])  # killed inside chunk 3
+    cut[chunks[1].chunk_start_offset + 8] ^= 0x40  # the length of chunk 1: now past the end
+    path = tmp_path / "cut.mcap"
+    path.write_bytes(bytes(cut))
+    rec = read_recording(path)
+    assert not rec.complete and not rec.finished and len(rec.lost_chunks) == 1
+    assert [e.episode for e in rec.episodes if e.complete] == [0, 2]
+    assert rec.lost_chunks[0].offset == chunks[1].chunk_start_offset
+    assert rec.lost_chunks[0].end == chunks[2].chunk_start_offset
+    assert verify(rec).exact
+
+
 def test_trailing_bytes_or_a_second_copy_are_reported(tmp_path, capsys):
     whole = tmp_path / "whole.mcap"
     _record(whole, episodes=1, max_steps=4)

@@ -1,5 +1,6 @@
 """Episodes to MCAP: record (``EpisodeWriter``), read back (``read_recording``), re-simulate
-exactly and render (``replay``). Files open in Foxglove as a 3D scene.
+exactly and render (``replay``). Files open in Foxglove as a 3D scene and convert to Rerun
+(Foxglove's own schemas in protobuf, from the Foxglove SDK).
 
 Imports only what the writer needs; rendering and verification load on demand.
 """

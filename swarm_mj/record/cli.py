@@ -319,9 +319,10 @@ def main_replay(argv: list[str] | None = None) -> int:
         print(f"swarm-mj replay: error: {err}", file=sys.stderr)
         return 2
     if not rec.complete:
-        what = "recovered data" if rec.data_complete else "complete chunks recovered"
+        what = "recovered data" if rec.data_complete else "intact chunks recovered"
+        state = "damaged" if rec.damaged else "incomplete"
         print(
-            f"swarm-mj replay: error: {rec.path} is incomplete ({rec.problem}); the above "
+            f"swarm-mj replay: error: {rec.path} is {state} ({rec.problem}); the above "
             f"is from the {what}",
             file=sys.stderr,
         )

@@ -418,15 +418,16 @@ class SceneBuilder:
     def _clouds(self, stamp: Timestamp, origins: np.ndarray, readings: np.ndarray) -> list[bytes]:
         """Per world, a PointCloud of where the rays hit something (before their range)."""
         points = self._points
-        np.multiply(readings[..., None], self.rays, out=points[..., :2])
-        points[..., :2] += origins[:, :, None]  # float32 x, y; z was set once
-        hit = readings < self.max_range
-        data = points[hit].tobytes()
+        ends = readings[..., None] * self.rays
+        ends += origins[:, :, None]
+        points[..., :2] = ends  # float32 x, y; z was set once
+        hit = (readings < self.max_range).reshape(-1)
+        data = np.compress(hit, points.reshape(-1, 3), axis=0).tobytes()
         ts = PointCloud(timestamp=stamp).encode()
         heads, starts = self._cloud_heads, self._data_heads
         if self.worlds == 1:
             return [ts + heads[0] + starts[len(data) // 12] + data]
-        counts = hit.reshape(self.worlds, -1).sum(axis=1).tolist()
+        counts = hit.reshape(self.worlds, -1).sum(axis=1).tolist()  # world-major, as data
         out, start = [], 0
         for world, count in enumerate(counts):
             stop = start + 12 * count

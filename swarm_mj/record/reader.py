@@ -184,6 +184,13 @@ class Recording:
     lost_chunks: list[LostChunk] = field(default_factory=list)
     trailing_bytes: int = 0
     """Bytes after the file's closing magic (another file appended, or garbage)."""
+    finished: bool = False
+    """The writer finished the file: its end of data or footer was read (damaged or not)."""
+
+    @property
+    def damaged(self) -> bool:
+        """Bytes inside the file or after its end are not the recording's."""
+        return bool(self.lost_chunks or self.trailing_bytes)
 
     @property
     def steps(self) -> list[dict[str, Any]]:
@@ -221,7 +228,7 @@ class Recording:
         steps = self.steps
         span = f" (steps {steps[0]['step']}..{steps[-1]['step']})" if steps else ""
         parts = [
-            f"The file is {'damaged' if self.lost_chunks or self.trailing_bytes else 'incomplete'}"
+            f"The file is {'damaged' if self.damaged else 'incomplete'}"
             f": {self.problem}. Recovered {self.chunks} intact chunks: "
             f"{sum(e.complete for e in self.episodes)} complete episode(s), {len(steps)} "
             f"control steps{span}."
@@ -238,7 +245,7 @@ class Recording:
                 f"After the end of the recording come {self.trailing_bytes:,} more bytes, "
                 "not read: cut them off (or, if they are a second recording, split the file)."
             )
-        elif not self.data_complete and not (
+        elif not self.finished and not (
             self.lost_chunks and self.lost_chunks[-1].end >= self.file_size
         ):
             parts.append(
@@ -610,4 +617,5 @@ def read_recording(path: str | Path) -> Recording:
         chunks=collector.chunks,
         lost_chunks=lost,
         trailing_bytes=trailing,
+        finished=collector.data_ended or collector.complete,
     )

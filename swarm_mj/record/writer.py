@@ -771,7 +771,7 @@ class McapEpisodeSink(EpisodeSink):
             self.writer = EpisodeWriter(self.path, env, **self.writer_options)
         elif env is not self.writer.env:
             if env.config_dict() != self.writer.env.config_dict():
-                raise ValueError(
+                raise UserError(
                     f"{self.path} records one env config; this reset comes from "
                     "an env of another config: use one sink per config"
                 )
