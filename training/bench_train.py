@@ -37,11 +37,11 @@ from training.train import (
     STREAM_ACTIONS,
     Comms,
     Policy,
-    head_for,
     _seed,
     collect_rollout,
     default_make_env,
     fill_values,
+    head_for,
     ppo_update,
 )
 

@@ -20,6 +20,7 @@ from swarm_mj import flags
 from swarm_mj.errors import ConfigError
 
 COMMS = ("none", "agnostic", "specific")
+PRECISIONS = ("fp32", "bf16")
 
 
 @dataclass(frozen=True)
@@ -85,6 +86,9 @@ class TrainConfig:
     init_log_std: float = 0.0
     """Initial log std of the Gaussian (state-independent, learnt); actions are sampled then
     clipped to the action space, log-probs are of the unclipped sample."""
+    precision: str = "fp32"
+    """fp32, or bf16: the policy and value MLPs under CPU autocast (bfloat16 matmuls on the
+    CPU's matrix units; float32 weights, gradients, Adam and loss). The codec stays fp32."""
 
     # ------------------------------------------------------------------ PPO
     lr: float = 1e-3
@@ -141,6 +145,10 @@ class TrainConfig:
                 raise ConfigError(f"{f.name} must be {kind.__name__}, got {value!r}")
         checks = [
             (self.comms in COMMS, f"comms must be one of {', '.join(COMMS)}, got {self.comms!r}"),
+            (
+                self.precision in PRECISIONS,
+                f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}",
+            ),
             (
                 self.comms != "agnostic" or self.codec is not None,
                 "--comms agnostic needs --codec PATH (a codec written by swarm-mj pretrain)",
@@ -269,7 +277,7 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
         parser,
         TrainConfig,
         title="config (TrainConfig fields)",
-        choices={"comms": COMMS},
+        choices={"comms": COMMS, "precision": PRECISIONS},
         metavars={"codec": "PATH"},
     )
 

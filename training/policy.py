@@ -53,6 +53,11 @@ class Links:
         """The links a run trains with."""
         return cls(cfg.comm_range, cfg.comm_dropout)
 
+    @property
+    def everyone_hears_everyone(self) -> bool:
+        """Full connectivity without loss: every robot of a world receives the same set."""
+        return self.comm_range is None and self.dropout == 0
+
     def describe(self) -> str:
         reach = "full" if self.comm_range is None else f"{self.comm_range:g} m"
         return f"range {reach}, dropout {self.dropout:g}"
@@ -181,9 +186,21 @@ class Comms:
         )
 
     def latents(self, obs: torch.Tensor, positions: torch.Tensor, generator: torch.Generator):
-        """``(latents [B*N, L], sets or None)`` without gradients, for rollouts and eval."""
+        """``(latents [B*N, L], sets or None)`` without gradients, for rollouts and eval.
+
+        Under full links every robot of a world receives the same set (PISA ranks the
+        elements within the set, so the order they arrive in does not matter): a frozen
+        codec then encodes each world's set once, the ``sets`` returned are those B sets,
+        and each latent is repeated for the N robots. A trained encoder keeps one set per
+        robot, as its minibatches re-encode them row by row.
+        """
+        B, N = obs.shape[:2]
         if self.codec is None:
-            return torch.zeros(obs.shape[0] * obs.shape[1], self.latent_dim), None
+            return torch.zeros(B * N, self.latent_dim), None
+        if self.links.everyone_hears_everyone and not self.trained:
+            x, mask = obs, torch.ones(B, N, dtype=torch.bool)
+            with torch.no_grad():
+                return self.encode(x, mask).repeat_interleave(N, dim=0), (x, mask)
         x, mask = self.sets(obs, positions, generator)
         with torch.no_grad():
             return self.encode(x, mask), (x, mask)
@@ -310,7 +327,14 @@ def build_policy(
     in_dim = comms.latent_dim + D + (N if cfg.agent_id else 0)
     action_dim = head.n if head.discrete else head.act_dim
     agent = ActorCritic(
-        in_dim, action_dim, head.discrete, cfg.width, cfg.depth, cfg.init_log_std, seed=seed
+        in_dim,
+        action_dim,
+        head.discrete,
+        cfg.width,
+        cfg.depth,
+        cfg.init_log_std,
+        seed=seed,
+        precision=cfg.precision,
     )
     return Policy(agent, comms, head, N, cfg.agent_id)
 

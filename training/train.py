@@ -247,29 +247,44 @@ def ppo_update(
     rng: np.random.Generator,
 ) -> dict[str, float]:
     """``num_epochs`` passes of shuffled minibatches; returns mean losses and the mean KL
-    of the last epoch (the one the KL coefficient adapts to)."""
+    of the last epoch (the one the KL coefficient adapts to).
+
+    Each epoch gathers every per-sample column once, in its shuffled order, and cuts the
+    minibatches as contiguous slices of it: the same rows as one gather per minibatch and
+    column, in a tenth of the calls."""
     agent, head, comms = policy.agent, policy.head, policy.comms
     data = storage.flat()
-    advantages = data["advantages"]
     if cfg.norm_adv:
-        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        adv = data["advantages"]
+        data["advantages"] = (adv - adv.mean()) / (adv.std() + 1e-8)
+    # re-encode the raw sets when the encoder trains, so the loss reaches it; else the
+    # stored rollout inputs (frozen or zero latents) are the policy inputs
+    names = ["set_x", "set_mask", "obs"] if comms.trained else ["inputs"]
+    names += ["actions", "logprobs", "advantages", "returns", "dist_params"]
     sums: dict[str, float] = defaultdict(float)
     count, last_kl = 0, []
     for epoch in range(cfg.num_epochs):
-        for idx in storage.minibatches(cfg.minibatch_size, rng):
-            if comms.trained:  # re-encode the raw sets so the loss reaches the encoder
-                z = comms.encode(data["set_x"][idx], data["set_mask"][idx])
-                x = policy.inputs(z, data["obs"][idx], rows=idx)
-            else:  # frozen or zero latents: the stored rollout inputs
-                x = data["inputs"][idx]
+        perm, num_minibatches = storage.shuffle(cfg.minibatch_size, rng)
+        shuffled = {name: data[name][perm] for name in names}
+        for rows, idx in zip(
+            _slices(perm.shape[0], num_minibatches),
+            torch.tensor_split(perm, num_minibatches),
+            strict=True,
+        ):
+            mb = {name: column[rows] for name, column in shuffled.items()}
+            if comms.trained:
+                z = comms.encode(mb["set_x"], mb["set_mask"])
+                x = policy.inputs(z, mb["obs"], rows=idx)
+            else:
+                x = mb["inputs"]
             new_params = agent.dist_params(x)
             loss, stats = ppo_loss(
-                head.log_prob(new_params, data["actions"][idx]),
-                data["logprobs"][idx],
-                advantages[idx],
+                head.log_prob(new_params, mb["actions"]),
+                mb["logprobs"],
+                mb["advantages"],
                 agent.value(x),
-                data["returns"][idx],
-                head.kl(data["dist_params"][idx], new_params),
+                mb["returns"],
+                head.kl(mb["dist_params"], new_params),
                 head.entropy(new_params),
                 cfg.clip,
                 kl_coeff,
@@ -289,6 +304,12 @@ def ppo_update(
     out = {key: value / count for key, value in sums.items() if key != "kl"}
     out["kl"] = float(np.mean(last_kl))
     return out
+
+
+def _slices(n: int, parts: int) -> list[slice]:
+    """The ``parts`` contiguous slices of ``range(n)`` that ``torch.tensor_split`` cuts."""
+    bounds = [k * (n // parts) + min(k, n % parts) for k in range(parts + 1)]
+    return [slice(a, b) for a, b in zip(bounds, bounds[1:], strict=False)]
 
 
 # ---------------------------------------------------------------------- command line

@@ -525,8 +525,8 @@ def _train(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
 def _evaluate(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
     import torch
 
-    from swarm_mj.record import McapEpisodeSink
     from swarm_mj.episodes import run_episodes
+    from swarm_mj.record import McapEpisodeSink
     from training.checkpoint import CHECKPOINT
     from training.evaluate import summary
     from training.policy import Links, load_policy
