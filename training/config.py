@@ -87,8 +87,9 @@ class TrainConfig:
     """Initial log std of the Gaussian (state-independent, learnt); actions are sampled then
     clipped to the action space, log-probs are of the unclipped sample."""
     precision: str = "fp32"
-    """fp32, or bf16: the policy and value MLPs under CPU autocast (bfloat16 matmuls on the
-    CPU's matrix units; float32 weights, gradients, Adam and loss). The codec stays fp32."""
+    """Precision of the PPO update's network passes. bf16: the policy and value MLPs under
+    CPU autocast (bfloat16 matmuls on the CPU's matrix units; float32 weights, gradients,
+    Adam and loss). Acting (rollouts, evaluation) and the codec always run in fp32."""
 
     # ------------------------------------------------------------------ PPO
     lr: float = 1e-3

@@ -44,10 +44,6 @@ class ActorCritic(nn.Module):
 
     The policy outputs the distribution parameters ``dist_params`` read by an action head:
     ``[mean, log_std]`` (Gaussian; log_std a learnt state-independent vector) or logits.
-
-    ``precision="bf16"`` runs both MLPs under CPU autocast: the matmuls in bfloat16 on the
-    CPU's matrix units (AMX / AVX512-BF16 through oneDNN), the weights, their gradients,
-    Adam and everything after the networks (the outputs, the loss) in float32.
     """
 
     def __init__(
@@ -59,12 +55,8 @@ class ActorCritic(nn.Module):
         depth: int = 2,
         init_log_std: float = 0.0,
         seed: int = 0,
-        precision: str = "fp32",
     ):
         super().__init__()
-        if precision not in ("fp32", "bf16"):
-            raise ValueError(f"precision must be fp32 or bf16, got {precision!r}")
-        self.precision = precision
         generator = torch.Generator().manual_seed(seed)
         self.in_dim, self.discrete = in_dim, discrete
         self.actor = mlp(in_dim, action_dim, width, depth, 0.01, generator)
@@ -73,21 +65,14 @@ class ActorCritic(nn.Module):
             None if discrete else nn.Parameter(torch.full((action_dim,), float(init_log_std)))
         )
 
-    def _autocast(self):
-        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.precision == "bf16")
-
     def dist_params(self, x: torch.Tensor) -> torch.Tensor:
-        with self._autocast():
-            out = self.actor(x)
-        out = out.float()  # a no-op in fp32
+        out = self.actor(x)
         if self.log_std is None:
             return out
         return torch.cat([out, self.log_std.expand_as(out)], dim=-1)
 
     def value(self, x: torch.Tensor) -> torch.Tensor:
-        with self._autocast():
-            out = self.critic(x)
-        return out.float().squeeze(-1)
+        return self.critic(x).squeeze(-1)
 
 
 # ---------------------------------------------------------------------- action heads

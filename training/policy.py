@@ -327,14 +327,7 @@ def build_policy(
     in_dim = comms.latent_dim + D + (N if cfg.agent_id else 0)
     action_dim = head.n if head.discrete else head.act_dim
     agent = ActorCritic(
-        in_dim,
-        action_dim,
-        head.discrete,
-        cfg.width,
-        cfg.depth,
-        cfg.init_log_std,
-        seed=seed,
-        precision=cfg.precision,
+        in_dim, action_dim, head.discrete, cfg.width, cfg.depth, cfg.init_log_std, seed=seed
     )
     return Policy(agent, comms, head, N, cfg.agent_id)
 

@@ -261,6 +261,8 @@ def ppo_update(
     # stored rollout inputs (frozen or zero latents) are the policy inputs
     names = ["set_x", "set_mask", "obs"] if comms.trained else ["inputs"]
     names += ["actions", "logprobs", "advantages", "returns", "dist_params"]
+    # bf16: the matmuls on the CPU's matrix units, the outputs back in fp32 before the loss
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.precision == "bf16")
     sums: dict[str, float] = defaultdict(float)
     count, last_kl = 0, []
     for epoch in range(cfg.num_epochs):
@@ -277,12 +279,14 @@ def ppo_update(
                 x = policy.inputs(z, mb["obs"], rows=idx)
             else:
                 x = mb["inputs"]
-            new_params = agent.dist_params(x)
+            with autocast:
+                new_params, values = agent.dist_params(x), agent.value(x)
+            new_params, values = new_params.float(), values.float()  # no-ops in fp32
             loss, stats = ppo_loss(
                 head.log_prob(new_params, mb["actions"]),
                 mb["logprobs"],
                 mb["advantages"],
-                agent.value(x),
+                values,
                 mb["returns"],
                 head.kl(mb["dist_params"], new_params),
                 head.entropy(new_params),

@@ -7,11 +7,14 @@
 ``report`` for what is plotted.
 """
 
-from training.experiments import limited_links, novel_tasks, ood_agents, ood_detection
+from training.experiments import limited_links, novel_tasks, ood_agents, ood_detection, precision
 
 EXPERIMENTS = {
     module.NAME: module for module in (novel_tasks, ood_agents, ood_detection, limited_links)
 }
-"""Name -> module with ``jobs(budget, seeds)``; in the order ``all`` runs them."""
+"""The paper's experiments (and limited links): name -> module with ``jobs(budget, seeds)``;
+in the order ``all`` runs them."""
+CHECKS = {precision.NAME: precision}
+"""Checks of the testbed itself, run by name only (not by ``all``)."""
 
-__all__ = ["EXPERIMENTS"]
+__all__ = ["CHECKS", "EXPERIMENTS"]

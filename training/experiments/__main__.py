@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from training.experiments import EXPERIMENTS
+from training.experiments import CHECKS, EXPERIMENTS
 from training.experiments.common import (
     BUDGETS,
     ExperimentError,
@@ -35,7 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the paper's experiments (and limited links) as resumable job sweeps, "
         "or turn a results folder into figures and tables.",
     )
-    parser.add_argument("command", choices=[*EXPERIMENTS, "all", "report"])
+    parser.add_argument("command", choices=[*EXPERIMENTS, *CHECKS, "all", "report"])
     parser.add_argument(
         "--budget",
         choices=BUDGETS,
@@ -63,6 +63,18 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="DIR",
         help="report: also copy the PNG figures here (e.g. docs/figures)",
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch and physics threads of each job run here (default: every core); run two "
+        "invocations with --threads 1 and disjoint --seeds to use two cores for two jobs",
+    )
+    parser.add_argument(
+        "--table",
+        action="store_true",
+        help="a check (precision): print its table from the finished jobs instead of running",
     )
     parser.add_argument("--quiet", action="store_true", help="only warnings and errors")
     return parser
@@ -104,10 +116,17 @@ def main(argv: list[str] | None = None) -> int:
             path = write_report(root, Path(args.figures) if args.figures else None)
             logging.getLogger("training.experiments").info("report written to %s", path)
             return 0
+        if args.table:
+            if args.command not in CHECKS:
+                raise ExperimentError(f"--table applies to {', '.join(CHECKS)}")
+            print("\n".join(CHECKS[args.command].table(root, budget)))
+            return 0
+        if args.threads is not None and args.threads < 1:
+            raise ExperimentError(f"--threads must be >= 1, got {args.threads}")
         names = list(EXPERIMENTS) if args.command == "all" else [args.command]
         jobs = []
         for name in names:
-            experiment_jobs = EXPERIMENTS[name].jobs(budget, budget.seeds)
+            experiment_jobs = {**EXPERIMENTS, **CHECKS}[name].jobs(budget, budget.seeds)
             update_manifest(root, budget, name, experiment_jobs)
             jobs += experiment_jobs
         t0 = time.time()
@@ -117,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
             root,
             use_ray=args.ray or args.ray_address is not None,
             ray_address=args.ray_address,
+            threads=args.threads,
         )
         append_event(
             root,

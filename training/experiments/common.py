@@ -112,6 +112,14 @@ BUDGETS: dict[str, Budget] = {
         train=dict(eval_every=4, eval_episodes=20, checkpoint_every=4),
         pretrain=dict(iters=3000, rollout_envs=32, rollout_steps=250),
     ),
+    # the learning check of the training-speed work: fp32 against bf16 updates (precision)
+    "learning": Budget(
+        "learning",
+        seeds=(0, 1, 2),
+        steps=2_000_000,
+        train=dict(eval_every=39, eval_episodes=100, checkpoint_every=10),
+        pretrain=dict(iters=3000, rollout_envs=32, rollout_steps=250),
+    ),
     "paper": Budget(
         "paper",
         seeds=(0, 1, 2, 3, 4),
@@ -200,9 +208,11 @@ def train_job(
     comm_range: float | None = None,
     comm_dropout: float = 0.0,
     noise_agents: int = 0,
+    precision: str | None = None,
 ) -> Job:
     """A policy run. ``codec``: the pre-training job (agnostic) or the task-specific run whose
-    encoder is loaded frozen (specific); specific without it trains its encoder end to end."""
+    encoder is loaded frozen (specific); specific without it trains its encoder end to end.
+    ``precision`` of the update, when given, is also named in the run's name."""
     if comms == "agnostic":
         label = f"agnostic-{codec_label(codec)}"
     elif comms == "specific":
@@ -216,6 +226,8 @@ def train_job(
         extras += f"-dropout{_fmt(comm_dropout)}"
     if noise_agents:
         extras += f"-noise{noise_agents}"
+    if precision is not None:
+        extras += f"-{precision}"
     config = {
         **budget.train,
         "task": task,
@@ -225,6 +237,7 @@ def train_job(
         "comm_dropout": comm_dropout,
         # explicit, so a results folder started under another default is refused, not mixed
         "standardise_latent": True,
+        "precision": precision or budget.train.get("precision", "fp32"),
         "steps": budget.steps,
         "seed": seed,
     }
