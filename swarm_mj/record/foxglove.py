@@ -51,6 +51,7 @@ from foxglove.messages import (
     Vector3,
 )
 
+from swarm_mj.record.arrays import _varint
 from swarm_mj.scene import ARENA_HALF, HEIGHT, WALL_HALF_THICKNESS
 
 ROOT_FRAME = "swarm"
@@ -65,7 +66,6 @@ TARGET_COLOUR = (0.1, 0.75, 0.3, 1.0)
 FLOCK_TARGET_COLOUR = (1.0, 0.7, 0.1, 1.0)
 WALL_COLOUR = (0.3, 0.3, 0.35, 1.0)
 FLOOR_COLOUR = (0.92, 0.92, 0.9, 1.0)
-LIDAR_COLOUR = (0.95, 0.3, 0.3, 0.6)
 
 SCHEMAS = {
     cls.get_schema().name: cls.get_schema()
@@ -125,15 +125,6 @@ class _Slots:
         return value
 
 
-def _varint(n: int) -> bytes:
-    out = bytearray()
-    while n >= 0x80:
-        out.append((n & 0x7F) | 0x80)
-        n >>= 7
-    out.append(n)
-    return bytes(out)
-
-
 class _Templates:
     """Encoded prototypes laid end to end in one buffer; ``fill`` writes new values into
     every placeholder of every prototype at once and returns the encoded bodies."""
@@ -146,7 +137,7 @@ class _Templates:
                 pattern = struct.pack("<Q", _PLACEHOLDER + k)
                 at = body.find(pattern)
                 if at < 0 or body.find(pattern, at + 1) >= 0:
-                    raise AssertionError("a placeholder is not found exactly once")
+                    raise RuntimeError("a placeholder is not found exactly once: a bug")
                 positions.append(start + at)
             self.bounds.append((start, start + len(body)))
             start += len(body)

@@ -412,6 +412,7 @@ class EpisodeWriter:
                     profile="",
                     chunk_size=chunk_size,
                     compression_threads=0,  # on this thread: no pool to compete with physics
+                    compression_level=1,  # zstd's fastest: 3% larger files than its default
                 ),
             )
             self._start(metadata or {})
