@@ -135,6 +135,43 @@ def check_codec_unchanged(cfg: TrainConfig, saved: dict[str, Any] | None) -> Tra
     )
 
 
+# ---------------------------------------------------------------------- the robot file
+def robot_sha256(robot: str) -> str | None:
+    """The sha256 of the robot's MJCF file (built-in name or path), None if it is missing."""
+    from swarm_mj.robots import resolve_robot_path
+
+    try:
+        return sha256(resolve_robot_path(robot))
+    except UserError:
+        return None
+
+
+def robot_record(cfg: TrainConfig) -> dict[str, Any]:
+    return {"robot": cfg.robot, "sha256": robot_sha256(cfg.robot)}
+
+
+def check_robot_unchanged(cfg: TrainConfig, saved: dict[str, Any] | None) -> None:
+    """Refuse a robot file edited since the run started: its physics would not be the
+    physics the policy learnt (runs from before this record was kept are not checked)."""
+    if not saved or not saved.get("sha256"):
+        return
+    now = robot_sha256(cfg.robot)
+    if now != saved["sha256"]:
+        state = "is missing" if now is None else "changed since this run started (sha256 differs)"
+        raise UserError(
+            f"robot file {cfg.robot} {state}; restore it, or start a new run with the new robot"
+        )
+
+
+def same_robot(a: str, b: str) -> bool:
+    """Whether two robot names or paths name the same MJCF model (same name, or files with
+    the same bytes)."""
+    if a == b:
+        return True
+    sha_a, sha_b = robot_sha256(a), robot_sha256(b)
+    return sha_a is not None and sha_a == sha_b
+
+
 # ---------------------------------------------------------------------- checkpoints
 def resolve_checkpoint(path: Path) -> Path:
     """A run folder's ``checkpoint.pt``, or the checkpoint file given."""

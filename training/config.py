@@ -177,6 +177,15 @@ class TrainConfig:
         ]
         checks += [(getattr(self, name) > 0, f"{name} must be > 0") for name in positive]
         checks += [
+            (math.isfinite(getattr(self, f.name)), f"{f.name} must be a finite number")
+            for f in dataclasses.fields(self)
+            if isinstance(getattr(self, f.name), float)
+        ]
+        checks += [
+            (self.seed >= 0, f"seed must be >= 0, got {self.seed}"),
+            (self.eval_seed >= 0, f"eval_seed must be >= 0, got {self.eval_seed}"),
+        ]
+        checks += [
             (self.lr > 0 and math.isfinite(self.lr), "lr must be a positive number"),
             (0 <= self.gamma <= 1, "gamma must be in [0, 1]"),
             (0 <= self.gae_lambda <= 1, "gae_lambda must be in [0, 1]"),

@@ -9,7 +9,6 @@ deployment (``swarm-mj evaluate``, ``swarm-mj record --policy``, the experiments
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,7 +18,14 @@ import numpy as np
 import torch
 
 from swarm_mj.errors import UserError
-from training.checkpoint import check_codec_unchanged, codec_record, load_checkpoint
+from training.checkpoint import (
+    check_codec_unchanged,
+    check_robot_unchanged,
+    codec_record,
+    load_checkpoint,
+    read_run_config,
+    same_robot,
+)
 from training.config import TrainConfig
 from training.envs import build_env
 from training.ippo import ActorCritic, CategoricalHead, GaussianHead
@@ -152,6 +158,12 @@ class Comms:
                 codec.check_obs_dim(obs_dim, obs_fields)
             except (FileNotFoundError, ValueError) as exc:
                 raise UserError(str(exc)) from exc
+            codec_robot = codec.metadata.get("robot")
+            if codec_robot is not None and not same_robot(str(codec_robot), cfg.robot):
+                raise UserError(
+                    f"codec {cfg.codec} was trained on robot {codec_robot!r}, this run uses "
+                    f"{cfg.robot!r}; pre-train a codec with --robot {cfg.robot}"
+                )
         if n_agents > codec.max_set_size:
             raise UserError(
                 f"{n_agents} agents make sets larger than the codec's "
@@ -355,15 +367,11 @@ def load_policy(
     except UserError as exc:
         raise UserError(f"{checkpoint}: {exc}") from exc
     config_file = checkpoint.parent / "config.json"
-    saved_codec = codec_record(cfg)
+    saved = {"codec": codec_record(cfg)}
     if config_file.is_file():
-        try:
-            saved_codec = json.loads(config_file.read_text()).get("codec")
-        except (json.JSONDecodeError, AttributeError) as exc:
-            raise UserError(
-                f"{config_file} is not a run's config.json ({exc}); restore it from the run"
-            ) from None
-    cfg = check_codec_unchanged(cfg, saved_codec)
+        saved = read_run_config(checkpoint.parent)
+    cfg = check_codec_unchanged(cfg, saved.get("codec"))
+    check_robot_unchanged(cfg, saved.get("robot"))
     if n_agents is not None and cfg.agent_id and n_agents != cfg.n_agents:
         raise UserError(
             f"this policy was trained with agent ids for {cfg.n_agents} agents; "

@@ -42,6 +42,7 @@ from tqdm import tqdm
 
 from swarm_mj import flags
 from swarm_mj.comms.pisa import SetAutoencoder
+from swarm_mj.config import check_fields
 from swarm_mj.errors import EXIT_USER_ERROR, UserError
 from swarm_mj.outputs import check_writable, hold
 
@@ -97,6 +98,7 @@ class PretrainConfig:
     """Steps between held-out loss updates on the progress bar."""
 
     def __post_init__(self):
+        check_fields(self)  # the types of the scalar fields; the ranges follow
         if self.data not in DATA_SOURCES:
             raise PretrainError(f"data must be one of {DATA_SOURCES}, got {self.data!r}")
         sizes = self.resolved_set_sizes
@@ -116,6 +118,8 @@ class PretrainConfig:
                 raise PretrainError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.heldout_sets < 2 or self.rollout_envs < 2:
             raise PretrainError("heldout_sets and rollout_envs must be >= 2")
+        if self.seed < 0:
+            raise PretrainError(f"seed must be >= 0, got {self.seed}")
         if not self.lr > 0:
             raise PretrainError(f"lr must be > 0, got {self.lr}")
 

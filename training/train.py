@@ -77,6 +77,10 @@ def _train(cfg, run, resume, make_env, episode_sink, progress) -> dict[str, Any]
 
     torch.set_num_threads(cfg.threads)
     ckpt = _starting_checkpoint(run, resume)
+    saved_robot = None
+    if ckpt is not None:  # the physics the policy learnt must be the physics it resumes in
+        saved_robot = files.read_run_config(run).get("robot")
+        files.check_robot_unchanged(cfg, saved_robot)
 
     # --- env, policy, optimiser, generators
     env = build_env(make_env, cfg, cfg.num_envs, cfg.seed)
@@ -106,6 +110,7 @@ def _train(cfg, run, resume, make_env, episode_sink, progress) -> dict[str, Any]
             "train": cfg.to_dict(),
             "env": env.config_dict(),
             "codec": files.codec_record(cfg) if ckpt is None else files.saved_codec_record(run),
+            "robot": files.robot_record(cfg) if ckpt is None else saved_robot,
             "obs_dim": env.obs_dim,
             "latent_dim": comms.latent_dim,
             "policy_in_dim": in_dim,
@@ -126,7 +131,8 @@ def _train(cfg, run, resume, make_env, episode_sink, progress) -> dict[str, Any]
 
     def save_checkpoint(iterations_done: int) -> None:
         if comms.trained:  # the task-specific codec, loadable frozen by another run
-            meta = {"task": cfg.task, "obs_fields": getattr(env, "obs_fields", None)}
+            meta = {"task": cfg.task, "robot": cfg.robot}
+            meta["obs_fields"] = getattr(env, "obs_fields", None)
             meta.update(iteration=iterations_done, global_step=global_step)
             files.ship_specific_codec(run, comms.codec, storage.set_x, storage.set_mask, meta)
         files.save_checkpoint(
