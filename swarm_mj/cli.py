@@ -106,6 +106,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     if args.vs_vmas and not bench.vmas_available():
         raise UserError("--vs-vmas needs VMAS, an optional extra: pip install -e '.[bench]'")
+    if args.json is not None:  # before the minutes of measuring, not after
+        from swarm_mj.outputs import check_writable
+
+        check_writable(args.json, what="--json file")
     tasks = [t for t in args.tasks.split(",") if t]
     bench.run(
         tasks,
