@@ -322,25 +322,35 @@ def test_truncated_files_recover_or_fail_in_one_line(tmp_path, capsys):
         chunks = sorted(
             make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset
         )
-    # a chunk per episode, each opening with the state it starts from; the last holds the
-    # state after the last episode
-    assert len(chunks) == 4
+    # the chunks: the reset and the first step (then the channel table), the rest of
+    # episode 0, episodes 1 and 2 (each opening with the state it starts from), the state
+    # after the last episode
+    assert len(chunks) == 5
+    lost_episode = [0, 0, 1, 2, None]
+    resimulated = [16, 17, 16, 16, 24]
     for k, chunk in enumerate(chunks):
         corrupt = bytearray(data)
         corrupt[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF
         bad = tmp_path / f"corrupt{k}.mcap"
         bad.write_bytes(bytes(corrupt))
         rec = read_recording(bad)
-        assert not rec.complete and rec.chunks == 3 and len(rec.lost_chunks) == 1
+        assert not rec.complete and rec.chunks == 4 and len(rec.lost_chunks) == 1
         assert "checksum" in rec.problem or "decompress" in rec.problem or "damaged" in rec.problem
         kept = [e.episode for e in rec.episodes if e.complete]
-        assert kept == [e for e in (0, 1, 2) if e != k], (k, kept)
+        assert kept == [e for e in (0, 1, 2) if e != lost_episode[k]], (k, kept)
         assert "Lost 1 damaged chunk" in rec.lost() and "steps" in rec.lost()
         report = verify(rec)
-        assert report.exact and report.steps == (16 if k < 3 else 24), (k, report.deviations)
+        assert report.exact and report.steps == resimulated[k], (k, report.deviations)
         assert main_replay([str(bad)]) == 2
         out, err = capsys.readouterr()
         assert "damaged" in out and err.count("\n") == 1
+        # killed later (no summary, so no chunk index and no repeated channel records):
+        # still every intact chunk after the damaged one
+        cut = tmp_path / f"corrupt{k}-cut.mcap"
+        cut.write_bytes(bytes(corrupt[: chunks[-1].chunk_start_offset + 40]))
+        rec = read_recording(cut)
+        assert [e.episode for e in rec.episodes if e.complete] == kept, k
+        assert verify(rec).exact
 
 
 def test_a_damaged_chunk_of_a_cut_off_file_is_skipped_by_scanning(tmp_path):
@@ -353,15 +363,16 @@ def test_a_damaged_chunk_of_a_cut_off_file_is_skipped_by_scanning(tmp_path):
         chunks = sorted(
             make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset
         )
-    cut = bytearray(data[: chunks[3].chunk_start_offset + 50])  # killed inside chunk 3
-    cut[chunks[1].chunk_start_offset + 8] ^= 0x40  # the length of chunk 1: now past the end
+    # chunks: reset and first step, the rest of episode 0, episodes 1, 2, 3, the last state
+    cut = bytearray(data[: chunks[4].chunk_start_offset + 50])  # killed inside episode 3
+    cut[chunks[2].chunk_start_offset + 8] ^= 0x40  # episode 1's chunk length: past the end
     path = tmp_path / "cut.mcap"
     path.write_bytes(bytes(cut))
     rec = read_recording(path)
     assert not rec.complete and not rec.finished and len(rec.lost_chunks) == 1
     assert [e.episode for e in rec.episodes if e.complete] == [0, 2]
-    assert rec.lost_chunks[0].offset == chunks[1].chunk_start_offset
-    assert rec.lost_chunks[0].end == chunks[2].chunk_start_offset
+    assert rec.lost_chunks[0].offset == chunks[2].chunk_start_offset
+    assert rec.lost_chunks[0].end == chunks[3].chunk_start_offset
     assert verify(rec).exact
 
 

@@ -52,6 +52,7 @@ from mcap.stream_reader import breakup_chunk
 
 from swarm_mj.record.arrays import LAYOUT_KEY, Layout
 from swarm_mj.record.writer import (
+    CHANNELS_METADATA,
     FORMAT,
     FORMAT_VERSION,
     METADATA_NAME,
@@ -376,6 +377,9 @@ class _Collector:
         self.complete = False
         self.data_ended = False
         self.chunks = 0
+        self.table: dict[str, dict[str, str]] = {}
+        """The writer's ``swarm_mj.channels`` table: what an unknown channel may be."""
+        self.guessed: dict[int, ChannelInfo | None] = {}
 
     def record(self, record: Any) -> None:
         if self.metadata is None and isinstance(record, Chunk | Message):
@@ -411,6 +415,8 @@ class _Collector:
                 self.metadata = dict(record.metadata)
             elif record.name == f"{METADATA_NAME}.extra":
                 self.extra = dict(record.metadata)
+            elif record.name == CHANNELS_METADATA:
+                self.table = json.loads(record.metadata.get("channels", "{}"))
         elif isinstance(record, Attachment):
             self.attachments[record.name] = bytes(record.data)
         elif isinstance(record, DataEnd):
@@ -418,10 +424,48 @@ class _Collector:
         elif isinstance(record, Footer):
             self.complete = True
 
+    def _guess(self, record: Message) -> ChannelInfo | None:
+        """The swarm-mj channel of a message whose channel record was lost with a damaged
+        chunk, told by its contents and the writer's channel table; None: not ours."""
+        topic = None
+        try:
+            value = orjson.loads(record.data)
+        except orjson.JSONDecodeError:
+            value = None
+        if isinstance(value, dict):
+            if "event" in value and "episode" in value:
+                topic = TOPIC_EPISODE
+            elif "reason" in value and "state" in value:
+                topic = TOPIC_STATE
+            elif "obs" in value and "seed" in value:
+                topic = TOPIC_RESET
+        elif TOPIC_STEP in self.table and self.table[TOPIC_STEP].get("encoding") == "protobuf":
+            layout = Layout.from_json(self.table[TOPIC_STEP][LAYOUT_KEY])
+            try:
+                step = layout.decode(bytes(record.data))
+                if step["obs"] is not None and step["actions"] is not None:
+                    topic = TOPIC_STEP
+            except (ValueError, IndexError, KeyError):
+                pass
+        if topic is None or topic not in self.table:
+            return None
+        entry = self.table[topic]
+        info = ChannelInfo(topic, entry["schema"], "", entry["encoding"])
+        if topic == TOPIC_STEP:
+            info.layout = Layout.from_json(entry[LAYOUT_KEY])
+        self.channels.setdefault(topic, info)
+        return info
+
     def message(self, record: Message) -> None:
         info = self.channel_by_id.get(record.channel_id)
         if info is None:
-            return
+            if not self.table:
+                return
+            if record.channel_id not in self.guessed:
+                self.guessed[record.channel_id] = self._guess(record)
+            info = self.guessed[record.channel_id]
+            if info is None:
+                return
         info.messages += 1
         topic = info.topic
         if topic not in (TOPIC_STEP, TOPIC_RESET, TOPIC_STATE, TOPIC_EPISODE):

@@ -97,6 +97,8 @@ FORMAT_VERSION = 2
 protobuf, per-world poses and lidar points."""
 METADATA_NAME = "swarm_mj"
 """Name of the metadata record every recording has: how a reader knows the file is ours."""
+CHANNELS_METADATA = "swarm_mj.channels"
+"""Metadata record after the first step: the swarm-mj channels, for a damaged file."""
 SCENE_ATTACHMENT = "scene.xml"
 ROBOT_ATTACHMENT_PREFIX = "robot/"
 
@@ -637,7 +639,8 @@ class EpisodeWriter:
             "recon_error": recon_error,
             "ood": ood,
         }
-        if self._step_layout is None:
+        first = self._step_layout is None
+        if first:
             self._start_steps(message)
         elif self._missing and (latents is not None or recon_error is not None or ood is not None):
             given = [key for key in self._missing if message[key] is not None]
@@ -647,6 +650,8 @@ class EpisodeWriter:
                     "log them at every step or at none"
                 )
         self._step_channel(self._step_layout.encode(message), t, None)
+        if first:
+            self._write_channel_table()
         self._episode_t += 1
         self._k += 1
         self._pending_scene = (pose, np.asarray(obs)[..., self._lidar_slice])
@@ -677,6 +682,24 @@ class EpisodeWriter:
         # steps start from, so that every chunk re-simulates on its own
         self.flush()
         self._snapshot(self._k, "autoreset")
+
+    def _write_channel_table(self) -> None:
+        """The ``swarm_mj.channels`` metadata record: the swarm-mj topics, their encodings
+        and the step layout, outside any chunk. The MCAP channel records sit inside the
+        chunk of each channel's first message (and in the summary, which a killed writer
+        never writes): with this table a reader still decodes later chunks when that first
+        chunk is damaged. It closes the first chunk after the first step."""
+        table = {
+            TOPIC_RESET: {"schema": "swarm_mj.Reset", "encoding": "json"},
+            TOPIC_EPISODE: {"schema": "swarm_mj.Episode", "encoding": "json"},
+            TOPIC_STATE: {"schema": "swarm_mj.State", "encoding": "json"},
+            TOPIC_STEP: {
+                "schema": STEP_SCHEMA,
+                "encoding": "protobuf",
+                LAYOUT_KEY: self._step_layout.to_json(),
+            },
+        }
+        self._mcap.write_metadata(CHANNELS_METADATA, {"channels": json.dumps(table)})
 
     def _start_steps(self, message: dict[str, Any]) -> None:
         """The step channel, laid out by the first step (final observations as the
