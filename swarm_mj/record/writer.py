@@ -303,12 +303,12 @@ def contacts(env: Any, pose: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     pos, radius, props = pose["agent_pos"], env.robot.radius, env.scene.props
     pairs = env.task.agent_collisions(pos).sum(axis=1) // 2
     wall = (np.abs(pos).max(axis=2) >= ARENA_HALF - radius - TOUCH_TOLERANCE).sum(axis=1)
-    out = {"robot_robot": pairs.astype(np.int64), "robot_wall": wall.astype(np.int64)}
+    out = {"robot_robot": pairs, "robot_wall": wall}  # int64: sums of bools
     if "obstacles" in pose:
         gap = pos[:, :, None] - pose["obstacles"][:, None]
         reach = radius + props.obstacle_radius + TOUCH_TOLERANCE
         hit = np.einsum("wnok,wnok->wno", gap, gap) < reach * reach
-        out["robot_obstacle"] = hit.sum(axis=(1, 2)).astype(np.int64)
+        out["robot_obstacle"] = hit.sum(axis=(1, 2))
     return out
 
 
