@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -213,10 +214,17 @@ def summary(rec: Recording) -> list[str]:
                 label += f" @ iteration {e.iteration}"
             lines.append(f"  {e.episode:7d}  {e.world:5d}  {e.steps:5d} {ret}  {end:<17}  {label}")
     lines.append("topics")
+    grouped: dict[str, list] = {}  # the per-world views, one line per kind
     for info in rec.channels.values():
+        kind = re.fullmatch(r"/world_\d+/(\w+)", info.topic)
+        key = f"/world_W/{kind[1]}" if kind else info.topic
+        grouped.setdefault(key, []).append(info)
+    for topic, infos in grouped.items():
+        info, count = infos[0], sum(i.messages for i in infos)
+        worlds = f", {len(infos)} worlds" if topic.startswith("/world_W/") else ""
         lines.append(
-            f"  {info.topic:<17} {info.schema_name:<26} {info.messages:7d} messages "
-            f"({info.message_encoding})"
+            f"  {topic:<17} {info.schema_name:<26} {count:7d} messages "
+            f"({info.message_encoding}{worlds})"
         )
     lines.append(
         "attachments "
