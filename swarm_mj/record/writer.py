@@ -347,11 +347,11 @@ class EpisodeWriter:
     ``path`` must not exist unless ``force``; it is locked while written, and written
     directly (no temporary file), so a crash leaves a partial file that the reader
     recovers. ``scene`` turns the Foxglove and Rerun views off (smaller, faster files);
-    ``scene_worlds`` limits them to the first worlds of a large batch; ``lidar`` draws the
-    rays and their hits. A chunk closes at every episode end and once ``chunk_size`` bytes
-    of messages are pending: what a crash can lose. ``metadata`` adds string key-values
-    (e.g. a run name) as the ``swarm_mj.extra`` metadata record; ``start_time_ns`` fixes the
-    first message's time (default: now).
+    ``scene_worlds`` limits them to the first worlds of a large batch; ``lidar`` logs
+    where the rays hit (``/world_W/lidar``). A chunk closes at every episode end and once
+    ``chunk_size`` bytes of messages are pending: what a crash can lose. ``metadata`` adds
+    string key-values (e.g. a run name) as the ``swarm_mj.extra`` metadata record;
+    ``start_time_ns`` fixes the first message's time (default: now).
     """
 
     def __init__(
