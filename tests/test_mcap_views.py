@@ -212,3 +212,31 @@ def test_verify_is_exact_for_every_task_and_robot(tmp_path, task, robot):
     assert rec.channels["/swarm/step"].message_encoding == "protobuf"
     report = verify(rec)
     assert report.steps == 8 and report.exact, {k: v for k, v in report.deviations.items() if v}
+
+
+def test_step_layout_round_trip_and_refusals():
+    """The layout keeps every dtype (small ones widened on the wire and narrowed back),
+    leaves out None, and refuses an array that changed shape or would lose precision."""
+    from swarm_mj.errors import UserError
+    from swarm_mj.record.arrays import Layout
+
+    first = {
+        "step": np.int64(0),
+        "obs": np.arange(6, dtype=np.float32).reshape(2, 3),
+        "flags": np.array([True, False]),
+        "small": np.array([-3, 7], dtype=np.int8),
+        "terms": {"a": np.array([0.1, 0.2]), "b": np.array([1, 2])},
+        "final_obs": np.zeros((2, 3), np.float32),
+    }
+    layout = Layout.of("swarm_mj.Step", first)
+    again = Layout.from_json(layout.to_json())
+    message = {**first, "final_obs": None}
+    out = again.decode(layout.encode(message))
+    assert out["final_obs"] is None and out["step"] == 0
+    for key in ("obs", "flags", "small"):
+        assert out[key].dtype == first[key].dtype and np.array_equal(out[key], first[key])
+    assert np.array_equal(out["terms"]["b"], [1, 2])
+    with pytest.raises(UserError, match="obs"):
+        layout.encode({**message, "obs": np.zeros((3, 3), np.float32)})
+    with pytest.raises(UserError, match="obs"):
+        layout.encode({**message, "obs": np.zeros((2, 3), np.float64)})  # would lose bits
