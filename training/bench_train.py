@@ -1,16 +1,19 @@
-"""Training throughput: ``python -m training.bench_train [--quick]``.
+"""Training throughput, phase by phase: ``python -m training.bench_train [--quick]``.
 
-Measures, on this machine, with the trainer's own phase functions:
+Measures, on this machine, with the trainer's own phase functions (``collect_rollout``,
+``fill_values``, ``ppo_update``, timed through their ``timer`` hook):
 
-1. the rollout phase (env step + frozen-encoder latents + batched policy inference +
-   storage) in env-steps/s at the default num_envs and 4 agents, for --comms none and a
-   frozen 72-dim codec (random weights cost the same as trained ones), next to the bare env
-   stepped with random actions;
-2. the update phase (batched value pass, GAE and the PPO epochs) as achieved FLOP/s of the
-   MLP math, next to a bare torch forward+backward of the same layers at the same
-   minibatch; the ratio is the update phase's efficiency;
-3. the projected wall time of 12M env steps of the paper's Discovery configuration
-   (--preset paper, agnostic comms), split into rollout and update.
+1. one training iteration of the default run (Discovery, 4 agents, a frozen 72-dim PISA
+   codec: random weights cost what trained ones do), phase by phase, for the fp32 and the
+   bf16 update; the env's own split (physics, lidar and observations, the rest) and the
+   policy's (set building, codec encode, forward and sampling) measured on the same states;
+2. end-to-end env-steps/s of every comms variant and of 10 agents, next to the bare env
+   stepped with random actions at the same num_envs and threads, in the same run (the
+   ratio is what the training loop keeps of the env's speed);
+3. the update's achieved FLOP/s against the best bare forward+backward of the same layers
+   at the same minibatch, in either precision (the limit on this CPU);
+4. the projected wall time of the experiments' ``short`` and ``paper`` budgets;
+5. with ``--vs-benchmarl``, BenchMARL's IPPO on VMAS Discovery with matched settings.
 
 FLOPs are counted analytically: a Linear(i, o) on m rows costs 2 m i o forward, as much
 again for the weight gradient and, except in the first layer (whose input needs no
@@ -23,27 +26,25 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
+import json
 import os
 import platform
+import tempfile
 import time
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
 from training.config import TrainConfig
-from training.ippo import ActorCritic, RolloutStorage
-from training.train import (
-    STREAM_ACTIONS,
-    Comms,
-    Policy,
-    _seed,
-    collect_rollout,
-    default_make_env,
-    fill_values,
-    head_for,
-    ppo_update,
-)
+from training.envs import default_make_env
+from training.ippo import RolloutStorage
+from training.policy import build_policy
+from training.rollout import collect_rollout, fill_values
+from training.timing import PhaseTimer
+from training.train import STREAM_ACTIONS, _seed, ppo_update
 
 
 def linear_flops(net: nn.Module, rows: int, backward: bool) -> float:
@@ -74,37 +75,83 @@ def machine() -> str:
     )
 
 
-def build(cfg: TrainConfig, codec_latent: int | None):
-    """Env, policy, optimiser and storage as the trainer builds them (codec: random PISA)."""
-    env = default_make_env(cfg, cfg.num_envs, cfg.seed)
-    head = head_for(env)
-    if codec_latent is None:
-        comms = Comms(cfg)
-    else:
-        from swarm_mj.comms import SetAutoencoder, build_sets
+# ---------------------------------------------------------------------- a trainer's parts
+@dataclasses.dataclass
+class Setup:
+    """What ``train`` builds for one run, without a run folder."""
 
-        codec = SetAutoencoder(env.obs_dim, latent_dim=codec_latent, max_set_size=32)
-        comms = Comms(dataclasses.replace(cfg, comms="agnostic", codec="random"), codec, build_sets)
-    in_dim = comms.latent_dim + env.obs_dim
-    agent = ActorCritic(in_dim, head.act_dim, False, cfg.width, cfg.depth, seed=cfg.seed)
-    policy = Policy(agent, comms, head, env.n_agents, False)
-    params = list(agent.parameters())
-    optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps)
+    cfg: TrainConfig
+    env: Any
+    policy: Any
+    storage: RolloutStorage
+    optimizer: torch.optim.Optimizer
+    params: list
+    generator: torch.Generator
+    rng: np.random.Generator
+
+
+def random_codec(folder: Path, obs_dim: int, latent: int = 72) -> str:
+    from swarm_mj.comms import SetAutoencoder
+
+    path = folder / f"codec-{obs_dim}.pt"
+    if not path.is_file():
+        SetAutoencoder(obs_dim, latent_dim=latent, max_set_size=32).save(path)
+    return str(path)
+
+
+def build(cfg: TrainConfig) -> Setup:
+    env = default_make_env(cfg, cfg.num_envs, cfg.seed, nthread=cfg.threads)
+    policy = build_policy(cfg, env, seed=cfg.seed)
+    head = policy.head
     storage = RolloutStorage(
         cfg.rollout_steps,
         env.num_envs,
         env.n_agents,
         env.obs_dim,
-        in_dim,
+        policy.agent.in_dim,
         head.param_dim,
         head.action_shape,
         head.action_dtype,
+        store_sets=policy.comms.trained,
     )
-    return env, policy, optimizer, params, storage
+    params = policy.parameters()
+    optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps)
+    generator = torch.Generator().manual_seed(_seed(cfg.seed, STREAM_ACTIONS))
+    return Setup(cfg, env, policy, storage, optimizer, params, generator, np.random.default_rng(0))
 
 
-def bench_env(cfg: TrainConfig, steps: int) -> float:
-    env = default_make_env(cfg, cfg.num_envs, cfg.seed)
+def iteration(s: Setup, reset_seed: int, timer: PhaseTimer | None = None) -> dict[str, float]:
+    """One training iteration as ``train`` runs it; seconds of rollout, values, update."""
+    timer = timer or PhaseTimer()
+    t0 = time.perf_counter()
+    _, bootstrap = collect_rollout(
+        s.env, s.policy, s.storage, s.generator, reset_seed, s.cfg, timer=timer
+    )
+    t1 = time.perf_counter()
+    with timer("value pass"):
+        fill_values(s.policy, s.storage, *bootstrap)
+    with timer("GAE"):
+        s.storage.compute_returns(s.cfg.gamma, s.cfg.gae_lambda)
+    t2 = time.perf_counter()
+    ppo_update(s.policy, s.optimizer, s.params, s.storage, s.cfg, s.cfg.kl_coeff, s.rng, timer)
+    t3 = time.perf_counter()
+    return {"rollout": t1 - t0, "values": t2 - t1, "update": t3 - t2, "total": t3 - t0}
+
+
+def best_iteration(s: Setup, rounds: int) -> tuple[dict[str, float], PhaseTimer]:
+    """The fastest of ``rounds`` iterations (after one warm-up) and its phase timer."""
+    iteration(s, 0)
+    best, best_timer = None, None
+    for k in range(rounds):
+        timer = PhaseTimer()
+        times = iteration(s, k + 1, timer)
+        if best is None or times["total"] < best["total"]:
+            best, best_timer = times, timer
+    return best, best_timer
+
+
+def bare_env_sps(cfg: TrainConfig, steps: int) -> float:
+    env = default_make_env(cfg, cfg.num_envs, cfg.seed, nthread=cfg.threads)
     rng = np.random.default_rng(0)
     env.reset(seed=0)
     shape = (env.num_envs, env.n_agents, env.act_dim)
@@ -115,58 +162,111 @@ def bench_env(cfg: TrainConfig, steps: int) -> float:
     return steps * env.num_envs / (time.perf_counter() - start)
 
 
-def bench_rollout(cfg: TrainConfig, codec_latent: int | None) -> float:
-    """env-steps/s of ``collect_rollout`` (after one warm-up rollout)."""
-    env, policy, _, _, storage = build(cfg, codec_latent)
-    generator = torch.Generator().manual_seed(_seed(cfg.seed, STREAM_ACTIONS))
-    collect_rollout(env, policy, storage, generator, 0, cfg)
+def env_split(s: Setup, steps: int) -> dict[str, float]:
+    """Seconds per ``steps`` control steps of the env's parts: physics, lidar and
+    observations (``_observe``), and the whole step; the rest is tasks, rewards, resets."""
+    env = s.env
+    env.reset(seed=0)
+    actions = np.zeros((env.num_envs, env.n_agents, env.act_dim), np.float32)
+    out = {}
     start = time.perf_counter()
-    collect_rollout(env, policy, storage, generator, 1, cfg)
-    return cfg.batch_env_steps / (time.perf_counter() - start)
+    for _ in range(steps):
+        env.step(actions)
+    out["env step"] = time.perf_counter() - start
+    start = time.perf_counter()
+    for _ in range(steps):
+        env.sim.step(env.config.substeps)
+    out["physics"] = time.perf_counter() - start
+    start = time.perf_counter()
+    for _ in range(steps):
+        env._observe()
+    out["lidar and observations"] = time.perf_counter() - start
+    env.reset(seed=0)
+    return out
 
 
-def bench_update(cfg: TrainConfig, codec_latent: int | None) -> dict[str, float]:
-    """Time of the value pass + GAE and of one PPO epoch, on a real rollout's data."""
-    env, policy, optimizer, params, storage = build(cfg, codec_latent)
+def policy_split(s: Setup, steps: int) -> dict[str, float]:
+    """Seconds per ``steps`` calls of the policy's parts on one real observation."""
+    env, policy, comms = s.env, s.policy, s.policy.comms
+    obs, _ = env.reset(seed=0)
+    obs_t = torch.from_numpy(obs)
+    pos_t = torch.from_numpy(env.agent_positions().astype(np.float32))
     generator = torch.Generator().manual_seed(0)
-    rng = np.random.default_rng(0)
-    _, bootstrap = collect_rollout(env, policy, storage, generator, 0, cfg)
-    one_epoch = dataclasses.replace(cfg, num_epochs=1)
-    fill_values(policy, storage, *bootstrap)
-    storage.compute_returns(cfg.gamma, cfg.gae_lambda)
-    ppo_update(policy, optimizer, params, storage, one_epoch, cfg.kl_coeff, rng)  # warm-up
-    start = time.perf_counter()
-    fill_values(policy, storage, *bootstrap)
-    storage.compute_returns(cfg.gamma, cfg.gae_lambda)
-    values_time = time.perf_counter() - start
-    start = time.perf_counter()
-    ppo_update(policy, optimizer, params, storage, one_epoch, cfg.kl_coeff, rng)
-    epoch_time = time.perf_counter() - start
-    agent, n = policy.agent, storage.num_samples
-    epoch_flops = linear_flops(agent, n, backward=True)
-    values_flops = linear_flops(agent.critic, n, backward=False)
-    return {
-        "values_time": values_time,
-        "epoch_time": epoch_time,
-        "epoch_flops": epoch_flops,
-        "values_flops": values_flops,
-        "samples": n,
-        "agent": agent,
-    }
+    out = {}
+    with torch.no_grad():
+        if comms.codec is not None:
+            start = time.perf_counter()
+            for _ in range(steps):
+                comms.sets(obs_t, pos_t, generator)
+            out["set building (per robot)"] = time.perf_counter() - start
+            start = time.perf_counter()
+            for _ in range(steps):
+                comms.latents(obs_t, pos_t, generator)
+            out["sets + codec encode"] = time.perf_counter() - start
+        x = policy.observe(obs, env.agent_positions(), generator)
+        start = time.perf_counter()
+        for _ in range(steps):
+            policy.head.sample(policy.agent.dist_params(x), generator)
+        out["policy forward + sampling"] = time.perf_counter() - start
+    return out
 
 
-def bench_bare(agent: ActorCritic, rows: int, reps: int) -> float:
-    """FLOP/s of a bare forward+backward of copies of the same layers at ``rows``."""
+def bare_flops(agent: nn.Module, rows: int, reps: int, precision: str) -> float:
+    """FLOP/s of a bare forward+backward of copies of the actor and critic at ``rows``."""
     actor, critic = copy.deepcopy(agent.actor), copy.deepcopy(agent.critic)
     x = torch.randn(rows, agent.in_dim, generator=torch.Generator().manual_seed(0))
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
+
+    def step():
+        with autocast:
+            out = actor(x).float().sum() + critic(x).float().sum()
+        out.backward()
+
     for _ in range(3):
-        (actor(x).sum() + critic(x).sum()).backward()
+        step()
     start = time.perf_counter()
     for _ in range(reps):
-        (actor(x).sum() + critic(x).sum()).backward()
+        step()
     elapsed = time.perf_counter() - start
     flops = linear_flops(actor, rows, True) + linear_flops(critic, rows, True)
     return reps * flops / elapsed
+
+
+# ---------------------------------------------------------------------- projections
+def budget_env_steps(budget_name: str) -> tuple[int, int, int]:
+    """``(train runs, their env steps, codec pre-training iterations)`` of every experiment
+    of ``budget_name``."""
+    from training.experiments import EXPERIMENTS
+    from training.experiments.common import resolve_budget, unique
+
+    budget = resolve_budget(budget_name)
+    jobs = unique(j for m in EXPERIMENTS.values() for j in m.jobs(budget, budget.seeds))
+    runs = [j for j in jobs if j.kind == "train"]
+    codecs = [j for j in jobs if j.kind == "pretrain"]
+    iters = sum(int(j.config.get("iters", 15000)) for j in codecs)
+    return len(runs), sum(int(j.config["steps"]) for j in runs), iters
+
+
+def codec_iteration_seconds(reps: int = 20) -> float:
+    """One pre-training step of the default codec (256 sets of up to 4 elements)."""
+    from swarm_mj.comms import SetAutoencoder
+
+    model = SetAutoencoder(18, latent_dim=72, max_set_size=32)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    x = torch.randn(256, 4, 18, generator=torch.Generator().manual_seed(0))
+    mask = torch.ones(256, 4, dtype=torch.bool)
+    start = time.perf_counter()
+    for _ in range(reps):
+        loss, _ = model.loss(x, mask)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return (time.perf_counter() - start) / reps
+
+
+# ---------------------------------------------------------------------- the report
+def _table(rows: list[tuple[str, float]], total: float, per: str) -> list[str]:
+    return [f"  {name:<40} {sec:7.3f} s  {100 * sec / total:5.1f}%  {per}" for name, sec in rows]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -174,76 +274,162 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m training.bench_train", description=__doc__.splitlines()[0]
     )
     parser.add_argument(
-        "--quick", action="store_true", help="short rollouts (20 steps) for a fast look; noisier"
+        "--quick", action="store_true", help="50-step rollouts, one round: a fast, noisier look"
     )
     parser.add_argument("--threads", type=int, default=TrainConfig.threads)
+    parser.add_argument("--rounds", type=int, default=2, help="iterations timed per figure")
+    parser.add_argument("--vs-benchmarl", action="store_true", help="BenchMARL in the same run")
+    parser.add_argument("--json", default=None, metavar="PATH", help="also write the figures")
     args = parser.parse_args(argv)
+    if args.json:
+        from swarm_mj.outputs import check_writable
+
+        check_writable(args.json, what="--json file")
+    if args.vs_benchmarl:
+        from training import bench_benchmarl
+
+        if not bench_benchmarl.available():
+            parser.error(
+                "--vs-benchmarl needs BenchMARL and VMAS: pip install -e '.[benchmarl,bench]'"
+            )
     torch.set_num_threads(args.threads)
-    cfg = TrainConfig()
-    paper = TrainConfig.from_dict({}, preset="paper")
+    rounds = 1 if args.quick else args.rounds
+    base = TrainConfig(threads=args.threads)
     if args.quick:
-        cfg = dataclasses.replace(cfg, rollout_steps=20)
-    print(f"machine: {machine()}")
+        base = dataclasses.replace(base, rollout_steps=50)
+    frames = base.batch_env_steps
+    report: dict[str, Any] = {"machine": machine(), "frames_per_iteration": frames}
+    print(f"machine: {report['machine']}")
     print(
-        f"default preset: {cfg.num_envs} worlds x {cfg.rollout_steps} steps, "
-        f"{cfg.n_agents} agents, MLP {cfg.depth}x{cfg.width} Tanh, "
-        f"{cfg.num_epochs} epochs, minibatch {cfg.minibatch_size}"
+        f"default run: Discovery, {base.num_envs} worlds x {base.rollout_steps} steps, "
+        f"{base.n_agents} agents, MLP {base.depth}x{base.width} Tanh, {base.num_epochs} epochs, "
+        f"minibatch {base.minibatch_size}, {args.threads} threads"
     )
+    tmp = Path(tempfile.mkdtemp(prefix="bench-train-"))
 
-    # 1. rollout phase
-    env_sps = bench_env(cfg, 200 if args.quick else 400)
-    print("\nrollout phase (env + latents + policy inference + storage), env-steps/s:")
-    print(f"  bare env, random actions     {env_sps:10,.0f}")
-    for name, latent in (("--comms none", None), ("frozen codec, latent 72", 72)):
-        print(f"  {name:<28} {bench_rollout(cfg, latent):10,.0f}")
+    # 1. one iteration, phase by phase, both precisions
+    env_sps = bare_env_sps(base, 200 if args.quick else 400)
+    print(f"\nbare env, random actions: {env_sps:,.0f} env-steps/s")
+    report["bare_env_sps"] = env_sps
+    report["phases"] = {}
+    for precision in ("fp32", "bf16"):
+        cfg = dataclasses.replace(
+            base, comms="agnostic", codec=random_codec(tmp, 18), precision=precision
+        )
+        s = build(cfg)
+        times, timer = best_iteration(s, rounds)
+        total = times["total"]
+        print(
+            f"\none iteration, agnostic, {precision} update: {total:.2f} s = "
+            f"{frames / total:,.0f} env-steps/s ({frames / total / env_sps:.3f} of the bare env)"
+        )
+        rollout_rows = [(k, v) for k, v in timer.seconds.items() if k in _ROLLOUT]
+        update_rows = [(k, v) for k, v in timer.seconds.items() if k not in _ROLLOUT]
+        print(f" rollout {times['rollout']:.3f} s:")
+        print("\n".join(_table(rollout_rows, total, "of the iteration")))
+        steps = cfg.rollout_steps
+        print("  of which, measured alone on the same states:")
+        split = {**env_split(s, steps), **policy_split(s, steps)}
+        for name, sec in split.items():
+            print(f"    {name:<38} {sec:7.3f} s")
+        print(f" values and update {times['values'] + times['update']:.3f} s:")
+        print("\n".join(_table(update_rows, total, "of the iteration")))
+        report["phases"][precision] = {
+            "times": times,
+            "phases": dict(timer.seconds),
+            "alone": split,
+            "sps": frames / total,
+        }
 
-    # 2. update phase
-    up = bench_update(cfg, 72)
-    mb_rows = cfg.minibatch_size
-    bare = bench_bare(up["agent"], mb_rows, 10 if args.quick else 30)
-    achieved = (up["epoch_flops"] + up["values_flops"] / cfg.num_epochs) / (
-        up["epoch_time"] + up["values_time"] / cfg.num_epochs
-    )
-    per_iter = up["values_time"] + cfg.num_epochs * up["epoch_time"]
-    print(f"\nupdate phase ({up['samples']:,} samples/iteration, frozen codec):")
-    print(
-        f"  value pass + GAE {up['values_time']:.2f} s, one epoch {up['epoch_time']:.2f} s, "
-        f"{cfg.num_epochs} epochs -> {cfg.batch_env_steps / per_iter:,.0f} env-steps/s"
-    )
-    print(f"  achieved MLP FLOP/s          {achieved / 1e9:8.1f} GFLOP/s")
-    print(f"  bare fwd+bwd, batch {mb_rows:<5}    {bare / 1e9:8.1f} GFLOP/s")
-    print(f"  ratio                        {achieved / bare:8.2f}")
+    # 2. every comms variant and 10 agents, both precisions
+    print("\nend to end, env-steps/s (ratio to the bare env at the same num_envs and agents):")
+    print(f"  {'variant':<22} {'bare env':>10} {'fp32':>16} {'bf16':>16}")
+    variants = {
+        "none": dict(comms="none"),
+        "agnostic": dict(comms="agnostic", codec=random_codec(tmp, 18)),
+        "specific (trained)": dict(comms="specific"),
+        "agnostic, 10 agents": dict(comms="agnostic", codec=random_codec(tmp, 18), n_agents=10),
+    }
+    report["variants"] = {}
+    for name, overrides in variants.items():
+        cfg = dataclasses.replace(base, **overrides)
+        bare = bare_env_sps(cfg, 200 if args.quick else 400)
+        cells, row = [], {"bare_env_sps": bare}
+        for precision in ("fp32", "bf16"):
+            times, _ = best_iteration(build(dataclasses.replace(cfg, precision=precision)), rounds)
+            sps = frames / times["total"]
+            row[precision] = sps
+            cells.append(f"{sps:8,.0f} ({sps / bare:.3f})")
+        print(f"  {name:<22} {bare:10,.0f} {cells[0]:>16} {cells[1]:>16}")
+        report["variants"][name] = row
 
-    # 3. projection of the paper's configuration
-    paper_q = dataclasses.replace(paper, rollout_steps=20 if args.quick else 50)
-    rollout_sps = bench_rollout(paper_q, 72)
-    pu = bench_update(paper_q, 72)
-    scale = paper.batch_env_steps / paper_q.batch_env_steps
-    update_iter = scale * (pu["values_time"] + paper.num_epochs * pu["epoch_time"])
-    iters = paper.num_iterations
-    rollout_h = paper.steps / rollout_sps / 3600
-    update_h = iters * update_iter / 3600
-    paper_bare = bench_bare(pu["agent"], paper.minibatch_size, 5 if args.quick else 15)
-    paper_achieved = pu["epoch_flops"] / pu["epoch_time"]
+    # 3. the update against the bare forward+backward limit
+    s = build(dataclasses.replace(base, comms="none"))
+    agent, samples = s.policy.agent, base.num_envs * base.rollout_steps * base.n_agents
+    reps = 10 if args.quick else 40
+    limits = {p: bare_flops(agent, base.minibatch_size, reps, p) for p in ("fp32", "bf16")}
+    limit = max(limits.values())
+    work = base.num_epochs * linear_flops(agent, samples, backward=True)
     print(
-        f"\npaper preset (Discovery, agnostic): {paper.num_envs} worlds x "
-        f"{paper.rollout_steps} steps = {paper.batch_env_steps:,} frames/iteration, "
-        f"{paper.num_epochs} epochs, minibatch {paper.minibatch_size}, {iters} iterations"
+        f"\nupdate vs the bare forward+backward of the same layers at minibatch "
+        f"{base.minibatch_size} ({work / 1e9:.0f} GFLOP per iteration):"
     )
-    print(
-        f"  rollout {rollout_sps:,.0f} env-steps/s -> {rollout_h:.2f} h for "
-        f"{paper.steps / 1e6:.0f}M steps"
-    )
-    print(
-        f"  update  {update_iter:.0f} s/iteration ({paper_achieved / 1e9:.1f} GFLOP/s, "
-        f"bare {paper_bare / 1e9:.1f}) -> {update_h:.2f} h"
-    )
-    print(
-        f"  total   {rollout_h + update_h:.2f} h (the authors: 6-12 h on an A100 + CPU "
-        f"workers); with {cfg.num_epochs} epochs instead of {paper.num_epochs}: "
-        f"{rollout_h + update_h * cfg.num_epochs / paper.num_epochs:.2f} h"
-    )
+    print(f"  bare fp32 {limits['fp32'] / 1e9:6.1f} GFLOP/s, bf16 {limits['bf16'] / 1e9:6.1f}")
+    report["update"] = {"limit_flops": limits, "work_flops": work}
+    for precision in ("fp32", "bf16"):
+        times = report["phases"][precision]["times"]
+        achieved = work / times["update"]
+        print(
+            f"  {precision} update {times['update']:.2f} s: {achieved / 1e9:6.1f} GFLOP/s, "
+            f"{times['update'] / (work / limit):.2f}x the limit's time"
+        )
+        report["update"][precision] = {"seconds": times["update"], "flops": achieved}
+
+    # 4. projections of the experiments' budgets at the measured speed
+    codec_s = codec_iteration_seconds()
+    print("\nprojected wall time of the experiments (all four, sequential, these threads):")
+    report["projections"] = {}
+    for budget in ("short", "paper"):
+        runs, steps, iters = budget_env_steps(budget)
+        row = {}
+        for precision in ("fp32", "bf16"):
+            sps = report["variants"]["agnostic"][precision]
+            row[precision] = (steps / sps + iters * codec_s) / 3600
+        print(
+            f"  {budget:<6} {runs} runs, {steps / 1e6:.1f}M env steps, {iters:,} codec steps: "
+            f"fp32 {row['fp32']:.1f} h, bf16 {row['bf16']:.1f} h"
+        )
+        report["projections"][budget] = row
+
+    # 5. the peer
+    if args.vs_benchmarl:
+        from training import bench_benchmarl
+
+        peer = bench_benchmarl.measure()
+        report["benchmarl"] = peer
+        print(f"\nBenchMARL IPPO on VMAS Discovery, matched settings ({peer.get('versions')}):")
+        for key, value in peer.items():
+            if key.endswith("sps"):
+                print(f"  {key:<28} {value:10,.0f}")
+        ours = report["phases"]["bf16"]
+        print(
+            f"  swarm-mj (agnostic, bf16) overall {ours['sps']:,.0f} env-steps/s: "
+            f"{ours['sps'] / peer['total_sps']:.1f}x BenchMARL"
+        )
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=2, default=str) + "\n")
     return 0
+
+
+_ROLLOUT = {
+    "policy (sets, codec, forward, sampling)",
+    "storage writes",
+    "codec metrics",
+    "env step",
+    "bookkeeping",
+    "final-obs inputs",
+}
+"""The rollout's phases (the rest of the timer's phases belong to values and update)."""
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ import torch
 from training.config import TrainConfig
 from training.ippo import RolloutStorage
 from training.policy import Policy
+from training.timing import Timer, untimed
 
 
 def collect_rollout(
@@ -24,6 +25,7 @@ def collect_rollout(
     generator: torch.Generator,
     reset_seed: int,
     cfg: TrainConfig,
+    timer: Timer = untimed,
 ):
     """Fill ``storage`` with one rollout from ``env.reset(seed=reset_seed)``.
 
@@ -40,35 +42,35 @@ def collect_rollout(
     codec_rows: list[dict[str, float]] = []
     final_inputs: list[tuple[int, torch.Tensor]] = []
     for t in range(T):
-        out = policy.step(obs, env.agent_positions(), generator)
-        storage.obs[t] = out["obs"]
-        storage.inputs[t] = out["x"].reshape(B, N, -1)
-        if storage.set_x is not None:
-            storage.set_x[t] = out["sets"][0].reshape(B, N, N, -1)
-            storage.set_mask[t] = out["sets"][1].reshape(B, N, N)
-        storage.actions[t] = out["actions"].reshape(B, N, *head.action_shape)
-        storage.dist_params[t] = out["params"].reshape(B, N, -1)
-        storage.logprobs[t] = head.log_prob(out["params"], out["actions"]).reshape(B, N)
+        with timer("policy (sets, codec, forward, sampling)"):
+            out = policy.step(obs, env.agent_positions(), generator)
+        with timer("storage writes"):
+            _store(storage, t, out, head)
         if out["sets"] is not None and t % cfg.codec_metrics_every == 0:
-            codec_rows.append(comms.metrics(*out["sets"]))
+            with timer("codec metrics"):
+                codec_rows.append(comms.metrics(*out["sets"]))
 
-        obs, rewards, terminated, truncated, info = env.step(out["env_actions"])
-        terminated, truncated = np.asarray(terminated), np.asarray(truncated)
-        storage.rewards[t] = torch.from_numpy(np.asarray(rewards, dtype=np.float32))
-        storage.terminated[t] = torch.from_numpy(terminated)
-        storage.truncated[t] = torch.from_numpy(truncated)
+        with timer("env step"):
+            obs, rewards, terminated, truncated, info = env.step(out["env_actions"])
+        with timer("bookkeeping"):
+            terminated, truncated = np.asarray(terminated), np.asarray(truncated)
+            storage.rewards[t] = torch.from_numpy(np.asarray(rewards, dtype=np.float32))
+            storage.terminated[t] = torch.from_numpy(terminated)
+            storage.truncated[t] = torch.from_numpy(truncated)
         if truncated.any():  # time-limit ends bootstrap with V(final obs)
-            final_pos = _final_positions(info, env, comms.links.comm_range)
-            final_inputs.append((t, policy.observe(info["final_obs"], final_pos, generator)))
-        for name, term in info.get("reward_terms", {}).items():
-            term_running[name] = term_running.get(name, 0.0) + np.asarray(term)
-        done = terminated | truncated
-        if done.any():
-            returns += np.asarray(info["episode_return"])[done].tolist()
-            lengths += np.asarray(info["episode_length"])[done].tolist()
-            for name, running in term_running.items():
-                term_totals[name] += running[done].tolist()
-                running[done] = 0.0
+            with timer("final-obs inputs"):
+                final_pos = _final_positions(info, env, comms.links.comm_range)
+                final_inputs.append((t, policy.observe(info["final_obs"], final_pos, generator)))
+        with timer("bookkeeping"):
+            for name, term in info.get("reward_terms", {}).items():
+                term_running[name] = term_running.get(name, 0.0) + np.asarray(term)
+            done = terminated | truncated
+            if done.any():
+                returns += np.asarray(info["episode_return"])[done].tolist()
+                lengths += np.asarray(info["episode_length"])[done].tolist()
+                for name, running in term_running.items():
+                    term_totals[name] += running[done].tolist()
+                    running[done] = 0.0
     last_inputs = policy.observe(obs, env.agent_positions(), generator)
     episodes = {
         "episode_return": float(np.mean(returns)) if returns else math.nan,
@@ -81,6 +83,19 @@ def collect_rollout(
         },
     }
     return episodes, (last_inputs, final_inputs)
+
+
+def _store(storage: RolloutStorage, t: int, out: dict, head) -> None:
+    """Step ``t``'s policy outputs into the rollout buffers."""
+    B, N = storage.shape[1:]
+    storage.obs[t] = out["obs"]
+    storage.inputs[t] = out["x"].reshape(B, N, -1)
+    if storage.set_x is not None:
+        storage.set_x[t] = out["sets"][0].reshape(B, N, N, -1)
+        storage.set_mask[t] = out["sets"][1].reshape(B, N, N)
+    storage.actions[t] = out["actions"].reshape(B, N, *head.action_shape)
+    storage.dist_params[t] = out["params"].reshape(B, N, -1)
+    storage.logprobs[t] = head.log_prob(out["params"], out["actions"]).reshape(B, N)
 
 
 def fill_values(

@@ -39,6 +39,7 @@ from training.evaluate import evaluate_checkpoint, summary  # noqa: F401
 from training.ippo import RolloutStorage, ppo_loss, update_kl_coeff
 from training.policy import Comms, Links, Policy, build_policy, head_for, load_policy  # noqa: F401
 from training.rollout import collect_rollout, fill_values
+from training.timing import Timer, untimed
 
 UsageError = UserError  # the name older callers catch
 RESUMABLE = ("steps", "checkpoint_every", "eval_every", "eval_episodes", "eval_seed")
@@ -251,6 +252,7 @@ def ppo_update(
     cfg: TrainConfig,
     kl_coeff: float,
     rng: np.random.Generator,
+    timer: Timer = untimed,
 ) -> dict[str, float]:
     """``num_epochs`` passes of shuffled minibatches; returns mean losses and the mean KL
     of the last epoch (the one the KL coefficient adapts to).
@@ -272,48 +274,59 @@ def ppo_update(
     sums: dict[str, float] = defaultdict(float)
     count, last_kl = 0, []
     for epoch in range(cfg.num_epochs):
-        perm, num_minibatches = storage.shuffle(cfg.minibatch_size, rng)
-        shuffled = {name: data[name][perm] for name in names}
+        with timer("minibatch gathers"):
+            perm, num_minibatches = storage.shuffle(cfg.minibatch_size, rng)
+            shuffled = {name: data[name][perm] for name in names}
         for rows, idx in zip(
             _slices(perm.shape[0], num_minibatches),
             torch.tensor_split(perm, num_minibatches),
             strict=True,
         ):
             mb = {name: column[rows] for name, column in shuffled.items()}
-            if comms.trained:
-                z = comms.encode(mb["set_x"], mb["set_mask"])
-                x = policy.inputs(z, mb["obs"], rows=idx)
-            else:
-                x = mb["inputs"]
-            with autocast:
-                new_params, values = agent.dist_params(x), agent.value(x)
-            new_params, values = new_params.float(), values.float()  # no-ops in fp32
-            loss, stats = ppo_loss(
-                head.log_prob(new_params, mb["actions"]),
-                mb["logprobs"],
-                mb["advantages"],
-                values,
-                mb["returns"],
-                head.kl(mb["dist_params"], new_params),
-                head.entropy(new_params),
-                cfg.clip,
-                kl_coeff,
-                cfg.vf_coeff,
-                cfg.ent_coeff,
-            )
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if cfg.max_grad_norm > 0:
-                stats["grad_norm"] = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
-            optimizer.step()
-            for key, value in stats.items():
-                sums[key] += float(value)
-            count += 1
-            if epoch == cfg.num_epochs - 1:
-                last_kl.append(float(stats["kl"]))
+            with timer("forward"):
+                if comms.trained:
+                    z = comms.encode(mb["set_x"], mb["set_mask"])
+                    x = policy.inputs(z, mb["obs"], rows=idx)
+                else:
+                    x = mb["inputs"]
+                with autocast:
+                    new_params, values = agent.dist_params(x), agent.value(x)
+                new_params, values = new_params.float(), values.float()  # no-ops in fp32
+            with timer("loss"):
+                loss, stats = _loss(cfg, head, mb, new_params, values, kl_coeff)
+            with timer("backward"):
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+            with timer("optimizer step"):
+                if cfg.max_grad_norm > 0:
+                    stats["grad_norm"] = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+                optimizer.step()
+            with timer("logging"):
+                for key, value in stats.items():
+                    sums[key] += float(value)
+                count += 1
+                if epoch == cfg.num_epochs - 1:
+                    last_kl.append(float(stats["kl"]))
     out = {key: value / count for key, value in sums.items() if key != "kl"}
     out["kl"] = float(np.mean(last_kl))
     return out
+
+
+def _loss(cfg: TrainConfig, head, mb: dict, new_params, values, kl_coeff: float):
+    """The PPO objective of one minibatch (``ippo.ppo_loss``) from its columns."""
+    return ppo_loss(
+        head.log_prob(new_params, mb["actions"]),
+        mb["logprobs"],
+        mb["advantages"],
+        values,
+        mb["returns"],
+        head.kl(mb["dist_params"], new_params),
+        head.entropy(new_params),
+        cfg.clip,
+        kl_coeff,
+        cfg.vf_coeff,
+        cfg.ent_coeff,
+    )
 
 
 def _slices(n: int, parts: int) -> list[slice]:
