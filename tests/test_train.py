@@ -343,3 +343,20 @@ def test_existing_run_needs_resume_and_keeps_its_config(tmp_path, capsys):
     _fails(train_cli.main, [*base, "--resume", "--lr", "0.1"], capsys, "cannot change lr")
     before = (run / "checkpoint.pt").read_bytes()
     assert (run / "checkpoint.pt").read_bytes() == before  # nothing lost by the refusals
+
+
+def test_bf16_update_is_deterministic_and_resumes_bit_for_bit(tmp_path):
+    cfg = tiny(comms="none", precision="bf16", steps=4 * ITERATION, checkpoint_every=2)
+    first, second, split = tmp_path / "first", tmp_path / "second", tmp_path / "split"
+    train_cli.train(cfg, first, progress=False)
+    train_cli.train(cfg, second, progress=False)
+    train_cli.train(dataclasses.replace(cfg, steps=2 * ITERATION), split, progress=False)
+    train_cli.train(cfg, split, resume=True, progress=False)
+    for other in (second, split):
+        a, b = _params(first), _params(other)
+        assert all(torch.equal(a[k], b[k]) for k in a)
+    # and it is a different computation from the fp32 update
+    fp32 = tmp_path / "fp32"
+    train_cli.train(dataclasses.replace(cfg, precision="fp32"), fp32, progress=False)
+    a, b = _params(first), _params(fp32)
+    assert not all(torch.equal(a[k], b[k]) for k in a)
