@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+from swarm_mj.errors import EXIT_USER_ERROR, UserError
 from training.experiments import CHECKS, EXPERIMENTS
 from training.experiments.common import (
     BUDGETS,
@@ -147,9 +148,9 @@ def main(argv: list[str] | None = None) -> int:
             skipped=len(outcome.skipped),
             failed=len(outcome.failed),
         )
-    except ExperimentError as exc:
+    except UserError as exc:  # ExperimentError, and a bad config or codec of a job
         print(f"training.experiments: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USER_ERROR
     summary = (
         f"{args.command} ({budget.name}): {len(outcome.done)} run, {len(outcome.skipped)} "
         f"skipped, {len(outcome.failed)} failed, {len(outcome.blocked)} blocked -> {root}"

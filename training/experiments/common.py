@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from swarm_mj.episodes import EpisodeSink
+from swarm_mj.errors import UserError
 
 log = logging.getLogger("training.experiments")
 
@@ -49,7 +50,7 @@ NOISE_STREAM = 7
 """Seed stream of the Gaussian-noise observations (apart from the trainer's streams 1-3)."""
 
 
-class ExperimentError(Exception):
+class ExperimentError(UserError):
     """A problem the user can fix (a results folder of another budget, a missing run, ...)."""
 
 
