@@ -401,21 +401,22 @@ def main(argv: list[str] | None = None) -> int:
         )
         report["projections"][budget] = row
 
-    # 5. the peer
+    # 5. the peer, with the same threads (BenchMARL's collection suffers most from more)
     if args.vs_benchmarl:
         from training import bench_benchmarl
 
-        peer = bench_benchmarl.measure()
+        peer = bench_benchmarl.measure(settings={"threads": args.threads})
         report["benchmarl"] = peer
-        print(f"\nBenchMARL IPPO on VMAS Discovery, matched settings ({peer.get('versions')}):")
-        for key, value in peer.items():
-            if key.endswith("sps"):
-                print(f"  {key:<28} {value:10,.0f}")
-        ours = report["phases"]["bf16"]
-        print(
-            f"  swarm-mj (agnostic, bf16) overall {ours['sps']:,.0f} env-steps/s: "
-            f"{ours['sps'] / peer['total_sps']:.1f}x BenchMARL"
-        )
+        ours = report["phases"]["bf16"]["times"]
+        print(f"\n{peer['peer']}, matched settings, {args.threads} threads:")
+        header = f"{'swarm-mj (agnostic, bf16)':>26} {'BenchMARL':>12} {'ratio':>7}"
+        print(f"  {'env-steps/s':<14} {header}")
+        for phase, mine, theirs in (
+            ("collection", frames / ours["rollout"], peer["collection_sps"]),
+            ("update", frames / (ours["values"] + ours["update"]), peer["training_sps"]),
+            ("overall", frames / ours["total"], peer["total_sps"]),
+        ):
+            print(f"  {phase:<14} {mine:26,.0f} {theirs:12,.0f} {mine / theirs:6.1f}x")
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2, default=str) + "\n")
     return 0
