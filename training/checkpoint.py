@@ -218,3 +218,24 @@ def ship_specific_codec(
     stride = max(1, x.shape[0] // LATENT_STATS_SETS)
     shipped.fit_latent_normalisation(x[::stride], mask[::stride])
     shipped.save(run / CODEC, metadata={"kind": "task-specific", "trained_by": "ppo", **metadata})
+
+
+def starting_checkpoint(run: Path, resume: bool) -> dict[str, Any] | None:
+    """The checkpoint a resume starts from (None for a fresh run), after refusing a folder
+    whose state does not match the request."""
+    ckpt_path = run / CHECKPOINT
+    if resume:
+        if not ckpt_path.is_file():
+            raise UserError(f"nothing to resume: no {ckpt_path}; start the run without --resume")
+        return load_checkpoint(ckpt_path)
+    if ckpt_path.exists():
+        raise UserError(
+            f"{run} already holds a run; pass --resume to continue it or choose another --out"
+        )
+    stale = [name for name in ("metrics.jsonl", "eval.jsonl") if (run / name).exists()]
+    if stale:  # a run cut before its first checkpoint: appending would mix two runs
+        raise UserError(
+            f"{run} holds {' and '.join(stale)} but no checkpoint (a run stopped before its "
+            "first checkpoint); delete those files or choose another --out"
+        )
+    return None

@@ -77,7 +77,7 @@ def _train(cfg, run, resume, make_env, episode_sink, progress) -> dict[str, Any]
     from tqdm import tqdm
 
     torch.set_num_threads(cfg.threads)
-    ckpt = _starting_checkpoint(run, resume)
+    ckpt = files.starting_checkpoint(run, resume)
     saved_robot = None
     if ckpt is not None:  # the physics the policy learnt must be the physics it resumes in
         saved_robot = files.read_run_config(run).get("robot")
@@ -220,27 +220,6 @@ def _train(cfg, run, resume, make_env, episode_sink, progress) -> dict[str, Any]
     if episode_sink is not None:
         episode_sink.close()
     return row
-
-
-def _starting_checkpoint(run: Path, resume: bool) -> dict[str, Any] | None:
-    """The checkpoint a resume starts from (None for a fresh run), after refusing a folder
-    whose state does not match the request."""
-    ckpt_path = run / CHECKPOINT
-    if resume:
-        if not ckpt_path.is_file():
-            raise UserError(f"nothing to resume: no {ckpt_path}; start the run without --resume")
-        return load_checkpoint(ckpt_path)
-    if ckpt_path.exists():
-        raise UserError(
-            f"{run} already holds a run; pass --resume to continue it or choose another --out"
-        )
-    stale = [name for name in ("metrics.jsonl", "eval.jsonl") if (run / name).exists()]
-    if stale:  # a run cut before its first checkpoint: appending would mix two runs
-        raise UserError(
-            f"{run} holds {' and '.join(stale)} but no checkpoint (a run stopped before its "
-            "first checkpoint); delete those files or choose another --out"
-        )
-    return None
 
 
 # ---------------------------------------------------------------------- the phases
