@@ -7,14 +7,21 @@
 ``report`` for what is plotted.
 """
 
-from training.experiments import limited_links, novel_tasks, ood_agents, ood_detection, precision
+from training.experiments import (
+    limited_links,
+    novel_tasks,
+    ood_agents,
+    ood_detection,
+    precision,
+    pursuit_pilot,
+)
 
 EXPERIMENTS = {
     module.NAME: module for module in (novel_tasks, ood_agents, ood_detection, limited_links)
 }
 """The paper's experiments (and limited links): name -> module with ``jobs(budget, seeds)``;
 in the order ``all`` runs them."""
-CHECKS = {precision.NAME: precision}
-"""Checks of the testbed itself, run by name only (not by ``all``)."""
+CHECKS = {module.NAME: module for module in (precision, pursuit_pilot)}
+"""Checks of the testbed itself and pilots, run by name only (not by ``all``)."""
 
 __all__ = ["CHECKS", "EXPERIMENTS"]

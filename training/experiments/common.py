@@ -121,6 +121,14 @@ BUDGETS: dict[str, Budget] = {
         train=dict(eval_every=39, eval_episodes=100, checkpoint_every=10),
         pretrain=dict(iters=3000, rollout_envs=32, rollout_steps=250),
     ),
+    # the Pursuit feasibility pilot of docs/preregistration.md, section 4
+    "pilot": Budget(
+        "pilot",
+        seeds=(0, 1),
+        steps=2_000_000,
+        train=dict(eval_every=39, eval_episodes=100, checkpoint_every=10),
+        pretrain=dict(iters=15000, rollout_envs=64, rollout_steps=15625),
+    ),
     "paper": Budget(
         "paper",
         seeds=(0, 1, 2, 3, 4),

@@ -1,0 +1,97 @@
+"""The Pursuit feasibility pilot, as pre-registered (docs/preregistration.md, section 4).
+
+Pursuit with no comms and with a frozen agnostic codec (uniform samples within Pursuit's
+observation bounds, sets 1-4, 15000 x 256 pre-training steps), seeds 0 and 1, 2M env steps.
+Only the no-comms runs are read by the rule: seed s passes when, over the 100 final
+evaluation episodes (``eval_seed`` 12345), its mean return (catches) c and the uniform-random
+policy's mean r on the same episodes satisfy c >= r + 0.5, c >= 2 r, and the 95% t interval
+of the mean of the per-episode differences (policy - random) lies above 0. The pilot passes
+when both seeds pass; otherwise the ladder of section 4 changes the task (a new task
+version) and the pilot runs again.
+
+``python -m training.experiments pursuit-pilot --budget pilot --out results/pilot`` runs it
+(resumable); with ``--table`` it prints each seed's figures and the verdict.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from training.experiments.common import DONE, Budget, Job, pretrain_job, train_job
+
+NAME = "pursuit-pilot"
+TITLE = "Pursuit feasibility pilot"
+TASK = "pursuit"
+SET_SIZES = (1, 2, 3, 4)
+
+
+def codec(budget: Budget, seed: int) -> Job:
+    return pretrain_job(budget, TASK, "uniform", seed, SET_SIZES)
+
+
+def run(budget: Budget, comms: str, seed: int) -> Job:
+    return train_job(budget, TASK, seed, comms, codec(budget, seed) if comms != "none" else None)
+
+
+def jobs(budget: Budget, seeds: tuple[int, ...]) -> list[Job]:
+    out = []
+    for seed in seeds:
+        out += [codec(budget, seed), run(budget, "none", seed), run(budget, "agnostic", seed)]
+    return out
+
+
+def random_returns(folder: Path) -> np.ndarray:
+    """The uniform-random policy's returns on the run's final evaluation episodes: the same
+    env config, world count and seed as the trainer's evaluation env."""
+    from swarm_mj.episodes import run_episodes
+    from training.config import TrainConfig
+    from training.envs import default_make_env
+    from training.policy import head_for
+
+    saved = json.loads((folder / "config.json").read_text())["train"]
+    cfg = TrainConfig.from_dict({**saved, "codec": None, "comms": "none"})
+    env = default_make_env(cfg, cfg.eval_episodes, cfg.eval_seed)
+    head, rng = head_for(env), np.random.default_rng(cfg.eval_seed)
+    returns, _ = run_episodes(
+        env, lambda obs, pos: head.random(obs.shape[:2], rng), cfg.eval_seed, cfg.max_steps
+    )
+    return returns
+
+
+def verdict(policy: np.ndarray, random: np.ndarray) -> tuple[bool, dict[str, float]]:
+    """Section 4's pass rule for one seed."""
+    from training.evaluate import mean_interval
+
+    c, r = float(np.mean(policy)), float(np.mean(random))
+    diff, low, high = mean_interval(np.asarray(policy) - np.asarray(random))
+    figures = {"policy": c, "random": r, "diff": diff, "low": low, "high": high}
+    return bool(c >= r + 0.5 and c >= 2 * r and low > 0), figures
+
+
+def table(root: Path, budget: Budget) -> list[str]:
+    lines = [
+        "| seed | no-comms catches | random | difference [95% interval] | passes |",
+        "|---:|---:|---:|---|---|",
+    ]
+    passes = []
+    for seed in budget.seeds:
+        folder = root / run(budget, "none", seed).name
+        if not (folder / DONE).is_file():
+            lines.append(f"| {seed} | - | - | not finished | - |")
+            passes.append(None)
+            continue
+        rows = (folder / "eval.jsonl").read_text().splitlines()
+        ok, f = verdict(np.asarray(json.loads(rows[-1])["returns"]), random_returns(folder))
+        passes.append(ok)
+        lines.append(
+            f"| {seed} | {f['policy']:.2f} | {f['random']:.2f} | {f['diff']:+.2f} "
+            f"[{f['low']:.2f}, {f['high']:.2f}] | {'yes' if ok else 'no'} |"
+        )
+    if None in passes:
+        lines.append("\nPilot: not finished.")
+    else:
+        lines.append(f"\nPilot: {'passes' if all(passes) else 'fails'} (both seeds must pass).")
+    return lines
