@@ -40,3 +40,23 @@ def test_a_check_runs_resumes_and_prints_its_table(name, tmp_path, capsys):
     table = capsys.readouterr().out
     assert "| 0 |" in table or "| none |" in table
     assert "not finished" not in table
+
+
+def test_two_local_workers_give_the_sequential_results(tmp_path):
+    import json
+
+    # the same threads per job (1): the thread count is part of what makes a run
+    argv = ["precision", "--budget", "smoke", "--seeds", "0", "--quiet", "--threads", "1"]
+    assert main([*argv, "--out", str(tmp_path / "seq")]) == 0
+    assert main([*argv, "--out", str(tmp_path / "pool"), "--jobs", "2"]) == 0
+    runs = sorted(
+        p.relative_to(tmp_path / "seq") for p in (tmp_path / "seq").rglob("metrics.jsonl")
+    )
+    assert len(runs) == 4
+    for run in runs:
+        a, b = (
+            [{k: v for k, v in json.loads(line).items() if not k.endswith("sps")}
+             for line in (tmp_path / side / run).read_text().splitlines()]
+            for side in ("seq", "pool")
+        )  # fmt: skip
+        assert a == b

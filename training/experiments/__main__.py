@@ -73,6 +73,14 @@ def build_parser() -> argparse.ArgumentParser:
         "invocations with --threads 1 and disjoint --seeds to use two cores for two jobs",
     )
     parser.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        metavar="N",
+        help="run N jobs at once in local processes, one core each (default 1: one after "
+        "another with every core); 2 uses both cores of a 2-core machine without Ray",
+    )
+    parser.add_argument(
         "--table",
         action="store_true",
         help="a check (precision): print its table from the finished jobs instead of running",
@@ -124,6 +132,10 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.threads is not None and args.threads < 1:
             raise ExperimentError(f"--threads must be >= 1, got {args.threads}")
+        if args.jobs < 1:
+            raise ExperimentError(f"--jobs must be >= 1, got {args.jobs}")
+        if args.jobs > 1 and args.threads not in (None, 1):
+            raise ExperimentError("--jobs runs each job on one thread; drop --threads")
         names = list(EXPERIMENTS) if args.command == "all" else [args.command]
         jobs = []
         for name in names:
@@ -138,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
             use_ray=args.ray or args.ray_address is not None,
             ray_address=args.ray_address,
             threads=args.threads,
+            workers=args.jobs,
         )
         append_event(
             root,

@@ -603,8 +603,9 @@ def execute(job: Job, root: Path, threads: int) -> dict[str, Any]:
     return marker
 
 
-def _ray_execute(spec: dict[str, Any], root: str, threads: int) -> dict[str, Any]:
-    """The Ray task: one job, with ``threads`` torch and physics threads."""
+def _execute_spec(spec: dict[str, Any], root: str, threads: int) -> dict[str, Any]:
+    """One job in a Ray task or a pool's process, with ``threads`` torch and physics
+    threads."""
     return execute(Job.from_spec(spec), Path(root), threads)
 
 
@@ -641,9 +642,11 @@ def run_jobs(
     use_ray: bool = False,
     ray_address: str | None = None,
     threads: int | None = None,
+    workers: int = 1,
 ) -> Outcome:
     """Run every unfinished job, skipping finished ones; a failed job blocks only its
-    dependents, the rest go on (a long sweep should not die of one bad run)."""
+    dependents, the rest go on (a long sweep should not die of one bad run). ``workers`` >
+    1 runs that many jobs at once in local processes, each with one thread."""
     root = Path(root)
     outcome = Outcome()
     todo, jobs = [], unique(jobs)
@@ -657,6 +660,8 @@ def run_jobs(
     todo = ordered(todo, done=outcome.skipped)
     if use_ray:
         _run_ray(todo, root, outcome, ray_address)
+    elif workers > 1:
+        _run_pool(todo, root, outcome, workers)
     else:
         _run_sequential(todo, root, outcome, threads or os.cpu_count() or 1)
     return outcome
@@ -686,10 +691,7 @@ def _run_sequential(todo: list[Job], root: Path, outcome: Outcome, threads: int)
 
 
 def _run_ray(todo: list[Job], root: Path, outcome: Outcome, address: str | None) -> None:
-    """Submit jobs as their dependencies finish, lowest (seed, position) first, keeping no
-    more in flight than the cluster has CPUs: Ray alone would run every dependency-free job
-    of every seed before the dependents of seed 0, so a cut-short sweep would hold no
-    complete seed."""
+    """The jobs as Ray tasks, on a local instance sized to this machine or a cluster."""
     try:
         import ray
     except ImportError:
@@ -707,7 +709,54 @@ def _run_ray(todo: list[Job], root: Path, outcome: Outcome, address: str | None)
         else:
             ray.init(address=address, log_to_driver=False)
     capacity = max(1, int(ray.cluster_resources().get("CPU", 1)))
-    remote = ray.remote(_ray_execute)
+    remote = ray.remote(_execute_spec)
+
+    def submit(job: Job):
+        return remote.options(num_cpus=job.cpus, name=job.name, max_retries=0).remote(
+            job.spec(), str(root.resolve()), job.cpus
+        )
+
+    def wait_one(handles):
+        (ref,), _ = ray.wait(list(handles), num_returns=1)
+        try:
+            return ref, ray.get(ref), None
+        except ray.exceptions.RayTaskError as exc:
+            return ref, None, str(exc.cause if exc.cause else exc)
+
+    _schedule(todo, root, outcome, capacity, submit, wait_one)
+
+
+def _run_pool(todo: list[Job], root: Path, outcome: Outcome, workers: int) -> None:
+    """The jobs in ``workers`` local processes (one core each), without Ray."""
+    import concurrent.futures
+    import multiprocessing
+
+    # spawn: a fresh interpreter per worker, not a fork of one holding torch's thread pools
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+
+        def submit(job: Job):
+            return pool.submit(_execute_spec, job.spec(), str(root.resolve()), job.cpus)
+
+        def wait_one(handles):
+            done, _ = concurrent.futures.wait(
+                list(handles), return_when=concurrent.futures.FIRST_COMPLETED
+            )
+            future = next(iter(done))
+            try:
+                return future, future.result(), None
+            except Exception as exc:  # noqa: BLE001 - reported, dependents blocked
+                return future, None, f"{type(exc).__name__}: {exc}"
+
+        _schedule(todo, root, outcome, workers, submit, wait_one)
+
+
+def _schedule(todo, root, outcome, capacity, submit, wait_one) -> None:
+    """Submit jobs as their dependencies finish, lowest (seed, position) first, keeping no
+    more CPUs in flight than ``capacity``: a pool alone would run every dependency-free job
+    of every seed before the dependents of seed 0, so a cut-short sweep would hold no
+    complete seed. ``submit(job) -> handle``; ``wait_one(handles) -> (handle, marker,
+    error)`` for the first job to end."""
     index = {job.name: i for i, job in enumerate(todo)}
     waiting = {job.name: {d for d in job.deps if d in index} for job in todo}
     ready = [(job.seed, index[job.name]) for job in todo if not waiting[job.name]]
@@ -717,22 +766,17 @@ def _run_ray(todo: list[Job], root: Path, outcome: Outcome, address: str | None)
     while ready or in_flight:
         while ready and (not in_flight or used + todo[ready[0][1]].cpus <= capacity):
             job = todo[heapq.heappop(ready)[1]]
-            ref = remote.options(num_cpus=job.cpus, name=job.name, max_retries=0).remote(
-                job.spec(), str(root.resolve()), job.cpus
-            )
-            in_flight[ref] = job
+            in_flight[submit(job)] = job
             used += job.cpus
             append_event(root, event="start", job=job.name)
             log.info("%s: started", job.name)
-        (ref,), _ = ray.wait(list(in_flight), num_returns=1)
-        job = in_flight.pop(ref)
+        handle, marker, error = wait_one(in_flight)
+        job = in_flight.pop(handle)
         used -= job.cpus
-        try:
-            marker = ray.get(ref)
-        except ray.exceptions.RayTaskError as exc:
-            outcome.failed[job.name] = str(exc.cause if exc.cause else exc)
-            append_event(root, event="failed", job=job.name, error=outcome.failed[job.name])
-            log.error("%s: failed: %s", job.name, outcome.failed[job.name])
+        if error is not None:
+            outcome.failed[job.name] = error
+            append_event(root, event="failed", job=job.name, error=error)
+            log.error("%s: failed: %s", job.name, error)
             _block_dependents(job.name, todo, waiting, outcome)
             continue
         outcome.done.append(job.name)
