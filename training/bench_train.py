@@ -156,6 +156,8 @@ def bare_env_sps(cfg: TrainConfig, steps: int) -> float:
     env.reset(seed=0)
     shape = (env.num_envs, env.n_agents, env.act_dim)
     actions = [rng.uniform(-1, 1, shape).astype(np.float32) for _ in range(8)]
+    for t in range(steps // 4):  # warm-up: the first steps of a process run slow
+        env.step(actions[t % 8])
     start = time.perf_counter()
     for t in range(steps):
         env.step(actions[t % 8])
