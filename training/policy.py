@@ -64,10 +64,6 @@ class Links:
         """Full connectivity without loss: every robot of a world receives the same set."""
         return self.comm_range is None and self.dropout == 0
 
-    def describe(self) -> str:
-        reach = "full" if self.comm_range is None else f"{self.comm_range:g} m"
-        return f"range {reach}, dropout {self.dropout:g}"
-
     def to_dict(self) -> dict[str, Any]:
         return {"comm_range": self.comm_range, "comm_dropout": self.dropout}
 
