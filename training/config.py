@@ -86,10 +86,12 @@ class TrainConfig:
     init_log_std: float = 0.0
     """Initial log std of the Gaussian (state-independent, learnt); actions are sampled then
     clipped to the action space, log-probs are of the unclipped sample."""
-    precision: str = "fp32"
+    precision: str = "bf16"
     """Precision of the PPO update's network passes. bf16: the policy and value MLPs under
     CPU autocast (bfloat16 matmuls on the CPU's matrix units; float32 weights, gradients,
-    Adam and loss). Acting (rollouts, evaluation) and the codec always run in fp32."""
+    Adam and loss), about 1.4x faster updates; it learnt as well as fp32 in the learning
+    check (``python -m training.experiments precision``, results/learning/). fp32 is the
+    trainer as it was before. Acting (rollouts, evaluation) and the codec run in fp32."""
 
     # ------------------------------------------------------------------ PPO
     lr: float = 1e-3

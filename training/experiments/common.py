@@ -126,7 +126,8 @@ BUDGETS: dict[str, Budget] = {
         "pilot",
         seeds=(0, 1),
         steps=2_000_000,
-        train=dict(eval_every=39, eval_episodes=100, checkpoint_every=10),
+        # the trainer's default precision, as the pre-registration asks of every run
+        train=dict(eval_every=39, eval_episodes=100, checkpoint_every=10, precision="bf16"),
         pretrain=dict(iters=15000, rollout_envs=64, rollout_steps=15625),
     ),
     "paper": Budget(
@@ -246,6 +247,8 @@ def train_job(
         "comm_dropout": comm_dropout,
         # explicit, so a results folder started under another default is refused, not mixed
         "standardise_latent": True,
+        # fp32 unless the budget says otherwise: the budgets that existed before the
+        # precision field keep computing what their results folders hold
         "precision": precision or budget.train.get("precision", "fp32"),
         "steps": budget.steps,
         "seed": seed,
