@@ -354,12 +354,10 @@ def _outside(draw, valid: Range):
     sides = [s for s in ("low", "high") if getattr(valid, s) is not None]
     side = draw(st.sampled_from(sides))
     gap = draw(st.floats(0.0, 1e3))
-    if side == "low":
-        edge = valid.low
-        value = edge - gap if not (valid.low_inclusive and gap == 0) else edge - 1
-    else:
-        edge = valid.high
-        value = edge + gap if not (valid.high_inclusive and gap == 0) else edge + 1
+    edge = valid.low if side == "low" else valid.high
+    value = edge - gap if side == "low" else edge + gap
+    if value in valid:  # an inclusive edge itself, or a gap too small to survive rounding
+        value = edge - 1 if side == "low" else edge + 1
     return value
 
 
