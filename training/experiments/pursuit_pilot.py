@@ -9,8 +9,10 @@ of the mean of the per-episode differences (policy - random) lies above 0. The p
 when both seeds pass; otherwise the ladder of section 4 changes the task (a new task
 version) and the pilot runs again.
 
-``python -m training.experiments pursuit-pilot --budget pilot --out results/pilot`` runs it
-(resumable); with ``--table`` it prints each seed's figures and the verdict.
+``python -m training.experiments pursuit-pilot --budget pilot --out
+results/pilot/pursuit-v1`` runs it (resumable; the folder names the task version the
+pre-registration asks for, a new version gets a new folder); with ``--table`` it prints
+each seed's figures and the verdict.
 """
 
 from __future__ import annotations
