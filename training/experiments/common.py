@@ -739,7 +739,9 @@ def _run_pool(todo: list[Job], root: Path, outcome: Outcome, workers: int) -> No
     with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
 
         def submit(job: Job):
-            return pool.submit(_execute_spec, job.spec(), str(root.resolve()), job.cpus)
+            # the root as given: the workers share this process's working folder, and a
+            # relative root keeps this machine's paths out of the results
+            return pool.submit(_execute_spec, job.spec(), str(root), job.cpus)
 
         def wait_one(handles):
             done, _ = concurrent.futures.wait(
