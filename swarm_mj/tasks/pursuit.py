@@ -1,4 +1,4 @@
-"""Pursuit-Evasion (``pursuit-v1``): find a fleeing evader and catch it together.
+"""Pursuit-Evasion (``pursuit-v2``): find a fleeing evader and catch it together.
 
 No VMAS scenario exists; the paper derives the task from Flocking by treating the target
 as a robber. Every rule of this version:
@@ -25,9 +25,20 @@ Respawn            a caught evader moves, in the same step, to the best of 32
                    uniform candidates: the one with the largest clearance from
                    every pursuer and obstacle, at rest
 Termination        none; episodes end at the time limit
+Policy network     width 512 for the policy and the value MLP in every Pursuit run of
+                   ``training.experiments`` (the paper's Pursuit network;
+                   ``training.experiments.common.TASK_TRAIN``); other tasks keep 256
 =================  ============================================================
 
-Version history: v1, the first.
+Version history (the ladder of docs/preregistration.md, section 4; each version is piloted
+with no comms, seeds 0 and 1, 2M env steps, results in ``results/pilot/<version>/``):
+
+- v1, the first. Its pilot failed: over the 100 evaluation episodes the no-comms policies
+  caught +0.15 [0.08, 0.22] and +0.29 [0.19, 0.39] evaders per episode more than the
+  random policy (0.00), short of the +0.5 the pass rule asks.
+- v2, ladder step 1: the paper's 512-wide policy and value networks, as the paper trains
+  Pursuit, because the 256-wide ones learnt next to nothing. The env's rules are unchanged,
+  but the version is bumped as the pre-registration asks, so v1 snapshots are refused.
 """
 
 from __future__ import annotations
@@ -88,7 +99,7 @@ class PursuitConfig(ObstacleConfig):
 @register_task
 class Pursuit(ObstacleTask):
     name = "pursuit"
-    version = "pursuit-v1"
+    version = "pursuit-v2"
     state_attrs = ("_heading",)
     Config = PursuitConfig
 

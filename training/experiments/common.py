@@ -141,6 +141,14 @@ BUDGETS: dict[str, Budget] = {
 }
 
 
+TASK_TRAIN: dict[str, dict[str, Any]] = {
+    # the paper's Pursuit network (pursuit-v2, ladder step 1 of the pre-registration); a
+    # budget that sets its own width (smoke) keeps it
+    "pursuit": dict(width=512),
+}
+"""TrainConfig overrides per task, under every budget's own overrides."""
+
+
 def resolve_budget(name: str, seeds: Sequence[int] | None = None) -> Budget:
     if name not in BUDGETS:
         raise ExperimentError(f"unknown budget {name!r}; choose one of {', '.join(BUDGETS)}")
@@ -239,6 +247,7 @@ def train_job(
     if precision is not None:
         extras += f"-{precision}"
     config = {
+        **TASK_TRAIN.get(task, {}),
         **budget.train,
         "task": task,
         "n_agents": n_agents,
