@@ -126,8 +126,8 @@ BUDGETS: dict[str, Budget] = {
         "pilot",
         seeds=(0, 1),
         steps=2_000_000,
-        # the trainer's default precision, as the pre-registration asks of every run
-        train=dict(eval_every=39, eval_episodes=100, checkpoint_every=10, precision="bf16"),
+        # fp32 from pursuit-v2 on (pre-registration, amendment 2026-12-17; v1 ran in bf16)
+        train=dict(eval_every=39, eval_episodes=100, checkpoint_every=10, precision="fp32"),
         pretrain=dict(iters=15000, rollout_envs=64, rollout_steps=15625),
     ),
     "paper": Budget(
@@ -164,7 +164,7 @@ class Job:
     name: str
     """Folder under the results root, unique per computation (``runs/discovery-n4-none-s0``)."""
     kind: str
-    """pretrain | train | evaluate."""
+    """pretrain | train | evaluate | random."""
     seed: int
     config: dict[str, Any]
     """PretrainConfig / TrainConfig fields (without paths and threads); for evaluate, the
@@ -232,7 +232,9 @@ def train_job(
     encoder is loaded frozen (specific); specific without it trains its encoder end to end.
     ``precision`` of the update, when given, is also named in the run's name."""
     if comms == "agnostic":
-        label = f"agnostic-{codec_label(codec)}"
+        # a codec pre-trained on another task's data names that task
+        other = "" if codec.config["task"] == task else f"{codec.config['task']}-"
+        label = f"agnostic-{other}{codec_label(codec)}"
     elif comms == "specific":
         label = "specific-trained" if codec is None else f"specific-{codec.config['task']}"
     else:
@@ -362,10 +364,24 @@ def read_done(root: Path, name: str) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
+def extends(job: Job, done_spec: dict[str, Any]) -> bool:
+    """True if ``job`` is the finished training run ``done_spec`` with more steps: the run is
+    extended by resuming it (bit-identical to a run started with the larger budget, as the
+    trainer's resets are seeded per iteration and its learning rate is constant)."""
+    spec = job.spec()
+    if job.kind != "train" or done_spec.get("kind") != "train":
+        return False
+    shorter = {**done_spec, "config": {**done_spec["config"], "steps": job.config["steps"]}}
+    return shorter == spec and done_spec["config"]["steps"] < job.config["steps"]
+
+
 def is_done(root: Path, job: Job) -> bool:
-    """True if ``job`` finished; a finished job of another spec under its name is an error."""
+    """True if ``job`` finished; a finished job of another spec under its name is an error,
+    except a training run with fewer steps, which the job extends."""
     done = read_done(root, job.name)
     if done is None:
+        return False
+    if extends(job, done["job"]):
         return False
     if done["job"] != job.spec():
         raise ExperimentError(
@@ -528,6 +544,8 @@ def _train(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
 
     codec = str(root / job.codec_from / CODEC_FILE) if job.codec_from else None
     cfg = TrainConfig.from_dict({**job.config, "codec": codec, "threads": threads})
+    # an extension of a shorter finished run: unfinished again until it reaches its steps
+    (folder / DONE).unlink(missing_ok=True)
     resume = (folder / CHECKPOINT).is_file()
     if not resume:
         for name in STALE_RUN_FILES:
@@ -595,7 +613,32 @@ def _evaluate(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any
     return {k: result[k] for k in ("mean", "ci_low", "ci_high", "n")}
 
 
-RUNNERS = {"pretrain": _pretrain, "train": _train, "evaluate": _evaluate}
+def random_job(budget: Budget, task: str, n_agents: int = 4) -> Job:
+    """The uniform-random policy on the final evaluation's episodes of ``task`` with
+    ``n_agents`` (the same env config, world count and ``eval_seed`` as a run's evaluation):
+    the floor every return is read against."""
+    config = {**train_job(budget, task, 0, n_agents=n_agents).config, "seed": 0}
+    return Job(f"evals/random-{task}-n{n_agents}", "random", 0, config)
+
+
+def _random(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
+    from swarm_mj.episodes import run_episodes
+    from training.config import TrainConfig
+    from training.evaluate import summary
+    from training.policy import head_for
+
+    cfg = TrainConfig.from_dict({**job.config, "threads": threads})
+    env = env_factory(threads)(cfg, cfg.eval_episodes, cfg.eval_seed)
+    head, rng = head_for(env), np.random.default_rng(cfg.eval_seed)
+    returns, lengths = run_episodes(
+        env, lambda obs, pos: head.random(obs.shape[:2], rng), cfg.eval_seed, cfg.max_steps
+    )
+    result = {**summary(returns), "mean_length": float(lengths.mean()), "returns": returns.tolist()}
+    write_json_atomic(folder / "eval.json", result)
+    return {k: result[k] for k in ("mean", "ci_low", "ci_high", "n")}
+
+
+RUNNERS = {"pretrain": _pretrain, "train": _train, "evaluate": _evaluate, "random": _random}
 
 
 def execute(job: Job, root: Path, threads: int) -> dict[str, Any]:
@@ -608,6 +651,7 @@ def execute(job: Job, root: Path, threads: int) -> dict[str, Any]:
         "job": job.spec(),
         "wall_s": time.perf_counter() - t0,
         "threads": threads,
+        "machine": machine(),
         "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "result": result,
     }
