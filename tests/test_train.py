@@ -360,3 +360,15 @@ def test_bf16_update_is_deterministic_and_resumes_bit_for_bit(tmp_path):
     train_cli.train(dataclasses.replace(cfg, precision="fp32"), fp32, progress=False)
     a, b = _params(first), _params(fp32)
     assert not all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_auto_precision_is_resolved_when_the_config_is_built(monkeypatch):
+    # the saved config must name what ran, so a resume on another CPU keeps the precision
+    from training import config as config_module
+
+    for fast, expected in ((True, "bf16"), (False, "fp32")):
+        monkeypatch.setattr(config_module, "bf16_is_fast", lambda fast=fast: fast)
+        cfg = tiny(precision="auto")
+        assert cfg.precision == expected == TrainConfig.from_dict(cfg.to_dict()).precision
+        assert TrainConfig().precision == expected
+    assert tiny(precision="bf16").precision == "bf16"  # an explicit choice is kept

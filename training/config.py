@@ -21,6 +21,19 @@ from swarm_mj.errors import ConfigError
 
 COMMS = ("none", "agnostic", "specific")
 PRECISIONS = ("fp32", "bf16")
+AUTO = "auto"
+
+
+def bf16_is_fast() -> bool:
+    """True if this CPU has bfloat16 matrix units (AMX or AVX512-BF16), which oneDNN uses for
+    bf16 matmuls; elsewhere bf16 autocast is emulated and several times slower than fp32."""
+    import torch
+
+    return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+
+
+def fastest_precision() -> str:
+    return "bf16" if bf16_is_fast() else "fp32"
 
 
 @dataclass(frozen=True)
@@ -86,12 +99,14 @@ class TrainConfig:
     init_log_std: float = 0.0
     """Initial log std of the Gaussian (state-independent, learnt); actions are sampled then
     clipped to the action space, log-probs are of the unclipped sample."""
-    precision: str = "bf16"
+    precision: str = AUTO
     """Precision of the PPO update's network passes. bf16: the policy and value MLPs under
     CPU autocast (bfloat16 matmuls on the CPU's matrix units; float32 weights, gradients,
-    Adam and loss), about 1.4x faster updates; it learnt as well as fp32 in the learning
-    check (``python -m training.experiments precision``, results/learning/). fp32 is the
-    trainer as it was before. Acting (rollouts, evaluation) and the codec run in fp32."""
+    Adam and loss), about 1.4x faster updates on a CPU with AMX; it learnt as well as fp32
+    in the learning check (``python -m training.experiments precision``, results/learning/).
+    On a CPU without bf16 units (AVX2 only) bf16 is 8-10x slower than fp32. auto: bf16 where
+    the CPU has those units, else fp32, decided when the config is built, so the saved
+    config names what ran. Acting (rollouts, evaluation) and the codec run in fp32."""
 
     # ------------------------------------------------------------------ PPO
     lr: float = 1e-3
@@ -137,6 +152,8 @@ class TrainConfig:
     episodes."""
 
     def __post_init__(self) -> None:
+        if self.precision == AUTO:  # fixed for the run's life: a resume keeps the saved one
+            object.__setattr__(self, "precision", fastest_precision())
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             kind = flags.base_type(f.type)
@@ -150,7 +167,7 @@ class TrainConfig:
             (self.comms in COMMS, f"comms must be one of {', '.join(COMMS)}, got {self.comms!r}"),
             (
                 self.precision in PRECISIONS,
-                f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}",
+                f"precision must be fp32, bf16 or auto, got {self.precision!r}",
             ),
             (
                 self.comms != "agnostic" or self.codec is not None,
@@ -289,7 +306,7 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
         parser,
         TrainConfig,
         title="config (TrainConfig fields)",
-        choices={"comms": COMMS, "precision": PRECISIONS},
+        choices={"comms": COMMS, "precision": (*PRECISIONS, AUTO)},
         metavars={"codec": "PATH"},
     )
 
