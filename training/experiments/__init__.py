@@ -2,12 +2,16 @@
 
 ``python -m training.experiments {novel-tasks,ood-agents,ood-detection,limited-links,all}
 --budget smoke|short|paper --out logs/experiments`` runs one (or every) experiment into
-``OUT/BUDGET/``; ``report`` turns that folder into figures and markdown tables. See
+``OUT/BUDGET/``; ``report`` turns that folder into figures and markdown tables.
+``decisive --budget decisive --out results`` runs the pre-registered suite
+(docs/preregistration.md) stage by stage; ``report --budget decisive`` rebuilds
+docs/results.md and docs/figures/ from ``results/decisive``. See
 ``common`` for budgets, jobs and scheduling, one module per experiment for its design, and
 ``report`` for what is plotted.
 """
 
 from training.experiments import (
+    decisive,
     limited_links,
     novel_tasks,
     ood_agents,
@@ -24,4 +28,7 @@ in the order ``all`` runs them."""
 CHECKS = {module.NAME: module for module in (precision, pursuit_pilot)}
 """Checks of the testbed itself and pilots, run by name only (not by ``all``)."""
 
-__all__ = ["CHECKS", "EXPERIMENTS"]
+SUITES = {decisive.NAME: decisive}
+"""Pre-registered suites, planned in stages (``plan(root, budget, seeds)``), run by name."""
+
+__all__ = ["CHECKS", "EXPERIMENTS", "SUITES"]

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from swarm_mj.errors import EXIT_USER_ERROR, UserError
-from training.experiments import CHECKS, EXPERIMENTS
+from training.experiments import CHECKS, EXPERIMENTS, SUITES
 from training.experiments.common import (
     BUDGETS,
     ExperimentError,
@@ -36,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the paper's experiments (and limited links) as resumable job sweeps, "
         "or turn a results folder into figures and tables.",
     )
-    parser.add_argument("command", choices=[*EXPERIMENTS, *CHECKS, "all", "report"])
+    parser.add_argument("command", choices=[*EXPERIMENTS, *CHECKS, *SUITES, "all", "report"])
     parser.add_argument(
         "--budget",
         choices=BUDGETS,
@@ -63,7 +63,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--figures",
         default=None,
         metavar="DIR",
-        help="report: also copy the PNG figures here (e.g. docs/figures)",
+        help="report: also copy the PNG figures here (e.g. logs/figures)",
+    )
+    parser.add_argument(
+        "--docs",
+        default="docs",
+        metavar="DIR",
+        help="report --budget decisive: write DIR/results.md and DIR/figures/ (default: "
+        "%(default)s)",
     )
     parser.add_argument(
         "--threads",
@@ -84,6 +91,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--table",
         action="store_true",
         help="a check (precision): print its table from the finished jobs instead of running",
+    )
+    parser.add_argument(
+        "--plan",
+        action="store_true",
+        help="a suite (decisive): print its stages and the compute estimate, run nothing",
     )
     parser.add_argument("--quiet", action="store_true", help="only warnings and errors")
     return parser
@@ -119,6 +131,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         budget = resolve_budget(args.budget, args.seeds)
         root = Path(args.out) / budget.name
+        if args.command == "report" and budget.name in SUITES:
+            from training.experiments.decisive_report import write
+
+            path = write(root, budget, Path(args.docs))
+            logging.getLogger("training.experiments").info("report written to %s", path)
+            return 0
         if args.command == "report":
             from training.experiments.report import write_report
 
@@ -136,10 +154,14 @@ def main(argv: list[str] | None = None) -> int:
             raise ExperimentError(f"--jobs must be >= 1, got {args.jobs}")
         if args.jobs > 1 and args.threads not in (None, 1):
             raise ExperimentError("--jobs runs each job on one thread; drop --threads")
+        if args.command in SUITES:
+            return _run_suite(SUITES[args.command], budget, root, args)
+        if args.plan:
+            raise ExperimentError(f"--plan applies to {', '.join(SUITES)}")
         names = list(EXPERIMENTS) if args.command == "all" else [args.command]
-        jobs = []
+        jobs, modules = [], {**EXPERIMENTS, **CHECKS}
         for name in names:
-            experiment_jobs = {**EXPERIMENTS, **CHECKS}[name].jobs(budget, budget.seeds)
+            experiment_jobs = modules[name].jobs(budget, budget.seeds)
             update_manifest(root, budget, name, experiment_jobs)
             jobs += experiment_jobs
         t0 = time.time()
@@ -151,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
             ray_address=args.ray_address,
             threads=args.threads,
             workers=args.jobs,
+            # a single check may order its own jobs (the pilot: the deciding runs first)
+            seed_major=len(names) > 1 or getattr(modules[names[0]], "SEED_MAJOR", True),
         )
         append_event(
             root,
@@ -172,6 +196,44 @@ def main(argv: list[str] | None = None) -> int:
     for name, error in outcome.failed.items():
         print(f"  failed: {name}: {error}", file=sys.stderr)
     return 0 if outcome.ok else 1
+
+
+def _run_suite(module, budget, root: Path, args) -> int:
+    """Plan, print the estimate, run what the plan holds; again until a plan adds nothing
+    (a finished stage can add the next one's jobs)."""
+    if not budget.extension:
+        raise ExperimentError(f"{module.NAME} needs its own budget: --budget {module.NAME}")
+    workers = 1 if args.ray or args.ray_address else args.jobs
+    t0, totals = time.time(), {"done": 0, "skipped": 0, "failed": 0}
+    append_event(root, event="invocation", command=module.NAME, seeds=budget.seeds)
+    while True:
+        jobs = module.plan(root, budget, budget.seeds)
+        print(f"{module.NAME} ({root}):", file=sys.stderr)
+        print(
+            "\n".join(module.describe(root, budget, budget.seeds, jobs, workers)), file=sys.stderr
+        )
+        if args.plan or not module.unfinished(root, jobs):
+            break
+        update_manifest(root, budget, module.NAME, jobs)
+        outcome = run_jobs(
+            jobs,
+            root,
+            use_ray=args.ray or args.ray_address is not None,
+            ray_address=args.ray_address,
+            threads=args.threads,
+            workers=args.jobs,
+            seed_major=False,
+        )
+        totals["done"] += len(outcome.done)
+        totals["failed"] += len(outcome.failed)
+        for name, error in outcome.failed.items():
+            print(f"  failed: {name}: {error}", file=sys.stderr)
+        if not outcome.ok or not outcome.done:
+            break
+    append_event(
+        root, event="invocation_end", command=module.NAME, wall_s=time.time() - t0, **totals
+    )
+    return 0 if not totals["failed"] else 1
 
 
 if __name__ == "__main__":

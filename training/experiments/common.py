@@ -68,6 +68,11 @@ class Budget:
     """TrainConfig overrides shared by every run (batch sizes, evaluation cadence)."""
     pretrain: dict[str, Any] = field(default_factory=dict)
     """PretrainConfig overrides shared by every codec (iterations, data sizes)."""
+    extension: int = 0
+    """Stage A of the decisive suite: env steps a no-comms run is extended by until its
+    group's plateau rule fires (0: no stage A, every run trains for ``steps``)."""
+    cap: int = 0
+    """Stage A: the largest budget, given when the rule has not fired by then."""
 
     @property
     def eval_episodes(self) -> int:
@@ -129,6 +134,17 @@ BUDGETS: dict[str, Budget] = {
         # fp32 from pursuit-v2 on (pre-registration, amendment 2026-12-17; v1 ran in bf16)
         train=dict(eval_every=39, eval_episodes=100, checkpoint_every=10, precision="fp32"),
         pretrain=dict(iters=15000, rollout_envs=64, rollout_steps=15625),
+    ),
+    # the pre-registered suite (docs/preregistration.md): 5 seeds, stage A from 2M in 0.5M
+    # steps to 6M, fp32 (amendment 2026-12-17), evaluations every 39 iterations (~0.5M)
+    "decisive": Budget(
+        "decisive",
+        seeds=(0, 1, 2, 3, 4),
+        steps=2_000_000,
+        train=dict(eval_every=39, eval_episodes=100, checkpoint_every=10, precision="fp32"),
+        pretrain=dict(iters=15000, rollout_envs=64, rollout_steps=15625),
+        extension=500_000,
+        cap=6_000_000,
     ),
     "paper": Budget(
         "paper",
@@ -311,11 +327,12 @@ def unique(jobs: Iterable[Job]) -> list[Job]:
     return list(seen.values())
 
 
-def ordered(jobs: Sequence[Job], done: Iterable[str] = ()) -> list[Job]:
+def ordered(jobs: Sequence[Job], done: Iterable[str] = (), seed_major: bool = True) -> list[Job]:
     """Jobs in dependency order; among ready jobs, lower seed first, then list order.
 
     Seed-major order means an interrupted suite leaves whole seeds of every experiment
-    rather than all seeds of the first experiments only.
+    rather than all seeds of the first experiments only. Without it, list order alone (a
+    suite whose first jobs gate the rest).
     """
     index = {job.name: i for i, job in enumerate(jobs)}
     finished = set(done)
@@ -324,7 +341,11 @@ def ordered(jobs: Sequence[Job], done: Iterable[str] = ()) -> list[Job]:
         if missing:
             raise ExperimentError(f"{job.name} needs {', '.join(missing)}, which is not scheduled")
     waiting = {job.name: {d for d in job.deps if d in index} for job in jobs}
-    heap = [(job.seed, index[job.name]) for job in jobs if not waiting[job.name]]
+
+    def key(job: Job) -> tuple[int, int]:
+        return (job.seed if seed_major else 0, index[job.name])
+
+    heap = [key(job) for job in jobs if not waiting[job.name]]
     heapq.heapify(heap)
     out = []
     while heap:
@@ -336,7 +357,7 @@ def ordered(jobs: Sequence[Job], done: Iterable[str] = ()) -> list[Job]:
             if job.name in deps:
                 deps.discard(job.name)
                 if not deps:
-                    heapq.heappush(heap, (other.seed, index[other.name]))
+                    heapq.heappush(heap, key(other))
     if len(out) != len(jobs):
         raise ExperimentError("the jobs' dependencies form a cycle")
     return out
@@ -699,6 +720,7 @@ def run_jobs(
     ray_address: str | None = None,
     threads: int | None = None,
     workers: int = 1,
+    seed_major: bool = True,
 ) -> Outcome:
     """Run every unfinished job, skipping finished ones; a failed job blocks only its
     dependents, the rest go on (a long sweep should not die of one bad run). ``workers`` >
@@ -713,11 +735,11 @@ def run_jobs(
             todo.append(job)
     if outcome.skipped:
         log.info("%d of %d jobs already finished, skipped", len(outcome.skipped), len(jobs))
-    todo = ordered(todo, done=outcome.skipped)
+    todo = ordered(todo, done=outcome.skipped, seed_major=seed_major)
     if use_ray:
-        _run_ray(todo, root, outcome, ray_address)
+        _run_ray(todo, root, outcome, ray_address, seed_major)
     elif workers > 1:
-        _run_pool(todo, root, outcome, workers)
+        _run_pool(todo, root, outcome, workers, seed_major)
     else:
         _run_sequential(todo, root, outcome, threads or os.cpu_count() or 1)
     return outcome
@@ -746,7 +768,7 @@ def _run_sequential(todo: list[Job], root: Path, outcome: Outcome, threads: int)
         log.info("[%d/%d] %s: done (%s)", k, len(todo), job.name, _describe(marker))
 
 
-def _run_ray(todo: list[Job], root: Path, outcome: Outcome, address: str | None) -> None:
+def _run_ray(todo: list[Job], root: Path, outcome: Outcome, address, seed_major=True) -> None:
     """The jobs as Ray tasks, on a local instance sized to this machine or a cluster."""
     try:
         import ray
@@ -779,10 +801,10 @@ def _run_ray(todo: list[Job], root: Path, outcome: Outcome, address: str | None)
         except ray.exceptions.RayTaskError as exc:
             return ref, None, str(exc.cause if exc.cause else exc)
 
-    _schedule(todo, root, outcome, capacity, submit, wait_one)
+    _schedule(todo, root, outcome, capacity, submit, wait_one, seed_major)
 
 
-def _run_pool(todo: list[Job], root: Path, outcome: Outcome, workers: int) -> None:
+def _run_pool(todo: list[Job], root: Path, outcome: Outcome, workers: int, seed_major=True) -> None:
     """The jobs in ``workers`` local processes (one core each), without Ray."""
     import concurrent.futures
     import multiprocessing
@@ -806,10 +828,10 @@ def _run_pool(todo: list[Job], root: Path, outcome: Outcome, workers: int) -> No
             except Exception as exc:  # noqa: BLE001 - reported, dependents blocked
                 return future, None, f"{type(exc).__name__}: {exc}"
 
-        _schedule(todo, root, outcome, workers, submit, wait_one)
+        _schedule(todo, root, outcome, workers, submit, wait_one, seed_major)
 
 
-def _schedule(todo, root, outcome, capacity, submit, wait_one) -> None:
+def _schedule(todo, root, outcome, capacity, submit, wait_one, seed_major=True) -> None:
     """Submit jobs as their dependencies finish, lowest (seed, position) first, keeping no
     more CPUs in flight than ``capacity``: a pool alone would run every dependency-free job
     of every seed before the dependents of seed 0, so a cut-short sweep would hold no
@@ -817,7 +839,11 @@ def _schedule(todo, root, outcome, capacity, submit, wait_one) -> None:
     error)`` for the first job to end."""
     index = {job.name: i for i, job in enumerate(todo)}
     waiting = {job.name: {d for d in job.deps if d in index} for job in todo}
-    ready = [(job.seed, index[job.name]) for job in todo if not waiting[job.name]]
+
+    def key(job: Job) -> tuple[int, int]:
+        return (job.seed if seed_major else 0, index[job.name])
+
+    ready = [key(job) for job in todo if not waiting[job.name]]
     heapq.heapify(ready)
     in_flight: dict[Any, Job] = {}
     used = 0
@@ -845,7 +871,7 @@ def _schedule(todo, root, outcome, capacity, submit, wait_one) -> None:
             if job.name in deps:
                 deps.discard(job.name)
                 if not deps:
-                    heapq.heappush(ready, (other.seed, index[other.name]))
+                    heapq.heappush(ready, key(other))
 
 
 def _block_dependents(failed: str, todo: list[Job], waiting: dict[str, set], outcome) -> None:

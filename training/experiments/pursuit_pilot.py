@@ -38,10 +38,15 @@ def run(budget: Budget, comms: str, seed: int) -> Job:
     return train_job(budget, TASK, seed, comms, codec(budget, seed) if comms != "none" else None)
 
 
+SEED_MAJOR = False
+"""Run the jobs in list order: the no-comms runs of every seed first, as they alone decide
+the pilot; the codecs and agnostic runs (recorded, never read by the rule) after them."""
+
+
 def jobs(budget: Budget, seeds: tuple[int, ...]) -> list[Job]:
-    out = []
+    out = [run(budget, "none", seed) for seed in seeds]
     for seed in seeds:
-        out += [codec(budget, seed), run(budget, "none", seed), run(budget, "agnostic", seed)]
+        out += [codec(budget, seed), run(budget, "agnostic", seed)]
     return out
 
 
@@ -73,20 +78,40 @@ def verdict(policy: np.ndarray, random: np.ndarray) -> tuple[bool, dict[str, flo
     return bool(c >= r + 0.5 and c >= 2 * r and low > 0), figures
 
 
+def seed_verdicts(root: Path, budget: Budget) -> dict[int, tuple[bool, dict] | None]:
+    """Seed -> (passes, figures) of its no-comms run; None while the run is not finished."""
+    out: dict[int, tuple[bool, dict] | None] = {}
+    for seed in budget.seeds:
+        folder = root / run(budget, "none", seed).name
+        if not (folder / DONE).is_file():
+            out[seed] = None
+            continue
+        rows = (folder / "eval.jsonl").read_text().splitlines()
+        out[seed] = verdict(np.asarray(json.loads(rows[-1])["returns"]), random_returns(folder))
+    return out
+
+
+def passed(root: Path, budget: Budget) -> bool | None:
+    """The pilot's verdict: both seeds pass; None while a seed is not finished."""
+    verdicts = seed_verdicts(root, budget)
+    if any(v is None for v in verdicts.values()):
+        return None
+    return all(ok for ok, _ in verdicts.values())
+
+
 def table(root: Path, budget: Budget) -> list[str]:
     lines = [
         "| seed | no-comms catches | random | difference [95% interval] | passes |",
         "|---:|---:|---:|---|---|",
     ]
+    verdicts = seed_verdicts(root, budget)
     passes = []
-    for seed in budget.seeds:
-        folder = root / run(budget, "none", seed).name
-        if not (folder / DONE).is_file():
+    for seed, outcome in verdicts.items():
+        if outcome is None:
             lines.append(f"| {seed} | - | - | not finished | - |")
             passes.append(None)
             continue
-        rows = (folder / "eval.jsonl").read_text().splitlines()
-        ok, f = verdict(np.asarray(json.loads(rows[-1])["returns"]), random_returns(folder))
+        ok, f = outcome
         passes.append(ok)
         lines.append(
             f"| {seed} | {f['policy']:.2f} | {f['random']:.2f} | {f['diff']:+.2f} "

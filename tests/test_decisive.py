@@ -1,0 +1,173 @@
+"""The pre-registered suite's plumbing: its plan stage by stage, the extension of a finished
+run (bit for bit a fresh run), and ``report --budget decisive`` rebuilding the page and
+figures byte for byte from a folder of results alone.
+
+The report's fixture is synthetic: compact results written with the specs of the real
+jobs and returns chosen so that each verdict of section 6.3 is reached, which a real tiny
+run could not do (tiny runs learn nothing)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from training.experiments import common, decisive, decisive_report
+from training.experiments.__main__ import main
+from training.experiments.common import BUDGETS, SMOKE_TRAIN, Budget, write_json_atomic
+
+TINY = Budget(
+    "decisive",
+    seeds=(0, 1, 2, 3, 4),
+    steps=80,  # two iterations of 4 worlds x 10 steps; stage A extends by one
+    train={**SMOKE_TRAIN, "precision": "fp32"},
+    pretrain=BUDGETS["smoke"].pretrain,
+    extension=40,
+    cap=160,
+)
+ITERATION = 40
+EPISODES = 20
+
+
+def _write_run(root: Path, job, returns: list[float], final: np.ndarray, codec=False) -> None:
+    folder = root / job.name
+    folder.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for i, ret in enumerate(returns, 1):
+        row = {"iteration": i, "step": i * ITERATION, "episode_return": ret}
+        if codec:
+            row.update({"codec/recon_error": 0.2, "codec/ood_rate": 0.9})
+            row.update({"codec/recon_mse": 0.19, "codec/recon_size_ce": 0.01})
+        rows.append(row)
+    (folder / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    evaluation = {"iteration": len(returns), "mean": float(final.mean()), "returns": final.tolist()}
+    (folder / "eval.jsonl").write_text(json.dumps(evaluation) + "\n")
+    write_json_atomic(folder / "DONE", {"job": job.spec(), "wall_s": 1.0, "result": {"sps": 99}})
+
+
+def _fixture(root: Path, rising_d4: bool = False) -> None:
+    """Every job of the suite finished at B = 80 (flat no-comms curves plateau at once),
+    with final returns: agnostic 10, none 5, specific 9.9, random 1, the 1-3-set codec
+    well above no comms at 4 agents and below it at 10."""
+    rng = np.random.default_rng(0)
+    level = {"none": 5.0, "agn-uniform": 10.0, "spec": 9.9, "r123": 8.0}
+    for s in TINY.seeds:
+        for kind in decisive.CODECS:
+            job = decisive.codec(TINY, kind, s)
+            write_json_atomic(
+                root / job.name / "DONE",
+                {"job": job.spec(), "wall_s": 1.0, "result": {"threshold": 0.1}},
+            )
+        for cond in decisive.CONDITIONS.values():
+            job = decisive.run(TINY, cond, s, 80)
+            base = next((v for k, v in level.items() if k in cond.id), 7.0)
+            if cond.id == "D10-agn-r123":
+                base = 2.0
+            final = base + rng.normal(0, 0.1, EPISODES) + 0.05 * s
+            curve = [base, base] if not (rising_d4 and cond.id == "D4-none") else [1.0, 5.0]
+            _write_run(root, job, curve, final, codec=cond.comms == "agnostic")
+    for key in decisive.RANDOM:
+        job = decisive.reference(TINY, key)
+        write_json_atomic(root / job.name / "eval.json", {"mean": 1.0, "returns": [1.0] * EPISODES})
+        write_json_atomic(root / job.name / "DONE", {"job": job.spec(), "wall_s": 1.0})
+
+
+def test_the_report_applies_the_registered_rules_and_is_byte_for_byte(tmp_path):
+    root, docs = tmp_path / "results" / "decisive", tmp_path / "docs"
+    _fixture(root)
+    page = decisive_report.write(root, TINY, docs)
+    first = {p.name: p.read_bytes() for p in [page, *sorted((docs / "figures").glob("*.png"))]}
+    assert {"results.md", "plateau.png", "training_curves.png"} <= set(first)
+    decisive_report.write(root, TINY, docs)
+    again = {p.name: p.read_bytes() for p in [page, *sorted((docs / "figures").glob("*.png"))]}
+    assert again == first  # a second report over the same data: the same bytes
+
+    fam = decisive_report.family(root, TINY, TINY.seeds)
+    assert fam["1b"]["verdict"] == "holds" and fam["1b"]["welch"]["diff"] == pytest.approx(5, 0.01)
+    assert fam["2-10"]["verdict"] == "contradicted (reversed)"
+    # 0.1 above specific is inside delta = 0.1 x (5 - 1): "no benefit"
+    assert fam["1a"]["verdict"] == "contradicted (no benefit)"
+    assert fam["4a"]["p"] == 1 and fam["4a"]["verdict"] == "not decided"  # exp. 4 not run
+    assert all(c["p_adj"] >= c["p"] for c in fam.values())
+    c3 = decisive_report.claim3(decisive_report.Results(root, TINY, TINY.seeds))
+    assert c3["3a"]["verdict"] == "contradicted"  # error 0.2 above threshold 0.1 in every seed
+    assert c3["3b-4"]["verdict"] == "holds"
+    text = page.read_text()
+    assert "| 1b |" in text and "**holds**" in text and "B(D4) = 80" in text
+    assert str(tmp_path) not in text.replace(str(root), "")
+
+
+def test_stage_a_extends_a_rising_baseline_before_anything_else(tmp_path):
+    root = tmp_path / "decisive"
+    _fixture(root, rising_d4=True)
+    state = decisive.budgets(root, TINY, TINY.seeds, pilot=lambda root: True)
+    assert state["D4"]["B"] is None and state["D4"]["next_t"] == 120
+    assert state["D5"]["B"] == 80 and state["D5"]["plateaued"]
+    jobs = decisive.plan(root, TINY, TINY.seeds)
+    first = jobs[: len(TINY.seeds)]
+    assert [j.config["steps"] for j in first] == [120] * 5
+    assert all(j.name.startswith("runs/discovery-n4-none-s") for j in first)
+    # a group whose budget is unknown has none of its other conditions planned
+    assert not any("discovery-n4-agnostic" in j.name for j in jobs)
+    assert any(j.name.startswith("runs/discovery-n5-agnostic") for j in jobs)
+    # the finished 80-step runs are extended, not refused
+    assert not common.is_done(root, first[0])
+
+
+def test_job_names_tell_the_two_rollout_codecs_apart():
+    names = {decisive.run(TINY, c, 0, 80).name for c in decisive.CONDITIONS.values()}
+    assert len(names) == len(decisive.CONDITIONS)
+    assert "runs/discovery-n4-agnostic-flocking-rollout1234-s0" in names
+    assert "runs/discovery-n4-agnostic-rollout1234-s0" in names
+
+
+def test_an_extended_run_is_a_fresh_run_bit_for_bit(tmp_path):
+    """Section 3's condition for starting runs before B is known: a finished run resumed
+    with more steps equals one started with them (the metrics, the evaluations, the
+    weights)."""
+    import torch
+
+    cond = decisive.CONDITIONS["D4-none"]
+    short, long = decisive.run(TINY, cond, 0, 80), decisive.run(TINY, cond, 0, 120)
+    extended, fresh = tmp_path / "extended", tmp_path / "fresh"
+    assert common.run_jobs([short], extended, threads=1).ok
+    assert common.run_jobs([long], extended, threads=1).done == [long.name]
+    assert common.run_jobs([long], fresh, threads=1).ok
+    drop = ("rollout_sps", "update_sps", "sps")
+    for name in ("metrics.jsonl", "eval.jsonl"):
+        rows = [
+            [
+                {k: v for k, v in json.loads(line).items() if k not in drop}
+                for line in (folder / long.name / name).read_text().splitlines()
+            ]  # fmt: skip
+            for folder in (extended, fresh)
+        ]
+        assert rows[0] == rows[1] and len(rows[0]) >= 3
+    a, b = (
+        torch.load(f / long.name / "checkpoint.pt", weights_only=True) for f in (extended, fresh)
+    )
+    assert all(torch.equal(a["agent"][k], b["agent"][k]) for k in a["agent"])
+    done = json.loads((extended / long.name / "DONE").read_text())
+    assert done["job"]["config"]["steps"] == 120 and done["result"]["resumed"] is True
+
+
+def test_a_shorter_finished_run_is_extended_but_a_longer_one_is_refused(tmp_path):
+    cond = decisive.CONDITIONS["D5-none"]
+    job = decisive.run(TINY, cond, 0, 120)
+    write_json_atomic(tmp_path / job.name / "DONE", {"job": job.spec()})
+    shorter = dataclasses.replace(job, config={**job.config, "steps": 80})
+    with pytest.raises(common.ExperimentError, match="another configuration"):
+        common.is_done(tmp_path, shorter)
+    assert common.is_done(tmp_path, job)
+
+
+def test_the_suite_command_prints_its_plan_and_estimate(tmp_path, capsys):
+    argv = ["decisive", "--budget", "decisive", "--out", str(tmp_path), "--plan"]
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "D4: stage A, no-comms runs to 2M" in err and "core-hours" in err
+    assert "P: waits for the Pursuit pilot" in err
+    assert main(["decisive", "--budget", "smoke", "--out", str(tmp_path), "--plan"]) == 2

@@ -1,0 +1,350 @@
+"""The decisive suite of docs/preregistration.md (issue 13): every condition, codec, source
+run and reference of sections 2-4, with 5 seeds, planned in stages.
+
+- **Stage A** (section 3): each group's no-comms runs train to 2M env steps (the budget's
+  ``steps``), then in 0.5M extensions (``extension``; a resumed run, bit-identical to one
+  started with the larger budget) until the plateau rule fires on their seed-mean training
+  return, or 6M (``cap``). That gives the group's budget B.
+- Then every condition of the group trains for exactly B, its source run too. D3 and the
+  Flocking source run use B(D4); the Discovery source run uses B(P).
+- Pursuit's group joins once the pilot of the current task version has passed (section
+  4); experiment 4 once claim 1b holds (section 8).
+
+``plan(root, budget, seeds)`` returns the jobs that can be known now, in the order they
+should run (stage A first, as it gates the rest). The command runs them, plans again and
+stops when a plan holds nothing unfinished. Codecs, random-policy references and finished
+groups' conditions run beside stage A, so both cores stay busy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from training.experiments import analysis
+from training.experiments.common import (
+    Budget,
+    Job,
+    evaluate_job,
+    is_done,
+    pretrain_job,
+    random_job,
+    read_done,
+    train_job,
+)
+
+NAME = "decisive"
+TITLE = "Decisive suite (pre-registered)"
+
+GROUPS = {"D4": ("discovery", 4), "D5": ("discovery", 5), "D10": ("discovery", 10)}
+GROUPS["P"] = ("pursuit", 4)
+"""Group -> (task, agents) of its no-comms runs, whose plateau sets the group's budget."""
+
+CODECS = {
+    # kind -> (task, data, set sizes, agents of the rollouts)
+    "discovery-uniform": ("discovery", "uniform", (1, 2, 3, 4), None),
+    "pursuit-uniform": ("pursuit", "uniform", (1, 2, 3, 4), None),
+    "flocking-rollout": ("flocking", "rollout", (1, 2, 3, 4), None),
+    "discovery-rollout": ("discovery", "rollout", (1, 2, 3, 4), None),
+    "discovery-r123": ("discovery", "rollout", (1, 2, 3), 3),
+}
+"""The five reward-free codecs (section 2), one per kind and seed."""
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One row of section 2's table: what a run computes, and whose budget it trains for."""
+
+    id: str
+    group: str
+    """The group whose B this run trains for."""
+    task: str
+    n_agents: int
+    comms: str = "none"
+    codec: str | None = None
+    """agnostic: a ``CODECS`` kind; specific: the id of the source condition whose
+    end-to-end encoder is loaded frozen; None with specific: this run is a source run."""
+    comm_range: float | None = None
+    comm_dropout: float = 0.0
+    noise_agents: int = 0
+
+
+def _c(id: str, group: str, task: str, n: int, comms="none", codec=None, **links) -> Condition:
+    return Condition(id, group, task, n, comms, codec, **links)
+
+
+CONDITIONS = {
+    c.id: c
+    for c in (
+        _c("D4-none", "D4", "discovery", 4),
+        _c("D4-agn-uniform", "D4", "discovery", 4, "agnostic", "discovery-uniform"),
+        _c("F-spec", "D4", "flocking", 4, "specific"),
+        _c("D4-spec-flocking", "D4", "discovery", 4, "specific", "F-spec"),
+        _c("D4-agn-rollout-flocking", "D4", "discovery", 4, "agnostic", "flocking-rollout"),
+        _c("D4-agn-rollout-discovery", "D4", "discovery", 4, "agnostic", "discovery-rollout"),
+        _c("D4-agn-r123", "D4", "discovery", 4, "agnostic", "discovery-r123"),
+        _c("D5-none", "D5", "discovery", 5),
+        _c("D5-agn-r123", "D5", "discovery", 5, "agnostic", "discovery-r123"),
+        _c("D10-none", "D10", "discovery", 10),
+        _c("D10-agn-r123", "D10", "discovery", 10, "agnostic", "discovery-r123"),
+        _c("D3-agn-r123", "D4", "discovery", 3, "agnostic", "discovery-r123"),
+        _c(
+            "D3-agn-r123-noise1", "D4", "discovery", 3, "agnostic", "discovery-r123", noise_agents=1
+        ),
+        _c("P-none", "P", "pursuit", 4),
+        _c("P-agn-uniform", "P", "pursuit", 4, "agnostic", "pursuit-uniform"),
+        _c("D-spec", "P", "discovery", 4, "specific"),
+        _c("P-spec-discovery", "P", "pursuit", 4, "specific", "D-spec"),
+    )
+}
+"""Experiments 1-3, the controls and the source runs (section 2)."""
+
+_AGN = CONDITIONS["D4-agn-uniform"]
+EXP4 = {
+    c.id: c
+    for c in (
+        dataclasses.replace(_AGN, id="D4-agn-uniform-range0.5", comm_range=0.5),
+        dataclasses.replace(_AGN, id="D4-agn-uniform-range0.35", comm_range=0.35),
+        dataclasses.replace(_AGN, id="D4-agn-uniform-dropout0.5", comm_dropout=0.5),
+    )
+}
+"""Experiment 4's training runs; they start only once 1b holds (section 8)."""
+DEPLOYMENTS = {
+    "full": (None, 0.0),
+    "dropout0.2": (None, 0.2),
+    "dropout0.5": (None, 0.5),
+    "range0.5": (0.5, 0.0),
+    "range0.35": (0.35, 0.0),
+}
+"""Experiment 4's evaluations of the full-links D4-agn-uniform policy: label -> links."""
+RANDOM = {"D4": ("discovery", 4), "D5": ("discovery", 5), "D10": ("discovery", 10)}
+RANDOM.update(P=("pursuit", 4), F=("flocking", 4))
+"""Random-policy references on each group's evaluation episodes (F: the Flocking source)."""
+
+
+# ---------------------------------------------------------------------- jobs
+def codec(budget: Budget, kind: str, seed: int) -> Job:
+    task, data, sizes, agents = CODECS[kind]
+    return pretrain_job(budget, task, data, seed, sizes, n_agents=agents)
+
+
+def run(budget: Budget, cond: Condition, seed: int, steps: int) -> Job:
+    """The training job of ``cond`` for ``seed``, trained for ``steps`` env steps."""
+    scaled = dataclasses.replace(budget, steps=steps)
+    source = None
+    if cond.comms == "agnostic":
+        source = codec(budget, cond.codec, seed)
+    elif cond.comms == "specific" and cond.codec is not None:
+        source = run(budget, CONDITIONS[cond.codec], seed, steps)  # same group, same B
+    return train_job(
+        scaled,
+        cond.task,
+        seed,
+        cond.comms,
+        source,
+        n_agents=cond.n_agents,
+        comm_range=cond.comm_range,
+        comm_dropout=cond.comm_dropout,
+        noise_agents=cond.noise_agents,
+    )
+
+
+def deployment(budget: Budget, seed: int, steps: int, label: str) -> Job:
+    eval_budget = dataclasses.replace(budget, steps=steps)
+    return evaluate_job(
+        eval_budget, run(budget, CONDITIONS["D4-agn-uniform"], seed, steps), *DEPLOYMENTS[label]
+    )
+
+
+def reference(budget: Budget, key: str) -> Job:
+    return random_job(budget, *RANDOM[key])
+
+
+# ---------------------------------------------------------------------- stage A
+def iteration_steps(budget: Budget) -> int:
+    return int(budget.train.get("num_envs", 64)) * int(budget.train.get("rollout_steps", 200))
+
+
+def _rows(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def curve(root: Path, name: str) -> np.ndarray | None:
+    """A finished run's training episode return per iteration (None if not finished)."""
+    done = read_done(root, name)
+    if done is None:
+        return None
+    rows = _rows(root / name / "metrics.jsonl")
+    return np.array([r["episode_return"] for r in rows], dtype=float)
+
+
+def stage_a(root: Path, budget: Budget, seeds: tuple[int, ...], group: str) -> dict[str, Any]:
+    """Where a group's stage A stands: ``budget_from_plateau`` over the seed-mean curve of
+    its finished no-comms runs (every seed needed), plus ``runs``: their names."""
+    cond = CONDITIONS[f"{group}-none"]
+    names = [run(budget, cond, s, budget.steps).name for s in seeds]
+    curves = [curve(root, n) for n in names]
+    if any(c is None for c in curves):
+        R = np.zeros(0)
+    else:
+        length = min(c.size for c in curves)
+        R = np.mean([c[:length] for c in curves], axis=0)
+    state = analysis.budget_from_plateau(
+        R, iteration_steps(budget), budget.steps, budget.extension, budget.cap
+    )
+    return {**state, "runs": names, "R": R}
+
+
+def pilot_root(root: Path) -> Path:
+    """The pilot of the current Pursuit version beside this suite: ``results/pilot/<version>``
+    next to ``results/decisive``."""
+    from swarm_mj.tasks.pursuit import Pursuit
+
+    return Path(root).parent / "pilot" / Pursuit.version / "pilot"
+
+
+def pilot_passed(root: Path) -> bool | None:
+    """The pilot's verdict (section 4): None while it is not finished."""
+    from training.experiments import pursuit_pilot
+    from training.experiments.common import resolve_budget
+
+    return pursuit_pilot.passed(pilot_root(root), resolve_budget("pilot"))
+
+
+def budgets(
+    root: Path, budget: Budget, seeds: tuple[int, ...], pilot=None
+) -> dict[str, dict[str, Any]]:
+    """Group -> its stage A state; Pursuit's has no runs until the pilot has passed
+    (``pilot(root)``, default ``pilot_passed``)."""
+    out = {}
+    for group in GROUPS:
+        if group == "P":
+            passed = (pilot or pilot_passed)(root)
+            if not passed:
+                out[group] = {"B": None, "next_t": None, "pilot": passed, "runs": [], "checked": []}
+                continue
+        out[group] = stage_a(root, budget, seeds, group)
+    return out
+
+
+# ---------------------------------------------------------------------- the plan
+def plan(root: Path, budget: Budget, seeds: tuple[int, ...]) -> list[Job]:
+    """Every job that can be known now, stage A first (it gates the rest), then the
+    references and codecs, then the conditions of groups whose budget is known."""
+    state = budgets(root, budget, seeds)
+    first, rest = [], []
+    for group, st in state.items():
+        if st["B"] is None and st.get("next_t") is not None:
+            first += [run(budget, CONDITIONS[f"{group}-none"], s, st["next_t"]) for s in seeds]
+    rest += [reference(budget, key) for key in RANDOM if key != "P" or state["P"]["runs"]]
+    rest += [codec(budget, kind, s) for s in seeds for kind in CODECS]
+    for s in seeds:
+        for cond in CONDITIONS.values():
+            B = state[cond.group]["B"]
+            if B is not None:
+                rest.append(run(budget, cond, s, B))
+    if exp4_ready(root, budget, seeds, state):
+        B = state["D4"]["B"]
+        for s in seeds:
+            rest += [run(budget, cond, s, B) for cond in EXP4.values()]
+            rest += [deployment(budget, s, B, label) for label in DEPLOYMENTS]
+    return first + rest
+
+
+def exp4_ready(root: Path, budget: Budget, seeds, state) -> bool:
+    """Section 8: experiment 4 runs once 1b is decided, and only if it holds."""
+    if any(state[g]["B"] is None for g in ("D4", "D5", "D10")):
+        return False
+    from training.experiments import decisive_report
+
+    claims = decisive_report.family(root, budget, seeds, state, with_exp4=False)
+    return claims is not None and claims["1b"]["verdict"] == "holds"
+
+
+def unfinished(root: Path, jobs: list[Job]) -> list[Job]:
+    return [job for job in jobs if not is_done(root, job)]
+
+
+# ---------------------------------------------------------------------- the estimate
+DEFAULT_SPS = {256: 2200.0, 512: 770.0}
+"""Env-steps/s of one 1-thread fp32 job at width 256 and 512, 4 agents, measured on an AMD
+EPYC (2 cores) with a second job beside it; used until the suite has its own runs."""
+AGENT_FACTOR = {3: 1.1, 4: 1.0, 5: 0.8, 10: 0.45}
+"""Speed relative to 4 agents (section 7's ratios; 3 agents assumed a little faster)."""
+DEFAULT_CODEC_S = 400.0
+
+
+def _speed(root: Path, done_runs: list[dict], job: Job) -> float:
+    """Measured env-steps/s of finished runs like ``job`` (task, agents, width), else the
+    defaults above."""
+    key = (job.config["task"], job.config["n_agents"], job.config.get("width", 256))
+    same = [d["result"]["sps"] for d in done_runs if _key(d) == key and d["result"].get("sps")]
+    if same:
+        return float(np.mean(same))
+    width = key[2]
+    return DEFAULT_SPS.get(width, DEFAULT_SPS[256]) * AGENT_FACTOR.get(key[1], 4 / key[1])
+
+
+def _key(done: dict) -> tuple:
+    c = done["job"]["config"]
+    return (c["task"], c["n_agents"], c.get("width", 256))
+
+
+def estimate(root: Path, jobs: list[Job], workers: int) -> dict[str, float]:
+    """Core-hours and wall hours of the unfinished ``jobs`` with ``workers`` parallel jobs."""
+    markers = [read_done(root, j.name) for j in jobs]
+    done_runs = [m for m in markers if m is not None and m["job"]["kind"] == "train"]
+    codec_walls = [m["wall_s"] for m in markers if m is not None and m["job"]["kind"] == "pretrain"]
+    codec_s = float(np.mean(codec_walls)) if codec_walls else DEFAULT_CODEC_S
+    seconds, steps = 0.0, 0
+    for job, marker in zip(jobs, markers, strict=True):
+        if is_done(root, job):
+            continue
+        if job.kind == "train":
+            previous = marker["job"]["config"]["steps"] if marker else 0
+            todo = job.config["steps"] - previous
+            steps += todo
+            seconds += todo / _speed(root, done_runs, job)
+        elif job.kind == "pretrain":
+            seconds += codec_s
+        else:
+            seconds += 30.0
+    return {"steps": steps, "core_h": seconds / 3600, "wall_h": seconds / 3600 / max(workers, 1)}
+
+
+def describe(root: Path, budget: Budget, seeds, jobs: list[Job], workers: int) -> list[str]:
+    """What the next invocation will do, and the whole suite's projection (B = 3M where a
+    group's budget is not known yet), printed before it starts."""
+    state = budgets(root, budget, seeds)
+    lines = []
+    for group, st in state.items():
+        if group == "P" and not st.get("runs"):
+            lines.append(f"  {group}: waits for the Pursuit pilot ({pilot_root(root)})")
+        elif st["B"] is None:
+            lines.append(f"  {group}: stage A, no-comms runs to {st['next_t'] / 1e6:g}M")
+        else:
+            note = "" if st["plateaued"] else " (baseline not plateaued: the cap)"
+            lines.append(f"  {group}: B = {st['B'] / 1e6:g}M{note}")
+    now = estimate(root, unfinished(root, jobs), workers)
+    lines.append(
+        f"  now: {len(unfinished(root, jobs))} jobs, {now['steps'] / 1e6:.0f}M env steps, "
+        f"~{now['core_h']:.1f} core-hours, ~{now['wall_h']:.1f} h with {workers} job(s) at once"
+    )
+    guess = {g: st["B"] or 3_000_000 for g, st in state.items()}
+    whole = []
+    for s in seeds:
+        whole += [codec(budget, kind, s) for kind in CODECS]
+        whole += [run(budget, c, s, guess[c.group]) for c in (*CONDITIONS.values(), *EXP4.values())]
+    total = estimate(root, whole, workers)
+    lines.append(
+        f"  whole suite still to run (B = 3M where unknown): ~{total['core_h']:.0f} core-hours, "
+        f"~{total['wall_h']:.0f} h with {workers} job(s) at once"
+    )
+    return lines
