@@ -337,7 +337,7 @@ def describe(root: Path, budget: Budget, seeds, jobs: list[Job], workers: int) -
         f"  now: {len(unfinished(root, jobs))} jobs, {now['steps'] / 1e6:.0f}M env steps, "
         f"~{now['core_h']:.1f} core-hours, ~{now['wall_h']:.1f} h with {workers} job(s) at once"
     )
-    guess = {g: st["B"] or 3_000_000 for g, st in state.items()}
+    guess = {g: st["B"] or max(3_000_000, st.get("next_t") or 0) for g, st in state.items()}
     whole = []
     for s in seeds:
         whole += [codec(budget, kind, s) for kind in CODECS]

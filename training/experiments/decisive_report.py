@@ -421,26 +421,12 @@ def verdict_section(res: Results, fam: dict, c3: dict, figdir: Path) -> str:
 def claim3_figure(res: Results, c3: dict, figdir: Path) -> str:
     """Experiment 3 as the paper draws it: the codec's error during training per case,
     against the threshold."""
-    from training.evaluate import mean_interval
-
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.2), layout="constrained")
     ax.set_yscale("log")
     colours = ["tab:blue", "tab:orange", "tab:red", "tab:purple"]
     for (cid, c), col in zip(c3.items(), colours, strict=True):
-        runs = [res.metrics(c["condition"], s) for s in res.finished(c["condition"])]
-        runs = [[r for r in rows if r.get("codec/recon_error") is not None] for rows in runs]
-        runs = [r for r in runs if r]
-        if not runs:
-            continue
-        n = min(len(r) for r in runs)
-        steps = np.array([row["step"] for row in runs[0][:n]])
-        values = np.array([[row["codec/recon_error"] for row in r[:n]] for r in runs])
-        stats = np.array([mean_interval(values[:, i]) for i in range(n)])
-        ax.plot(steps, stats[:, 0], color=col, label=f"{cid}: {c['condition']} (n={len(runs)})")
-        if len(runs) > 1:
-            low = np.maximum(stats[:, 1], stats[:, 0] / 10)  # a log axis cannot show <= 0
-            ax.fill_between(steps, low, stats[:, 2], color=col, alpha=0.2, linewidth=0)
+        _band(ax, res, c["condition"], "codec/recon_error", f"{cid}: {c['condition']}", col)
     thresholds = [t for c in c3.values() for t in c["thresholds"]]
     if thresholds:
         ax.axhline(float(np.mean(thresholds)), color="black", linestyle="--", label="threshold")
@@ -589,28 +575,12 @@ CURVE_PANELS = {
 def curves_section(res: Results, figdir: Path) -> str:
     """Mean training return over env steps with a 95% band, one panel per task and
     experiment, the conditions in fixed colours (as the paper draws them)."""
-    from training.evaluate import mean_interval
-
     plt = _pyplot()
     fig, axes = plt.subplots(2, 4, figsize=(14, 6), squeeze=False, layout="constrained")
     for ax, (title, conds) in zip(axes.flat, CURVE_PANELS.values(), strict=True):
         for cond_id in conds:
-            runs = [res.metrics(cond_id, s) for s in res.finished(cond_id)]
-            runs = [r for r in runs if r]
-            if not runs:
-                continue
-            n = min(len(r) for r in runs)
-            steps = np.array([row["step"] for row in runs[0][:n]])
-            values = np.array([[row["episode_return"] for row in r[:n]] for r in runs])
-            stats = np.array([mean_interval(values[:, i]) for i in range(n)])
             style = "--" if cond_id == "D-spec" and "Discovery" in title else "-"
-            ax.plot(
-                steps, stats[:, 0], style, color=colour(cond_id), label=f"{cond_id} (n={len(runs)})"
-            )
-            if len(runs) > 1:
-                ax.fill_between(
-                    steps, stats[:, 1], stats[:, 2], color=colour(cond_id), alpha=0.2, linewidth=0
-                )
+            _band(ax, res, cond_id, "episode_return", cond_id, colour(cond_id), style)
         ax.set_title(title)
         ax.set_xlabel("env steps")
         ax.set_ylabel("training return")
@@ -630,7 +600,7 @@ def curves_section(res: Results, figdir: Path) -> str:
     )
 
 
-def secondary_section(res: Results, fam: dict) -> str:
+def secondary_section(res: Results, fam: dict, figdir: Path) -> str:
     """Section 5's secondary measures: training-return windows, 1b's onset, the sources,
     the codec metrics, the sensitivity bootstrap. No verdict comes from these."""
     windows = {"last 25% of iterations": None, "0.25-0.5M": (250_000, 500_000)}
@@ -665,7 +635,7 @@ def secondary_section(res: Results, fam: dict) -> str:
         if boot
         else "No comparison complete yet.",
     ]
-    parts += [source_table(res), codec_table(res), gain_table(res), deployment_table(res)]
+    parts += [source_table(res), codec_table(res, figdir), gain_table(res), deployment_table(res)]
     return "\n\n".join(p for p in parts if p)
 
 
@@ -723,7 +693,27 @@ def source_table(res: Results) -> str:
     )
 
 
-def codec_table(res: Results) -> str:
+def codec_figure(res: Results, figdir: Path) -> str:
+    """Section 5: every frozen codec's error and OOD rate over env steps."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), layout="constrained")
+    axes[0].set_yscale("log")
+    agnostic = [c for c, cond in {**CONDITIONS, **EXP4}.items() if cond.comms == "agnostic"]
+    cmap = plt.get_cmap("tab20")
+    drawn = False
+    for k, cond_id in enumerate(agnostic):
+        for ax, key in zip(axes, ("codec/recon_error", "codec/ood_rate"), strict=True):
+            drawn |= _band(ax, res, cond_id, key, cond_id, cmap(k % 20))
+    for ax, label in zip(axes, ("reconstruction error", "OOD-flagged fraction"), strict=True):
+        ax.set_xlabel("env steps")
+        ax.set_ylabel(label)
+    if drawn:
+        axes[1].legend(loc="center left", bbox_to_anchor=(1.0, 0.5))
+    path = _save(fig, figdir / "codec_metrics.png")
+    return f"![codec metrics](figures/{path.name})"
+
+
+def codec_table(res: Results, figdir: Path) -> str:
     keys = ("codec/recon_error", "codec/recon_mse", "codec/recon_size_ce", "codec/ood_rate")
     rows = []
     for cond_id, cond in {**CONDITIONS, **EXP4}.items():
@@ -745,6 +735,7 @@ def codec_table(res: Results) -> str:
             f"Frozen codecs during policy training, means over the last {LAST_CODEC_ITERATIONS} "
             "iterations, 95% interval over seeds:",
             _table(["condition", "recon error", "element MSE", "set-size CE", "OOD rate"], rows),
+            codec_figure(res, figdir),
         ]
     )
 
@@ -821,6 +812,28 @@ def progress_section(res: Results) -> str:
 
 
 # ---------------------------------------------------------------------- plotting
+def _band(ax, res: Results, cond_id: str, key: str, label: str, col: str, style="-") -> bool:
+    """The seed mean of ``key`` over env steps with its 95% t band, runs aligned by row."""
+    from training.evaluate import mean_interval
+
+    runs = [res.metrics(cond_id, s) for s in res.finished(cond_id)]
+    runs = [[r for r in rows if r.get(key) is not None] for rows in runs]
+    runs = [r for r in runs if r]
+    if not runs:
+        return False
+    n = min(len(r) for r in runs)
+    steps = np.array([row["step"] for row in runs[0][:n]])
+    values = np.array([[row[key] for row in r[:n]] for r in runs], dtype=float)
+    stats = np.array([mean_interval(values[:, i]) for i in range(n)])
+    ax.plot(steps, stats[:, 0], style, color=col, label=f"{label} (n={len(runs)})")
+    if len(runs) > 1:
+        low = stats[:, 1]
+        if ax.get_yscale() == "log":  # a band below zero cannot be drawn on a log axis
+            low = np.maximum(low, stats[:, 0] / 10)
+        ax.fill_between(steps, low, stats[:, 2], color=col, alpha=0.2, linewidth=0)
+    return True
+
+
 def _pyplot():
     import matplotlib
 
@@ -858,7 +871,7 @@ def write(root: Path, budget: Budget, docs: Path) -> Path:
         verdict_section(res, fam, claim3(res), figdir),
         stage_a_section(res, figdir),
         curves_section(res, figdir),
-        secondary_section(res, fam),
+        secondary_section(res, fam, figdir),
         progress_section(res),
     ]
     path = docs / "results.md"
