@@ -54,12 +54,18 @@ def _fixture(root: Path, rising_d4: bool = False) -> None:
     well above no comms at 4 agents and below it at 10."""
     rng = np.random.default_rng(0)
     level = {"none": 5.0, "agn-uniform": 10.0, "spec": 9.9, "r123": 8.0}
+    sizes = {"size_3": 0.01, "size_4": 0.9, "size_5": 1.0, "noise": 1.0}
+    probe = {"rollout": sizes, "uniform": sizes}
     for s in TINY.seeds:
         for kind in decisive.CODECS:
             job = decisive.codec(TINY, kind, s)
             write_json_atomic(
                 root / job.name / "DONE",
-                {"job": job.spec(), "wall_s": 1.0, "result": {"threshold": 0.1}},
+                {
+                    "job": job.spec(),
+                    "wall_s": 1.0,
+                    "result": {"threshold": 0.1, "flag_rate": probe},
+                },
             )
         for cond in decisive.CONDITIONS.values():
             job = decisive.run(TINY, cond, s, 80)
@@ -171,3 +177,30 @@ def test_the_suite_command_prints_its_plan_and_estimate(tmp_path, capsys):
     assert "D4: stage A, no-comms runs to 2M" in err and "core-hours" in err
     assert "P: waits for the Pursuit pilot" in err
     assert main(["decisive", "--budget", "smoke", "--out", str(tmp_path), "--plan"]) == 2
+
+
+def test_commit_records_a_finished_jobs_compact_results_only(tmp_path):
+    import subprocess
+
+    def git(*argv: str) -> str:
+        out = subprocess.run(["git", *argv], cwd=tmp_path, capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        return out.stdout
+
+    git("init", "-q")
+    git("config", "user.email", "t@example.com")
+    git("config", "user.name", "t")
+    (tmp_path / ".gitignore").write_text("*.pt\n")
+    root = tmp_path / "results" / "decisive"
+    job = decisive.reference(TINY, "D4")
+    write_json_atomic(root / job.name / "DONE", {"job": job.spec()})
+    (root / job.name / "checkpoint.pt").write_bytes(b"weights")
+    write_json_atomic(root / "manifest.json", {"budget": "decisive"})
+    (tmp_path / "unrelated.txt").write_text("not committed")
+    git("add", "unrelated.txt")  # someone else's staged change stays out of the commit
+    common.git_committer(root)(job)
+    committed = git("show", "--name-only", "--format=%s", "HEAD").split()
+    assert committed[:2] == ["results:", job.name]
+    assert f"results/decisive/{job.name}/DONE" in committed
+    assert "results/decisive/manifest.json" in committed
+    assert not any(name.endswith(".pt") or name == "unrelated.txt" for name in committed)

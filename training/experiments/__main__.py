@@ -14,6 +14,7 @@ from training.experiments.common import (
     BUDGETS,
     ExperimentError,
     append_event,
+    git_committer,
     resolve_budget,
     run_jobs,
     update_manifest,
@@ -97,6 +98,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="a suite (decisive): print its stages and the compute estimate, run nothing",
     )
+    parser.add_argument(
+        "--commit",
+        action="store_true",
+        help="git-commit each finished job's compact results as it finishes (results/ in "
+        "a checkout), so a session that ends loses none",
+    )
     parser.add_argument("--quiet", action="store_true", help="only warnings and errors")
     return parser
 
@@ -175,6 +182,7 @@ def main(argv: list[str] | None = None) -> int:
             workers=args.jobs,
             # a single check may order its own jobs (the pilot: the deciding runs first)
             seed_major=len(names) > 1 or getattr(modules[names[0]], "SEED_MAJOR", True),
+            on_done=git_committer(root) if args.commit else None,
         )
         append_event(
             root,
@@ -223,6 +231,7 @@ def _run_suite(module, budget, root: Path, args) -> int:
             threads=args.threads,
             workers=args.jobs,
             seed_major=False,
+            on_done=git_committer(root) if args.commit else None,
         )
         totals["done"] += len(outcome.done)
         totals["failed"] += len(outcome.failed)

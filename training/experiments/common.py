@@ -695,6 +695,14 @@ class Outcome:
     skipped: list[str] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
     blocked: list[str] = field(default_factory=list)
+    on_done: Callable[[Job], None] | None = None
+    """Called after each job's ``DONE`` (``--commit``: commit its compact results)."""
+
+    def finish(self, root: Path, job: Job, marker: dict[str, Any]) -> None:
+        self.done.append(job.name)
+        append_event(root, event="done", job=job.name, wall_s=marker["wall_s"])
+        if self.on_done is not None:
+            self.on_done(job)
 
     @property
     def ok(self) -> bool:
@@ -721,12 +729,13 @@ def run_jobs(
     threads: int | None = None,
     workers: int = 1,
     seed_major: bool = True,
+    on_done: Callable[[Job], None] | None = None,
 ) -> Outcome:
     """Run every unfinished job, skipping finished ones; a failed job blocks only its
     dependents, the rest go on (a long sweep should not die of one bad run). ``workers`` >
     1 runs that many jobs at once in local processes, each with one thread."""
     root = Path(root)
-    outcome = Outcome()
+    outcome = Outcome(on_done=on_done)
     todo, jobs = [], unique(jobs)
     for job in jobs:
         if is_done(root, job):
@@ -743,6 +752,27 @@ def run_jobs(
     else:
         _run_sequential(todo, root, outcome, threads or os.cpu_count() or 1)
     return outcome
+
+
+def git_committer(root: Path) -> Callable[[Job], None]:
+    """``--commit``: each finished job's compact results (the files git does not ignore)
+    committed at once, so a session that ends loses no finished job. Best effort: a failed
+    commit (another git process, no repository) is logged and the suite goes on."""
+    import subprocess
+
+    def commit(job: Job) -> None:
+        paths = [str((root / job.name).resolve()), str((root / MANIFEST).resolve())]
+        message = f"results: {job.name}"
+        for argv in (["add", "--", *paths], ["commit", "-q", "-m", message, "--", *paths]):
+            # run inside the results folder, so git finds the repository that holds it
+            done = subprocess.run(
+                ["git", *argv], capture_output=True, text=True, check=False, cwd=root
+            )
+            if done.returncode != 0:
+                log.warning("--commit: git %s failed: %s", argv[0], done.stderr.strip())
+                return
+
+    return commit
 
 
 def _run_sequential(todo: list[Job], root: Path, outcome: Outcome, threads: int) -> None:
@@ -763,8 +793,7 @@ def _run_sequential(todo: list[Job], root: Path, outcome: Outcome, threads: int)
             append_event(root, event="failed", job=job.name, error=outcome.failed[job.name])
             log.exception("[%d/%d] %s: failed", k, len(todo), job.name)
             continue
-        outcome.done.append(job.name)
-        append_event(root, event="done", job=job.name, wall_s=marker["wall_s"])
+        outcome.finish(root, job, marker)
         log.info("[%d/%d] %s: done (%s)", k, len(todo), job.name, _describe(marker))
 
 
@@ -863,8 +892,7 @@ def _schedule(todo, root, outcome, capacity, submit, wait_one, seed_major=True) 
             log.error("%s: failed: %s", job.name, error)
             _block_dependents(job.name, todo, waiting, outcome)
             continue
-        outcome.done.append(job.name)
-        append_event(root, event="done", job=job.name, wall_s=marker["wall_s"])
+        outcome.finish(root, job, marker)
         log.info("[%d/%d] %s: done (%s)", len(outcome.done), len(todo), job.name, _describe(marker))
         for other in todo:
             deps = waiting[other.name]

@@ -102,6 +102,9 @@ COMPARISONS = {
 }
 SOURCES = {"1a": "F-spec", "C1": "F-spec", "1c-s": "D-spec"}
 """Comparisons whose task-specific side loads a source run's encoder (section 5's note)."""
+PROBES = {"3a": "size_3", "3b-4": "size_4", "3b-5": "size_5", "3c": "noise"}
+"""The codec's own check at pre-training time: its flag rate on held-out random-policy sets
+of that size (or with one N(0, 1) element)."""
 CLAIM3 = {
     # id -> (condition, claimed side of the threshold, the paper)
     "3a": ("D3-agn-r123", "below", "Fig. 6a: in-distribution sets (3 agents) pass"),
@@ -282,7 +285,7 @@ def claim3(res: Results) -> dict[str, dict[str, Any]]:
     codec's threshold."""
     out = {}
     for cid, (cond_id, side, _) in CLAIM3.items():
-        errors, thresholds, flagged, first = [], [], [], []
+        errors, thresholds, flagged, first, probe = [], [], [], [], []
         for s in res.seeds:
             rows = [r for r in res.metrics(cond_id, s) if r.get("codec/recon_error") is not None]
             codec = res.codec("discovery-r123", s)
@@ -293,6 +296,7 @@ def claim3(res: Results) -> dict[str, dict[str, Any]]:
             flagged.append(float(np.mean([r["codec/ood_rate"] for r in last])))
             first.append(float(rows[0]["codec/ood_rate"]))
             thresholds.append(float(codec["threshold"]))
+            probe.append(float(codec["flag_rate"]["rollout"][PROBES[cid]]))
         verdict = analysis.threshold_verdict(errors, thresholds, side) if errors else "not decided"
         out[cid] = {
             "condition": cond_id,
@@ -301,6 +305,7 @@ def claim3(res: Results) -> dict[str, dict[str, Any]]:
             "thresholds": thresholds,
             "flagged": flagged,
             "first": first,
+            "probe": probe,
             "verdict": verdict,
         }
     return out
@@ -390,6 +395,11 @@ def verdict_section(res: Results, fam: dict, c3: dict, figdir: Path) -> str:
                 f"{c['condition']}: error {'<' if below else '>'} threshold",
                 CLAIM3[cid][2],
                 f"{claimed} of {len(c['errors'])} seeds on the claimed side",
+                _mean_ci(c["errors"], 3),
+                _mean_ci(c["thresholds"], 3),
+                _mean_ci(c["flagged"], 3),
+                _mean_ci(c["first"], 3),
+                _mean_ci(c["probe"], 3),
                 f"**{c['verdict']}**",
             ]
         )
@@ -411,7 +421,21 @@ def verdict_section(res: Results, fam: dict, c3: dict, figdir: Path) -> str:
             f"{levels['2']}** (4, 5 and 10 agents must all hold).",
             "Claim 3, the threshold rule (section 6.4; mean of `codec/recon_error` over each "
             f"run's last {LAST_CODEC_ITERATIONS} iterations against its codec's threshold):",
-            _table(["id", "rule", "the paper", "found", "verdict"], c3_rows),
+            _table(
+                [
+                    "id",
+                    "rule",
+                    "the paper",
+                    "found",
+                    "error, last 10 it.",
+                    "threshold",
+                    "flagged, last 10 it.",
+                    "flagged, first it.",
+                    "flagged, held-out sets",
+                    "verdict",
+                ],
+                c3_rows,
+            ),
             f"Claim 3b as a whole (4 and 5 agents): **{claim3b}**.",
             claim3_figure(res, c3, figdir),
         ]
