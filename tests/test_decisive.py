@@ -204,3 +204,15 @@ def test_commit_records_a_finished_jobs_compact_results_only(tmp_path):
     assert f"results/decisive/{job.name}/DONE" in committed
     assert "results/decisive/manifest.json" in committed
     assert not any(name.endswith(".pt") or name == "unrelated.txt" for name in committed)
+
+
+def test_experiment_4_is_planned_only_once_1b_holds_on_the_whole_family(tmp_path, monkeypatch):
+    root = tmp_path / "decisive"
+    _fixture(root)
+    monkeypatch.setattr(decisive, "pilot_passed", lambda root: True)
+    names = {job.name for job in decisive.plan(root, TINY, TINY.seeds)}
+    assert "runs/discovery-n4-agnostic-uniform1234-range0.35-s0" in names
+    assert any(name.startswith("evals/discovery-n4-agnostic-uniform1234-s0@") for name in names)
+    monkeypatch.setattr(decisive, "pilot_passed", lambda root: None)  # Pursuit not decided
+    names = {job.name for job in decisive.plan(root, TINY, TINY.seeds)}
+    assert not any("range0.35" in name for name in names)

@@ -259,13 +259,16 @@ def plan(root: Path, budget: Budget, seeds: tuple[int, ...]) -> list[Job]:
 
 
 def exp4_ready(root: Path, budget: Budget, seeds, state) -> bool:
-    """Section 8: experiment 4 runs once 1b is decided, and only if it holds."""
-    if any(state[g]["B"] is None for g in ("D4", "D5", "D10")):
+    """Section 8: experiment 4 runs once 1b is decided, and only if it holds. 1b's verdict
+    rests on Holm over the whole family, so every other comparison must be complete (Pursuit
+    too: a Pursuit found not learnable needs the decision recorded by amendment first)."""
+    if any(st["B"] is None for st in state.values()):
         return False
     from training.experiments import decisive_report
 
-    claims = decisive_report.family(root, budget, seeds, state, with_exp4=False)
-    return claims is not None and claims["1b"]["verdict"] == "holds"
+    family = decisive_report.family(root, budget, seeds, with_exp4=False)
+    others = [c for cid, c in family.items() if not cid.startswith("4")]
+    return all(c["welch"] is not None for c in others) and family["1b"]["verdict"] == "holds"
 
 
 def unfinished(root: Path, jobs: list[Job]) -> list[Job]:
@@ -281,7 +284,7 @@ AGENT_FACTOR = {3: 1.1, 4: 1.0, 5: 0.8, 10: 0.45}
 DEFAULT_CODEC_S = 400.0
 
 
-def _speed(root: Path, done_runs: list[dict], job: Job) -> float:
+def _speed(done_runs: list[dict], job: Job) -> float:
     """Measured env-steps/s of finished runs like ``job`` (task, agents, width), else the
     defaults above."""
     key = (job.config["task"], job.config["n_agents"], job.config.get("width", 256))
@@ -311,7 +314,7 @@ def estimate(root: Path, jobs: list[Job], workers: int) -> dict[str, float]:
             previous = marker["job"]["config"]["steps"] if marker else 0
             todo = job.config["steps"] - previous
             steps += todo
-            seconds += todo / _speed(root, done_runs, job)
+            seconds += todo / _speed(done_runs, job)
         elif job.kind == "pretrain":
             seconds += codec_s
         else:

@@ -235,7 +235,7 @@ def random_key(cond_id: str) -> str:
 
 
 # ---------------------------------------------------------------------- the family
-def family(root, budget: Budget, seeds, state=None, with_exp4: bool = True):
+def family(root, budget: Budget, seeds, with_exp4: bool = True):
     """Sections 6.2-6.3 over the 11 comparisons: per id its Welch result (None if a side is
     incomplete, then p = 1), Holm's adjusted p, delta and verdict. ``with_exp4`` False
     leaves 4a and 4b at p = 1 (the gate of section 8 decides before they run)."""

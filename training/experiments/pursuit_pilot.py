@@ -4,7 +4,8 @@ Pursuit with no comms and with a frozen agnostic codec (uniform samples within P
 observation bounds, sets 1-4, 15000 x 256 pre-training steps), seeds 0 and 1, 2M env steps.
 Only the no-comms runs are read by the rule: seed s passes when, over the 100 final
 evaluation episodes (``eval_seed`` 12345), its mean return (catches) c and the uniform-random
-policy's mean r on the same episodes satisfy c >= r + 0.5, c >= 2 r, and the 95% t interval
+policy's mean r on the same episodes (a job of the pilot, ``evals/random-pursuit-n4``)
+satisfy c >= r + 0.5, c >= 2 r, and the 95% t interval
 of the mean of the per-episode differences (policy - random) lies above 0. The pilot passes
 when both seeds pass; otherwise the ladder of section 4 changes the task (a new task
 version) and the pilot runs again.
@@ -22,7 +23,16 @@ from pathlib import Path
 
 import numpy as np
 
-from training.experiments.common import DONE, Budget, Job, pretrain_job, train_job
+from training.experiments.common import (
+    DONE,
+    Budget,
+    Job,
+    execute,
+    pretrain_job,
+    random_job,
+    read_done,
+    train_job,
+)
 
 NAME = "pursuit-pilot"
 TITLE = "Pursuit feasibility pilot"
@@ -44,28 +54,25 @@ the pilot; the codecs and agnostic runs (recorded, never read by the rule) after
 
 
 def jobs(budget: Budget, seeds: tuple[int, ...]) -> list[Job]:
-    out = [run(budget, "none", seed) for seed in seeds]
+    out = [random_reference(budget), *(run(budget, "none", seed) for seed in seeds)]
     for seed in seeds:
         out += [codec(budget, seed), run(budget, "agnostic", seed)]
     return out
 
 
-def random_returns(folder: Path) -> np.ndarray:
-    """The uniform-random policy's returns on the run's final evaluation episodes: the same
-    env config, world count and seed as the trainer's evaluation env."""
-    from swarm_mj.episodes import run_episodes
-    from training.config import TrainConfig
-    from training.envs import default_make_env
-    from training.policy import head_for
+def random_reference(budget: Budget) -> Job:
+    """The uniform-random policy on the runs' final evaluation episodes (same env config,
+    world count and ``eval_seed``), a job of its own so that its returns are stored with
+    the pilot and a later task version cannot change them."""
+    return random_job(budget, TASK)
 
-    saved = json.loads((folder / "config.json").read_text())["train"]
-    cfg = TrainConfig.from_dict({**saved, "codec": None, "comms": "none"})
-    env = default_make_env(cfg, cfg.eval_episodes, cfg.eval_seed)
-    head, rng = head_for(env), np.random.default_rng(cfg.eval_seed)
-    returns, _ = run_episodes(
-        env, lambda obs, pos: head.random(obs.shape[:2], rng), cfg.eval_seed, cfg.max_steps
-    )
-    return returns
+
+def random_returns(root: Path, budget: Budget) -> np.ndarray:
+    """The random reference's returns, computed now (with this code) if not stored yet."""
+    job = random_reference(budget)
+    if read_done(root, job.name) is None:
+        execute(job, root, threads=1)
+    return np.asarray(json.loads((root / job.name / "eval.json").read_text())["returns"])
 
 
 def verdict(policy: np.ndarray, random: np.ndarray) -> tuple[bool, dict[str, float]]:
@@ -87,7 +94,8 @@ def seed_verdicts(root: Path, budget: Budget) -> dict[int, tuple[bool, dict] | N
             out[seed] = None
             continue
         rows = (folder / "eval.jsonl").read_text().splitlines()
-        out[seed] = verdict(np.asarray(json.loads(rows[-1])["returns"]), random_returns(folder))
+        returns = np.asarray(json.loads(rows[-1])["returns"])
+        out[seed] = verdict(returns, random_returns(root, budget))
     return out
 
 
