@@ -74,16 +74,20 @@ def test_pursuit_slot_shows_evader_only_within_visibility():
     assert (slot[1] == 0).all()
 
 
-def test_pursuit_evader_flees_a_pursuer():
-    env = swarm_mj.make_env("pursuit", num_envs=1, n_agents=1, seed=0, n_obstacles=0)
+@pytest.mark.parametrize("flee_force", [1.0, 0.75])
+def test_pursuit_evader_flees_a_pursuer(flee_force):
+    env = swarm_mj.make_env(
+        "pursuit", num_envs=1, n_agents=1, seed=0, n_obstacles=0, flee_force=flee_force
+    )
     env.reset()
     _place_evader(env, [0.0, 0.0])
     place_agents(env, [[-0.3, 0.0]])
     for _ in range(10):
         env.step(zero_actions(env))
     evader = env.sim.evader_pos()[0]
-    # full force straight away: x(1 s) = 0.4 (1 - 0.4 (1 - e^-2.5)) = 0.25 from rest
-    assert evader[0] > 0.2 and abs(evader[1]) < 0.02
+    # the flee force straight away: x(1 s) = f 0.4 (1 - 0.4 (1 - e^-2.5)) = 0.25 f from rest
+    # (pursuit-v3's default f = 0.75: its top speed is 0.75 of the pursuers')
+    assert evader[0] == pytest.approx(0.25 * flee_force, rel=0.1) and abs(evader[1]) < 0.02
 
 
 def test_flocking_collision_and_shaping_terms():

@@ -1,4 +1,4 @@
-"""Pursuit-Evasion (``pursuit-v2``): find a fleeing evader and catch it together.
+"""Pursuit-Evasion (``pursuit-v3``): find a fleeing evader and catch it together.
 
 No VMAS scenario exists; the paper derives the task from Flocking by treating the target
 as a robber. Every rule of this version:
@@ -12,9 +12,9 @@ Evader control     it senses pursuers within 0.6. When it senses any, it flees
                    along the sum of (e - p) / |e - p|^2 over them; otherwise it
                    wanders, its heading a random walk (std 0.5 rad per step) at
                    half force. Walls within 0.25 push it back (inverse distance).
-                   Its force is scaled so its larger component is 1, its top
-                   speed is therefore the pursuers' in that direction: one
-                   pursuer alone can follow it but rarely closes in
+                   Fleeing, its force is scaled so its larger component is 0.75
+                   (``flee_force``), so its top speed is 0.75 of the pursuers'
+                   in that direction (v1, v2: the pursuers' top speed)
 Observation slot   evader position minus own position when the evader is within
                    the visibility radius 0.5 of the robot, else zeros
 Lidar sees         obstacles and the evader
@@ -39,6 +39,13 @@ with no comms, seeds 0 and 1, 2M env steps, results in ``results/pilot/<version>
 - v2, ladder step 1: the paper's 512-wide policy and value networks, as the paper trains
   Pursuit, because the 256-wide ones learnt next to nothing. The env's rules are unchanged,
   but the version is bumped as the pre-registration asks, so v1 snapshots are refused.
+  Its pilot failed too: the no-comms policies caught +0.11 [0.05, 0.17] and +0.30
+  [0.21, 0.39] evaders per episode more than the random policy (0.00). Its agnostic runs
+  were not run: the no-comms runs alone decide the pilot.
+- v3, ladder step 2: a slower evader. Its fleeing force is scaled to 0.75 (it was 1), so
+  its top speed is 0.75 of the pursuers', because with equal speed even the 512-wide
+  policies rarely brought two pursuers within the catch radius. The wander force (0.5)
+  and everything else are unchanged.
 """
 
 from __future__ import annotations
@@ -60,6 +67,7 @@ CATCHERS = 2
 EVADER_SENSE_RADIUS = 0.6
 WANDER_NOISE = 0.5
 WANDER_FORCE = 0.5
+FLEE_FORCE = 0.75
 WALL_MARGIN = 0.25
 RESPAWN_CANDIDATES = 32
 
@@ -82,6 +90,9 @@ class PursuitConfig(ObstacleConfig):
     """Std of the wandering heading's random walk, radians per step."""
     wander_force: float = WANDER_FORCE
     """Force of the wandering evader, as a fraction of full force."""
+    flee_force: float = FLEE_FORCE
+    """Largest force component of the fleeing evader, as a fraction of full force (v1, v2:
+    1, the pursuers' top speed)."""
     wall_margin: float = WALL_MARGIN
     """Distance from a wall within which the evader is pushed back."""
 
@@ -92,6 +103,7 @@ class PursuitConfig(ObstacleConfig):
         "evader_sense_radius": non_negative,
         "wander_noise": non_negative,
         "wander_force": between(0.0, 1.0),
+        "flee_force": between(0.0, 1.0),
         "wall_margin": Range(0.0, ARENA_HALF, low_inclusive=False),
     }
 
@@ -99,7 +111,7 @@ class PursuitConfig(ObstacleConfig):
 @register_task
 class Pursuit(ObstacleTask):
     name = "pursuit"
-    version = "pursuit-v2"
+    version = "pursuit-v3"
     state_attrs = ("_heading",)
     Config = PursuitConfig
 
@@ -138,8 +150,8 @@ class Pursuit(ObstacleTask):
         )
         flee_dir = flee / np.maximum(np.linalg.norm(flee, axis=-1, keepdims=True), 1e-9)
         force = np.where(fleeing[:, None], flee_dir + 0.1 * push, wander + 0.1 * push)
-        # fleeing: full force along the chosen direction (larger component at 1)
-        scale = np.where(fleeing, 1.0 / np.maximum(np.abs(force).max(axis=1), 1e-9), 1.0)
+        # fleeing: the flee force along the chosen direction (its larger component)
+        scale = np.where(fleeing, c.flee_force / np.maximum(np.abs(force).max(axis=1), 1e-9), 1.0)
         force = np.clip(force * scale[:, None], -1.0, 1.0)
         if not sim.scene.robot.holonomic:
             force = _differential(force, sim.qpos[:, sim.evader_yaw_qpos])

@@ -168,6 +168,8 @@ def main(argv: list[str] | None = None) -> int:
         names = list(EXPERIMENTS) if args.command == "all" else [args.command]
         jobs, modules = [], {**EXPERIMENTS, **CHECKS}
         for name in names:
+            if hasattr(modules[name], "check"):  # a check may refuse a folder before any work
+                modules[name].check(root, budget)
             experiment_jobs = modules[name].jobs(budget, budget.seeds)
             update_manifest(root, budget, name, experiment_jobs)
             jobs += experiment_jobs

@@ -26,6 +26,7 @@ import numpy as np
 from training.experiments.common import (
     DONE,
     Budget,
+    ExperimentError,
     Job,
     execute,
     pretrain_job,
@@ -51,6 +52,18 @@ def run(budget: Budget, comms: str, seed: int) -> Job:
 SEED_MAJOR = False
 """Run the jobs in list order: the no-comms runs of every seed first, as they alone decide
 the pilot; the codecs and agnostic runs (recorded, never read by the rule) after them."""
+
+
+def check(root: Path, budget: Budget) -> None:
+    """The pilot's folder names the task version its runs compute (``results/pilot/
+    pursuit-vN``): refuse to run one version's pilot into another's folder."""
+    from swarm_mj.tasks.pursuit import Pursuit
+
+    if budget.name == "pilot" and root.parent.name != Pursuit.version:
+        raise ExperimentError(
+            f"this code is {Pursuit.version}, but --out names {root.parent.name}: run the "
+            f"pilot with --out results/pilot/{Pursuit.version}"
+        )
 
 
 def jobs(budget: Budget, seeds: tuple[int, ...]) -> list[Job]:
