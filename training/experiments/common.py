@@ -762,7 +762,7 @@ def git_committer(root: Path) -> Callable[[Job], None]:
 
     def commit(job: Job) -> None:
         paths = [str((root / job.name).resolve()), str((root / MANIFEST).resolve())]
-        message = f"results: {job.name}"
+        message = f"results: {root / job.name}"
         for argv in (["add", "--", *paths], ["commit", "-q", "-m", message, "--", *paths]):
             # run inside the results folder, so git finds the repository that holds it
             done = subprocess.run(
