@@ -216,3 +216,30 @@ def test_experiment_4_is_planned_only_once_1b_holds_on_the_whole_family(tmp_path
     monkeypatch.setattr(decisive, "pilot_passed", lambda root: None)  # Pursuit not decided
     names = {job.name for job in decisive.plan(root, TINY, TINY.seeds)}
     assert not any("range0.35" in name for name in names)
+
+
+def test_the_suite_runs_stage_by_stage_to_the_end_and_then_skips_everything(
+    tmp_path, monkeypatch, capsys
+):
+    """The command end to end at tiny size, one seed: stage A extends the no-comms runs
+    until the rule fires or the cap, then every condition trains for its group's budget
+    (Pursuit waits for its pilot); a second start finds nothing to do."""
+    one_seed = dataclasses.replace(TINY, seeds=(0,))
+    monkeypatch.setitem(BUDGETS, "decisive", one_seed)
+    argv = ["decisive", "--budget", "decisive", "--out", str(tmp_path), "--quiet"]
+    assert main(argv) == 0
+    root = tmp_path / "decisive"
+    state = decisive.budgets(root, one_seed, (0,))
+    for group in ("D4", "D5", "D10"):
+        B = state[group]["B"]
+        assert B in (80, 120, 160)
+        for cond in decisive.CONDITIONS.values():
+            if cond.group == group:
+                done = json.loads(
+                    (root / decisive.run(one_seed, cond, 0, B).name / "DONE").read_text()
+                )
+                assert done["job"]["config"]["steps"] == B
+    assert state["P"]["B"] is None and not (root / "runs" / "pursuit-n4-none-s0").exists()
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert "now: 0 jobs" in capsys.readouterr().err
