@@ -812,16 +812,16 @@ def deployment_table(res: Results) -> str:
 def progress_section(res: Results) -> str:
     rows = []
     for cond_id in {**CONDITIONS, **EXP4}:
-        B = res.B(cond_id)
-        n = len(res.finished(cond_id)) if B else 0
-        rows.append(
-            [
-                cond_id,
-                res.condition(cond_id).group,
-                f"{_steps(B)}" if B else "-",
-                f"{n}/{len(res.seeds)}",
-            ]
-        )
+        B, group = res.B(cond_id), res.condition(cond_id).group
+        if B is not None:
+            status = f"{len(res.finished(cond_id))}/{len(res.seeds)}"
+        elif cond_id == f"{group}-none" and res.state[group].get("runs"):
+            status = f"stage A: {_stage_a_status(res, group)}"
+        elif group == "P" and not res.state[group].get("runs"):
+            status = "waits for the Pursuit pilot"
+        else:
+            status = "waits for B"
+        rows.append([cond_id, group, _steps(B) if B else "-", status])
     codecs = [
         [kind, f"{sum(res.codec(kind, s) is not None for s in res.seeds)}/{len(res.seeds)}"]
         for kind in decisive.CODECS
@@ -833,6 +833,17 @@ def progress_section(res: Results) -> str:
             _table(["codec", "seeds finished"], codecs),
         ]
     )
+
+
+def _stage_a_status(res: Results, group: str) -> str:
+    """How far a group's no-comms runs are while its budget is open: seeds finished at
+    the steps stage A asks for now."""
+    st = res.state[group]
+    finished = 0
+    for name in st["runs"]:
+        marker = read_done(res.root, name)
+        finished += marker is not None and marker["job"]["config"]["steps"] >= st["next_t"]
+    return f"{finished}/{len(res.seeds)} at {_steps(st['next_t'])}"
 
 
 # ---------------------------------------------------------------------- plotting
