@@ -47,12 +47,17 @@ def no_single_env(task: str, **kwargs: Any):
 
 
 def register_envs() -> None:
-    """Register every task (idempotent)."""
+    """Register every task (idempotent), and its former versions under their own ids with
+    the config overrides that give their rules (``swarm_mj/Pursuit-v1``: flee force 1)."""
     for task in sorted(TASKS):
-        if env_id(task) not in gym.registry:
-            gym.register(
-                env_id(task),
-                entry_point=f"{__name__}:no_single_env",
-                vector_entry_point=f"{__name__}:make_vec_env",
-                kwargs={"task": task},
-            )
+        ids = {env_id(task): {}}
+        stem = env_id(task).rsplit("-v", 1)[0]
+        ids.update({f"{stem}-v{n}": rules for n, rules in TASKS[task].former_versions.items()})
+        for gym_id, rules in ids.items():
+            if gym_id not in gym.registry:
+                gym.register(
+                    gym_id,
+                    entry_point=f"{__name__}:no_single_env",
+                    vector_entry_point=f"{__name__}:make_vec_env",
+                    kwargs={"task": task, **rules},
+                )

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from training.experiments import common, decisive, decisive_report
+from training.experiments import common, decisive, decisive_plan, decisive_report
 from training.experiments.__main__ import main
 from training.experiments.common import BUDGETS, SMOKE_TRAIN, Budget, write_json_atomic
 
@@ -112,7 +112,7 @@ def test_stage_a_extends_a_rising_baseline_before_anything_else(tmp_path):
     state = decisive.budgets(root, TINY, TINY.seeds, pilot=lambda root: True)
     assert state["D4"]["B"] is None and state["D4"]["next_t"] == 120
     assert state["D5"]["B"] == 80 and state["D5"]["plateaued"]
-    jobs = decisive.plan(root, TINY, TINY.seeds)
+    jobs = decisive_plan.plan(root, TINY, TINY.seeds)
     first = jobs[: len(TINY.seeds)]
     assert [j.config["steps"] for j in first] == [120] * 5
     assert all(j.name.startswith("runs/discovery-n4-none-s") for j in first)
@@ -200,7 +200,7 @@ def test_commit_records_a_finished_jobs_compact_results_only(tmp_path):
     git("add", "unrelated.txt")  # someone else's staged change stays out of the commit
     common.git_committer(root)(job)
     committed = git("show", "--name-only", "--format=%s", "HEAD").split()
-    assert committed[:2] == ["results:", job.name]
+    assert committed[0] == "results:" and committed[1].endswith(f"results/decisive/{job.name}")
     assert f"results/decisive/{job.name}/DONE" in committed
     assert "results/decisive/manifest.json" in committed
     assert not any(name.endswith(".pt") or name == "unrelated.txt" for name in committed)
@@ -210,11 +210,11 @@ def test_experiment_4_is_planned_only_once_1b_holds_on_the_whole_family(tmp_path
     root = tmp_path / "decisive"
     _fixture(root)
     monkeypatch.setattr(decisive, "pilot_passed", lambda root: True)
-    names = {job.name for job in decisive.plan(root, TINY, TINY.seeds)}
+    names = {job.name for job in decisive_plan.plan(root, TINY, TINY.seeds)}
     assert "runs/discovery-n4-agnostic-uniform1234-range0.35-s0" in names
     assert any(name.startswith("evals/discovery-n4-agnostic-uniform1234-s0@") for name in names)
     monkeypatch.setattr(decisive, "pilot_passed", lambda root: None)  # Pursuit not decided
-    names = {job.name for job in decisive.plan(root, TINY, TINY.seeds)}
+    names = {job.name for job in decisive_plan.plan(root, TINY, TINY.seeds)}
     assert not any("range0.35" in name for name in names)
 
 

@@ -78,3 +78,10 @@ def test_import_registers_the_tasks_without_the_optional_libraries():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_former_pursuit_versions_stay_registered_with_their_rules():
+    assert env_id("pursuit") == "swarm_mj/Pursuit-v3"
+    for gym_id, flee_force in (("Pursuit-v1", 1.0), ("Pursuit-v2", 1.0), ("Pursuit-v3", 0.75)):
+        env = gym.make_vec(f"swarm_mj/{gym_id}", num_envs=1, seed=0)
+        assert env.task.config.flee_force == flee_force

@@ -15,7 +15,7 @@ The env calls, per control step::
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
@@ -100,6 +100,9 @@ class Task:
 
     name: ClassVar[str]
     version: ClassVar[str]
+    former_versions: ClassVar[dict[int, dict[str, Any]]] = {}
+    """Earlier versions whose rules this code still gives with some config overrides:
+    version number -> those overrides (their Gymnasium ids stay registered)."""
     Config: ClassVar[type[TaskConfig]]
     slot_bound: float = 0.0
     """Bound on each task-slot component, for the observation space."""

@@ -112,6 +112,8 @@ class PursuitConfig(ObstacleConfig):
 class Pursuit(ObstacleTask):
     name = "pursuit"
     version = "pursuit-v3"
+    # v1 and v2 differ from v3 only in the flee force (v2 changed the training network)
+    former_versions = {1: {"flee_force": 1.0}, 2: {"flee_force": 1.0}}
     state_attrs = ("_heading",)
     Config = PursuitConfig
 

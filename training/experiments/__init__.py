@@ -11,7 +11,7 @@ docs/results.md and docs/figures/ from ``results/decisive``. See
 """
 
 from training.experiments import (
-    decisive,
+    decisive_plan,
     limited_links,
     novel_tasks,
     ood_agents,
@@ -28,7 +28,7 @@ in the order ``all`` runs them."""
 CHECKS = {module.NAME: module for module in (precision, pursuit_pilot)}
 """Checks of the testbed itself and pilots, run by name only (not by ``all``)."""
 
-SUITES = {decisive.NAME: decisive}
+SUITES = {decisive_plan.NAME: decisive_plan}
 """Pre-registered suites, planned in stages (``plan(root, budget, seeds)``), run by name."""
 
 __all__ = ["CHECKS", "EXPERIMENTS", "SUITES"]

@@ -1,0 +1,152 @@
+"""The decisive suite's plan (``python -m training.experiments decisive``): what can run
+now, in the order it should run, and what it will cost.
+
+``plan(root, budget, seeds)`` returns the jobs that can be known now: stage A first (it
+gates the rest), then the random-policy references and the codecs, then the conditions
+of every group whose budget is known, and experiment 4 once claim 1b holds. The command
+runs them, plans again and stops when a plan holds nothing unfinished; codecs, references
+and finished groups' conditions run beside stage A, so both cores stay busy. The
+conditions and stage A are ``decisive``'s; the claims are ``decisive_report``'s.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from training.experiments import decisive, decisive_report
+from training.experiments.common import Budget, Job, is_done, read_done
+from training.experiments.decisive import (
+    CODECS,
+    CONDITIONS,
+    DEPLOYMENTS,
+    EXP4,
+    RANDOM,
+    budgets,
+    codec,
+    deployment,
+    pilot_root,
+    reference,
+    run,
+)
+
+NAME = decisive.NAME
+TITLE = "Decisive suite (pre-registered)"
+
+
+# ---------------------------------------------------------------------- the plan
+def plan(root: Path, budget: Budget, seeds: tuple[int, ...]) -> list[Job]:
+    """Every job that can be known now, stage A first (it gates the rest), then the
+    references and codecs, then the conditions of groups whose budget is known."""
+    state = budgets(root, budget, seeds)
+    first, rest = [], []
+    for group, st in state.items():
+        if st["B"] is None and st.get("next_t") is not None:
+            first += [run(budget, CONDITIONS[f"{group}-none"], s, st["next_t"]) for s in seeds]
+    rest += [reference(budget, key) for key in RANDOM if key != "P" or state["P"]["runs"]]
+    rest += [codec(budget, kind, s) for s in seeds for kind in CODECS]
+    for s in seeds:
+        for cond in CONDITIONS.values():
+            B = state[cond.group]["B"]
+            if B is not None:
+                rest.append(run(budget, cond, s, B))
+    if exp4_ready(root, budget, seeds, state):
+        B = state["D4"]["B"]
+        for s in seeds:
+            rest += [run(budget, cond, s, B) for cond in EXP4.values()]
+            rest += [deployment(budget, s, B, label) for label in DEPLOYMENTS]
+    return first + rest
+
+
+def exp4_ready(root: Path, budget: Budget, seeds, state) -> bool:
+    """Section 8: experiment 4 runs once 1b is decided, and only if it holds. 1b's verdict
+    rests on Holm over the whole family, so every other comparison must be complete (Pursuit
+    too: a Pursuit found not learnable needs the decision recorded by amendment first)."""
+    if any(st["B"] is None for st in state.values()):
+        return False
+    family = decisive_report.family(root, budget, seeds, with_exp4=False)
+    others = [c for cid, c in family.items() if not cid.startswith("4")]
+    return all(c["welch"] is not None for c in others) and family["1b"]["verdict"] == "holds"
+
+
+def unfinished(root: Path, jobs: list[Job]) -> list[Job]:
+    return [job for job in jobs if not is_done(root, job)]
+
+
+# ---------------------------------------------------------------------- the estimate
+DEFAULT_SPS = {256: 2200.0, 512: 770.0}
+"""Env-steps/s of one 1-thread fp32 job at width 256 and 512, 4 agents, measured on an AMD
+EPYC (2 cores) with a second job beside it; used until the suite has its own runs."""
+AGENT_FACTOR = {3: 1.1, 4: 1.0, 5: 0.8, 10: 0.45}
+"""Speed relative to 4 agents (section 7's ratios; 3 agents assumed a little faster)."""
+DEFAULT_CODEC_S = 400.0
+
+
+def _speed(done_runs: list[dict], job: Job) -> float:
+    """Measured env-steps/s of finished runs like ``job`` (task, agents, width), else the
+    defaults above."""
+    key = (job.config["task"], job.config["n_agents"], job.config.get("width", 256))
+    same = [d["result"]["sps"] for d in done_runs if _key(d) == key and d["result"].get("sps")]
+    if same:
+        return float(np.mean(same))
+    width = key[2]
+    return DEFAULT_SPS.get(width, DEFAULT_SPS[256]) * AGENT_FACTOR.get(key[1], 4 / key[1])
+
+
+def _key(done: dict) -> tuple:
+    c = done["job"]["config"]
+    return (c["task"], c["n_agents"], c.get("width", 256))
+
+
+def estimate(root: Path, jobs: list[Job], workers: int) -> dict[str, float]:
+    """Core-hours and wall hours of the unfinished ``jobs`` with ``workers`` parallel jobs."""
+    markers = [read_done(root, j.name) for j in jobs]
+    done_runs = [m for m in markers if m is not None and m["job"]["kind"] == "train"]
+    codec_walls = [m["wall_s"] for m in markers if m is not None and m["job"]["kind"] == "pretrain"]
+    codec_s = float(np.mean(codec_walls)) if codec_walls else DEFAULT_CODEC_S
+    seconds, steps = 0.0, 0
+    for job, marker in zip(jobs, markers, strict=True):
+        if is_done(root, job):
+            continue
+        if job.kind == "train":
+            previous = marker["job"]["config"]["steps"] if marker else 0
+            todo = job.config["steps"] - previous
+            steps += todo
+            seconds += todo / _speed(done_runs, job)
+        elif job.kind == "pretrain":
+            seconds += codec_s
+        else:
+            seconds += 30.0
+    return {"steps": steps, "core_h": seconds / 3600, "wall_h": seconds / 3600 / max(workers, 1)}
+
+
+def describe(root: Path, budget: Budget, seeds, jobs: list[Job], workers: int) -> list[str]:
+    """What the next invocation will do, and the whole suite's projection (B = 3M where a
+    group's budget is not known yet), printed before it starts."""
+    state = budgets(root, budget, seeds)
+    lines = []
+    for group, st in state.items():
+        if group == "P" and not st.get("runs"):
+            lines.append(f"  {group}: waits for the Pursuit pilot ({pilot_root(root)})")
+        elif st["B"] is None:
+            lines.append(f"  {group}: stage A, no-comms runs to {st['next_t'] / 1e6:g}M")
+        else:
+            note = "" if st["plateaued"] else " (baseline not plateaued: the cap)"
+            lines.append(f"  {group}: B = {st['B'] / 1e6:g}M{note}")
+    now = estimate(root, unfinished(root, jobs), workers)
+    lines.append(
+        f"  now: {len(unfinished(root, jobs))} jobs, {now['steps'] / 1e6:.0f}M env steps, "
+        f"~{now['core_h']:.1f} core-hours, ~{now['wall_h']:.1f} h with {workers} job(s) at once"
+    )
+    guess = {g: st["B"] or max(3_000_000, st.get("next_t") or 0) for g, st in state.items()}
+    whole = []
+    for s in seeds:
+        whole += [codec(budget, kind, s) for kind in CODECS]
+        whole += [run(budget, c, s, guess[c.group]) for c in (*CONDITIONS.values(), *EXP4.values())]
+    total = estimate(root, whole, workers)
+    lines.append(
+        f"  whole suite still to run (B = 3M where unknown): ~{total['core_h']:.0f} core-hours, "
+        f"~{total['wall_h']:.0f} h with {workers} job(s) at once"
+    )
+    return lines
