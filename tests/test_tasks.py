@@ -77,7 +77,13 @@ def test_pursuit_slot_shows_evader_only_within_visibility():
 @pytest.mark.parametrize("flee_force", [1.0, 0.75])
 def test_pursuit_evader_flees_a_pursuer(flee_force):
     env = swarm_mj.make_env(
-        "pursuit", num_envs=1, n_agents=1, seed=0, n_obstacles=0, flee_force=flee_force
+        "pursuit",
+        num_envs=1,
+        n_agents=1,
+        seed=0,
+        n_obstacles=0,
+        flee_force=flee_force,
+        evader_sense_radius=0.6,  # it keeps sensing the pursuer over the 1 s measured
     )
     env.reset()
     _place_evader(env, [0.0, 0.0])

@@ -1,4 +1,4 @@
-"""Pursuit-Evasion (``pursuit-v3``): find a fleeing evader and catch it together.
+"""Pursuit-Evasion (``pursuit-v4``): find a fleeing evader and catch it together.
 
 No VMAS scenario exists; the paper derives the task from Flocking by treating the target
 as a robber. Every rule of this version:
@@ -8,7 +8,7 @@ Props              5 static obstacles, radius 0.1 (``tasks/obstacles.py``, as in
                    Flocking); one evader:
                    a robot built from the same robot file as the pursuers, so it
                    has the same mass, damping and contacts
-Evader control     it senses pursuers within 0.6. When it senses any, it flees
+Evader control     it senses pursuers within 0.4. When it senses any, it flees
                    along the sum of (e - p) / |e - p|^2 over them; otherwise it
                    wanders, its heading a random walk (std 0.5 rad per step) at
                    half force. Walls within 0.25 push it back (inverse distance).
@@ -46,6 +46,11 @@ with no comms, seeds 0 and 1, 2M env steps, results in ``results/pilot/<version>
   its top speed is 0.75 of the pursuers', because with equal speed even the 512-wide
   policies rarely brought two pursuers within the catch radius. The wander force (0.5)
   and everything else are unchanged.
+  Its pilot failed: seed 1 passed (+0.74 [0.60, 0.88] catches per episode over the
+  random policy's 0.00) but seed 0 did not (+0.04 [0.00, 0.08]); both must pass.
+- v4, ladder step 3: a less evasive evader. It senses pursuers within 0.4 (it was 0.6),
+  so it starts to flee later and pursuers get closer before it runs. Everything else is
+  v3's.
 """
 
 from __future__ import annotations
@@ -64,7 +69,7 @@ from swarm_mj.tasks.obstacles import ObstacleConfig, ObstacleTask
 VISIBILITY_RADIUS = 0.5
 CATCH_RADIUS = 0.2
 CATCHERS = 2
-EVADER_SENSE_RADIUS = 0.6
+EVADER_SENSE_RADIUS = 0.4
 WANDER_NOISE = 0.5
 WANDER_FORCE = 0.5
 FLEE_FORCE = 0.75
@@ -111,9 +116,13 @@ class PursuitConfig(ObstacleConfig):
 @register_task
 class Pursuit(ObstacleTask):
     name = "pursuit"
-    version = "pursuit-v3"
-    # v1 and v2 differ from v3 only in the flee force (v2 changed the training network)
-    former_versions = {1: {"flee_force": 1.0}, 2: {"flee_force": 1.0}}
+    version = "pursuit-v4"
+    # the rules of earlier versions (v2 changed only the training network)
+    former_versions = {
+        1: {"flee_force": 1.0, "evader_sense_radius": 0.6},
+        2: {"flee_force": 1.0, "evader_sense_radius": 0.6},
+        3: {"evader_sense_radius": 0.6},
+    }
     state_attrs = ("_heading",)
     Config = PursuitConfig
 
