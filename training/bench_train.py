@@ -38,9 +38,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from training.config import TrainConfig
+from training.config import TrainConfig, bf16_is_fast
 from training.envs import default_make_env
-from training.ippo import RolloutStorage
+from training.ippo import ActorCritic, RolloutStorage
 from training.policy import build_policy
 from training.rollout import collect_rollout, fill_values
 from training.timing import PhaseTimer
@@ -234,6 +234,22 @@ def bare_flops(agent: nn.Module, rows: int, reps: int, precision: str) -> float:
     return reps * flops / elapsed
 
 
+def bare_precisions(rows: int, reps: int = 10) -> int:
+    """``--bare``: ms per forward+backward of the policy and value MLPs (Discovery's input
+    of 90) at ``rows`` samples, both precisions, both widths the experiments use."""
+    print(f"bare forward+backward of actor and critic, {rows} samples, ms (GFLOP/s):")
+    for width in (256, 512):
+        agent = ActorCritic(90, 2, discrete=False, width=width)
+        flops = linear_flops(agent.actor, rows, True) + linear_flops(agent.critic, rows, True)
+        cells = [bare_flops(agent, rows, reps, p) for p in ("fp32", "bf16")]
+        shown = [
+            f"{p} {1e3 * flops / f:7.1f} ({f / 1e9:5.1f})"
+            for p, f in zip(("fp32", "bf16"), cells, strict=True)
+        ]
+        print(f"  width {width}: {'   '.join(shown)}   bf16 / fp32 time {cells[0] / cells[1]:.2f}")
+    return 0
+
+
 # ---------------------------------------------------------------------- projections
 def budget_env_steps(budget_name: str) -> tuple[int, int, int]:
     """``(train runs, their env steps, codec pre-training iterations)`` of every experiment
@@ -282,7 +298,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=2, help="iterations timed per figure")
     parser.add_argument("--vs-benchmarl", action="store_true", help="BenchMARL in the same run")
     parser.add_argument("--json", default=None, metavar="PATH", help="also write the figures")
+    parser.add_argument(
+        "--bare",
+        action="store_true",
+        help="only the bare forward+backward of the actor and critic, fp32 against bf16, at "
+        "widths 256 and 512 (does this CPU gain from bf16?)",
+    )
     args = parser.parse_args(argv)
+    if args.bare:
+        torch.set_num_threads(args.threads)
+        print(f"machine: {machine()}, {args.threads} thread(s), bf16 units: {bf16_is_fast()}")
+        return bare_precisions(TrainConfig(threads=args.threads).minibatch_size)
     if args.json:
         from swarm_mj.outputs import check_writable
 

@@ -1,0 +1,13 @@
+"""``bench_train --bare``: the bare forward+backward in both precisions, at tiny size."""
+
+from __future__ import annotations
+
+from training import bench_train
+
+
+def test_bare_prints_both_precisions_and_widths(capsys):
+    assert bench_train.bare_precisions(rows=32, reps=1) == 0
+    out = capsys.readouterr().out
+    for width in (256, 512):
+        line = next(row for row in out.splitlines() if f"width {width}:" in row)
+        assert "fp32" in line and "bf16" in line and "bf16 / fp32 time" in line
