@@ -175,17 +175,9 @@ def main(argv: list[str] | None = None) -> int:
             jobs += experiment_jobs
         t0 = time.time()
         append_event(root, event="invocation", command=args.command, seeds=budget.seeds)
-        outcome = run_jobs(
-            jobs,
-            root,
-            use_ray=args.ray or args.ray_address is not None,
-            ray_address=args.ray_address,
-            threads=args.threads,
-            workers=args.jobs,
-            # a single check may order its own jobs (the pilot: the deciding runs first)
-            seed_major=len(names) > 1 or getattr(modules[names[0]], "SEED_MAJOR", True),
-            on_done=git_committer(root) if args.commit else None,
-        )
+        # a single check may order its own jobs (the pilot: the deciding runs first)
+        seed_major = len(names) > 1 or getattr(modules[names[0]], "SEED_MAJOR", True)
+        outcome = _run(jobs, root, args, seed_major)
         append_event(
             root,
             event="invocation_end",
@@ -208,6 +200,20 @@ def main(argv: list[str] | None = None) -> int:
     return 0 if outcome.ok else 1
 
 
+def _run(jobs, root: Path, args, seed_major: bool):
+    """``run_jobs`` with the command line's scheduling flags."""
+    return run_jobs(
+        jobs,
+        root,
+        use_ray=args.ray or args.ray_address is not None,
+        ray_address=args.ray_address,
+        threads=args.threads,
+        workers=args.jobs,
+        seed_major=seed_major,
+        on_done=git_committer(root) if args.commit else None,
+    )
+
+
 def _run_suite(module, budget, root: Path, args) -> int:
     """Plan, print the estimate, run what the plan holds; again until a plan adds nothing
     (a finished stage can add the next one's jobs)."""
@@ -225,16 +231,7 @@ def _run_suite(module, budget, root: Path, args) -> int:
         if args.plan or not module.unfinished(root, jobs):
             break
         update_manifest(root, budget, module.NAME, jobs)
-        outcome = run_jobs(
-            jobs,
-            root,
-            use_ray=args.ray or args.ray_address is not None,
-            ray_address=args.ray_address,
-            threads=args.threads,
-            workers=args.jobs,
-            seed_major=False,
-            on_done=git_committer(root) if args.commit else None,
-        )
+        outcome = _run(jobs, root, args, seed_major=False)
         totals["done"] += len(outcome.done)
         totals["failed"] += len(outcome.failed)
         for name, error in outcome.failed.items():

@@ -166,7 +166,8 @@ def iteration_steps(budget: Budget) -> int:
     return int(budget.train.get("num_envs", 64)) * int(budget.train.get("rollout_steps", 200))
 
 
-def _rows(path: Path) -> list[dict[str, Any]]:
+def read_jsonl(path: Path) -> list[dict[str, Any]]:
+    """The rows of a JSON-lines file of a run (none if it does not exist)."""
     if not path.is_file():
         return []
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
@@ -177,7 +178,7 @@ def curve(root: Path, name: str) -> np.ndarray | None:
     done = read_done(root, name)
     if done is None:
         return None
-    rows = _rows(root / name / "metrics.jsonl")
+    rows = read_jsonl(root / name / "metrics.jsonl")
     return np.array([r["episode_return"] for r in rows], dtype=float)
 
 

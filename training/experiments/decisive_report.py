@@ -143,12 +143,6 @@ def colour(cond_id: str) -> str:
 
 
 # ---------------------------------------------------------------------- reading
-def _jsonl(path: Path) -> list[dict[str, Any]]:
-    if not path.is_file():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-
-
 class Results:
     """The finished jobs of one suite folder, looked up by condition and seed."""
 
@@ -196,7 +190,7 @@ class Results:
             return None
         if job.kind == "evaluate":
             return json.loads((self.root / job.name / "eval.json").read_text())
-        rows = _jsonl(self.root / job.name / "eval.jsonl")
+        rows = decisive.read_jsonl(self.root / job.name / "eval.jsonl")
         return rows[-1] if rows else None
 
     def y(self, cond_id: str) -> list[float] | None:
@@ -214,7 +208,7 @@ class Results:
 
     def metrics(self, cond_id: str, seed: int) -> list[dict[str, Any]]:
         job = self.job(cond_id, seed)
-        return _jsonl(self.root / job.name / "metrics.jsonl") if self.done(job) else []
+        return decisive.read_jsonl(self.root / job.name / "metrics.jsonl") if self.done(job) else []
 
     def random(self, key: str) -> dict[str, Any] | None:
         job = decisive.reference(self.budget, key)
