@@ -1,4 +1,4 @@
-"""Pursuit-Evasion (``pursuit-v4``): find a fleeing evader and catch it together.
+"""Pursuit-Evasion (``pursuit-v5``): find a fleeing evader and catch it together.
 
 No VMAS scenario exists; the paper derives the task from Flocking by treating the target
 as a robber. Every rule of this version:
@@ -18,8 +18,8 @@ Evader control     it senses pursuers within 0.4. When it senses any, it flees
 Observation slot   evader position minus own position when the evader is within
                    the visibility radius 0.5 of the robot, else zeros
 Lidar sees         obstacles and the evader
-Catch rule         caught when at least 2 pursuers have their centre within 0.2
-                   of the evader's centre
+Catch rule         caught when at least 2 pursuers have their centre within 0.25
+                   of the evader's centre (v1-v4: 0.2)
 Reward (global)    ``catch``: +1 per catch
 Respawn            a caught evader moves, in the same step, to the best of 32
                    uniform candidates: the one with the largest clearance from
@@ -51,6 +51,11 @@ with no comms, seeds 0 and 1, 2M env steps, results in ``results/pilot/<version>
 - v4, ladder step 3: a less evasive evader. It senses pursuers within 0.4 (it was 0.6),
   so it starts to flee later and pursuers get closer before it runs. Everything else is
   v3's.
+  Its pilot failed: the no-comms policies caught +0.22 [0.13, 0.31] and +0.11
+  [0.04, 0.18] evaders per episode more than the random policy (0.00).
+- v5, ladder step 4, the last the pre-registration allows: a catch radius of 0.25 (it was
+  0.2), so two pursuers need not come as close to the evader at once. Everything else is
+  v4's. If this pilot fails too, Pursuit is "not learnable at this budget" (section 4).
 """
 
 from __future__ import annotations
@@ -67,7 +72,7 @@ from swarm_mj.tasks.base import register_task
 from swarm_mj.tasks.obstacles import ObstacleConfig, ObstacleTask
 
 VISIBILITY_RADIUS = 0.5
-CATCH_RADIUS = 0.2
+CATCH_RADIUS = 0.25
 CATCHERS = 2
 EVADER_SENSE_RADIUS = 0.4
 WANDER_NOISE = 0.5
@@ -116,12 +121,13 @@ class PursuitConfig(ObstacleConfig):
 @register_task
 class Pursuit(ObstacleTask):
     name = "pursuit"
-    version = "pursuit-v4"
+    version = "pursuit-v5"
     # the rules of earlier versions (v2 changed only the training network)
     former_versions = {
-        1: {"flee_force": 1.0, "evader_sense_radius": 0.6},
-        2: {"flee_force": 1.0, "evader_sense_radius": 0.6},
-        3: {"evader_sense_radius": 0.6},
+        1: {"flee_force": 1.0, "evader_sense_radius": 0.6, "catch_radius": 0.2},
+        2: {"flee_force": 1.0, "evader_sense_radius": 0.6, "catch_radius": 0.2},
+        3: {"evader_sense_radius": 0.6, "catch_radius": 0.2},
+        4: {"catch_radius": 0.2},
     }
     state_attrs = ("_heading",)
     Config = PursuitConfig
