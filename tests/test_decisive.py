@@ -218,6 +218,48 @@ def test_experiment_4_is_planned_only_once_1b_holds_on_the_whole_family(tmp_path
     assert not any("range0.35" in name for name in names)
 
 
+def test_a_failed_pilot_of_the_ladders_last_version_makes_pursuit_not_learnable(
+    tmp_path, monkeypatch, capsys
+):
+    """Section 4: the last ladder step failed, so Pursuit never runs, 1c-s and 1c-n stay
+    not decided at p = 1, and experiment 4 no longer waits for Pursuit; a failed pilot of
+    an earlier version only waits for the next step."""
+    import shutil
+
+    from swarm_mj.tasks.pursuit import Pursuit
+    from training.experiments import pursuit_pilot
+
+    root = tmp_path / "results" / "decisive"
+    _fixture(root)
+    for folder in (root / "runs").glob("pursuit-*"):
+        shutil.rmtree(folder)
+    decisive.pilot_root(root).mkdir(parents=True)
+    monkeypatch.setattr(decisive, "pilot_passed", lambda root: False)
+
+    monkeypatch.setattr(pursuit_pilot, "LADDER_LAST", "pursuit-v999")  # not the last step
+    state = decisive.budgets(root, TINY, TINY.seeds)
+    assert state["P"]["B"] is None and not state["P"]["not_learnable"]
+    names = {job.name for job in decisive_plan.plan(root, TINY, TINY.seeds)}
+    assert not any("range0.35" in name for name in names)  # exp. 4 waits for Pursuit
+
+    monkeypatch.setattr(pursuit_pilot, "LADDER_LAST", Pursuit.version)
+    state = decisive.budgets(root, TINY, TINY.seeds)
+    assert state["P"]["not_learnable"]
+    names = {job.name for job in decisive_plan.plan(root, TINY, TINY.seeds)}
+    assert not any(name.startswith(("runs/pursuit", "evals/random-pursuit")) for name in names)
+    assert "runs/discovery-n4-agnostic-uniform1234-range0.35-s0" in names
+    fam = decisive_report.family(root, TINY, TINY.seeds, with_exp4=False)
+    assert fam["1c-s"]["p"] == 1 and fam["1c-n"]["verdict"] == "not decided"
+    assert fam["1b"]["verdict"] == "holds"
+
+    monkeypatch.setitem(BUDGETS, "decisive", TINY)
+    assert main(["decisive", "--budget", "decisive", "--out", str(root.parent), "--plan"]) == 0
+    assert f"P: {decisive.NOT_LEARNABLE}" in capsys.readouterr().err
+    text = decisive_report.write(root, TINY, tmp_path / "docs").read_text()
+    assert f"Pursuit {decisive.NOT_LEARNABLE}; p = 1" in text
+    assert "waits for the Pursuit pilot" not in text
+
+
 def test_the_suite_runs_stage_by_stage_to_the_end_and_then_skips_everything(
     tmp_path, monkeypatch, capsys
 ):

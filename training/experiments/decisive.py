@@ -199,6 +199,11 @@ def stage_a(root: Path, budget: Budget, seeds: tuple[int, ...], group: str) -> d
     return {**state, "runs": names, "R": R}
 
 
+NOT_LEARNABLE = (
+    "not learnable at this budget: the pilot of the ladder's last version failed (section 4)"
+)
+
+
 def pilot_root(root: Path) -> Path:
     """The pilot of the current Pursuit version beside this suite: ``results/pilot/<version>``
     next to ``results/decisive``."""
@@ -219,13 +224,24 @@ def budgets(
     root: Path, budget: Budget, seeds: tuple[int, ...], pilot=None
 ) -> dict[str, dict[str, Any]]:
     """Group -> its stage A state; Pursuit's has no runs until the pilot has passed
-    (``pilot(root)``, default ``pilot_passed``)."""
+    (``pilot(root)``, default ``pilot_passed``). A failed pilot of the ladder's last version
+    makes Pursuit ``not_learnable`` (section 4): it never runs, and 1c has p = 1."""
+    from swarm_mj.tasks.pursuit import Pursuit
+    from training.experiments.pursuit_pilot import LADDER_LAST
+
     out = {}
     for group in GROUPS:
         if group == "P":
             passed = (pilot or pilot_passed)(root)
             if not passed:
-                out[group] = {"B": None, "next_t": None, "pilot": passed, "runs": [], "checked": []}
+                out[group] = {
+                    "B": None,
+                    "next_t": None,
+                    "pilot": passed,
+                    "not_learnable": passed is False and Pursuit.version == LADDER_LAST,
+                    "runs": [],
+                    "checked": [],
+                }
                 continue
         out[group] = stage_a(root, budget, seeds, group)
     return out

@@ -62,11 +62,16 @@ def plan(root: Path, budget: Budget, seeds: tuple[int, ...]) -> list[Job]:
 def exp4_ready(root: Path, budget: Budget, seeds, state) -> bool:
     """Section 8: experiment 4 runs once 1b is decided, and only if it holds. 1b's verdict
     rests on Holm over the whole family, so every other comparison must be complete (Pursuit
-    too: a Pursuit found not learnable needs the decision recorded by amendment first)."""
-    if any(st["B"] is None for st in state.values()):
+    too, unless its pilot ladder is exhausted: then 1c-s and 1c-n are final at p = 1)."""
+    if any(st["B"] is None and not st.get("not_learnable") for st in state.values()):
         return False
     family = decisive_report.family(root, budget, seeds, with_exp4=False)
-    others = [c for cid, c in family.items() if not cid.startswith("4")]
+    final = {group for group, st in state.items() if st.get("not_learnable")}
+    others = [
+        c
+        for cid, c in family.items()
+        if not cid.startswith("4") and decisive_report.Results.condition(c["B"]).group not in final
+    ]
     return all(c["welch"] is not None for c in others) and family["1b"]["verdict"] == "holds"
 
 
@@ -127,7 +132,9 @@ def describe(root: Path, budget: Budget, seeds, jobs: list[Job], workers: int) -
     state = budgets(root, budget, seeds)
     lines = []
     for group, st in state.items():
-        if group == "P" and not st.get("runs"):
+        if st.get("not_learnable"):
+            lines.append(f"  {group}: {decisive.NOT_LEARNABLE} ({pilot_root(root)})")
+        elif group == "P" and not st.get("runs"):
             lines.append(f"  {group}: waits for the Pursuit pilot ({pilot_root(root)})")
         elif st["B"] is None:
             lines.append(f"  {group}: stage A, no-comms runs to {st['next_t'] / 1e6:g}M")

@@ -151,13 +151,11 @@ class Results:
         self.state = decisive.budgets(self.root, budget, seeds, pilot=self._pilot_from_runs)
 
     def _pilot_from_runs(self, root: Path) -> bool | None:
-        # the report reads only this folder: Pursuit counts as piloted if its runs exist
-        return (
-            True
-            if (root / "runs").is_dir()
-            and any(p.name.startswith("pursuit-") for p in (root / "runs").iterdir())
-            else None
-        )
+        # Pursuit counts as piloted if its runs exist; else the committed pilot decides
+        runs = root / "runs"
+        if runs.is_dir() and any(p.name.startswith("pursuit-") for p in runs.iterdir()):
+            return True
+        return decisive.pilot_passed(root) if decisive.pilot_root(root).is_dir() else None
 
     def B(self, cond_id: str) -> int | None:
         return self.state[self.condition(cond_id).group]["B"]
@@ -466,7 +464,9 @@ def _notes(res: Results, cid: str, c: dict) -> str:
     st = res.state[group]
     if st["B"] is not None and not st.get("plateaued", True):
         notes.append("baseline not plateaued")
-    if group == "P" and not st.get("runs"):
+    if st.get("not_learnable"):
+        notes.append(f"Pursuit {decisive.NOT_LEARNABLE}; p = 1")
+    elif group == "P" and not st.get("runs"):
         notes.append("Pursuit pilot not passed")
     if cid.startswith("4") and res.y(c["A"]) is None:
         notes.append("experiment 4 runs only once 1b holds (section 8)")
@@ -498,7 +498,10 @@ def stage_a_section(res: Results, figdir: Path) -> str:
     fig, ax = plt.subplots(figsize=(6, 3.2), layout="constrained")
     for group, st in res.state.items():
         if group == "P" and not st.get("runs"):
-            rows.append([group, "waits for the Pursuit pilot", "-", "-", "-", "-"])
+            status = (
+                decisive.NOT_LEARNABLE if st.get("not_learnable") else "waits for the Pursuit pilot"
+            )
+            rows.append([group, status, "-", "-", "-", "-"])
             continue
         for check in st.get("checked", []):
             rows.append(
@@ -811,6 +814,8 @@ def progress_section(res: Results) -> str:
             status = f"{len(res.finished(cond_id))}/{len(res.seeds)}"
         elif cond_id == f"{group}-none" and res.state[group].get("runs"):
             status = f"stage A: {_stage_a_status(res, group)}"
+        elif res.state[group].get("not_learnable"):
+            status = "not learnable at this budget (section 4)"
         elif group == "P" and not res.state[group].get("runs"):
             status = "waits for the Pursuit pilot"
         else:

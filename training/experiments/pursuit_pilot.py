@@ -49,6 +49,11 @@ def run(budget: Budget, comms: str, seed: int) -> Job:
     return train_job(budget, TASK, seed, comms, codec(budget, seed) if comms != "none" else None)
 
 
+LADDER_LAST = "pursuit-v5"
+"""The last task version section 4's ladder allows (its step 4, a catch radius of 0.25):
+if this version's pilot fails, Pursuit is "not learnable at this budget", and 1c-s and 1c-n
+are not decided (p = 1). A further change needs an amendment first."""
+
 SEED_MAJOR = False
 """Run the jobs in list order: the no-comms runs of every seed first, as they alone decide
 the pilot; the codecs and agnostic runs (recorded, never read by the rule) after them."""
