@@ -5,6 +5,8 @@ the plumbing, not the science (smoke runs learn nothing)."""
 from __future__ import annotations
 
 import json
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -237,3 +239,51 @@ def test_ray_runs_the_same_jobs(tmp_path):
     for job in ood_detection.jobs(SMOKE, (0,)):
         assert (root / job.name / "DONE").is_file()
     assert _run(tmp_path, "ood-detection", seeds="0") == 0  # and sequential skips them
+
+
+def _running(pid: int) -> bool:
+    stat = Path(f"/proc/{pid}/stat")
+    try:
+        return stat.read_text().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has ended
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_workers_of_a_killed_command_stop(tmp_path):
+    """A command killed from outside (SIGKILL: no handler of its own runs) takes its pool's
+    workers with it instead of leaving them on the jobs already handed to them."""
+    import signal
+    import subprocess
+    import time
+
+    script = tmp_path / "command.py"
+    pid_file = tmp_path / "worker.pid"
+    script.write_text(
+        "import concurrent.futures, multiprocessing, os, time\n"
+        "from training.experiments.common import die_with_parent\n"
+        f"def work():\n    open({str(pid_file)!r}, 'w').write(str(os.getpid()))\n"
+        "    time.sleep(60)\n"
+        "if __name__ == '__main__':\n"
+        "    pool = concurrent.futures.ProcessPoolExecutor(1, multiprocessing.get_context("
+        "'spawn'), initializer=die_with_parent, initargs=(os.getpid(),))\n"
+        "    pool.submit(work).result()\n"
+    )
+    command = subprocess.Popen([sys.executable, str(script)], cwd=Path(__file__).parent.parent)
+    try:
+        deadline = time.monotonic() + 60
+        while not pid_file.exists() or not pid_file.read_text():
+            assert time.monotonic() < deadline and command.poll() is None
+            time.sleep(0.1)
+        worker = int(pid_file.read_text())
+        command.send_signal(signal.SIGKILL)
+        command.wait()
+        deadline = time.monotonic() + 10
+        while _running(worker) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        alive = _running(worker)
+        if alive:
+            os.kill(worker, signal.SIGKILL)
+        assert not alive, "the worker outlived its command"
+    finally:
+        command.kill()

@@ -840,7 +840,9 @@ def _run_pool(todo: list[Job], root: Path, outcome: Outcome, workers: int, seed_
 
     # spawn: a fresh interpreter per worker, not a fork of one holding torch's thread pools
     context = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+    with concurrent.futures.ProcessPoolExecutor(
+        workers, mp_context=context, initializer=die_with_parent, initargs=(os.getpid(),)
+    ) as pool:
 
         def submit(job: Job):
             # the root as given: the workers share this process's working folder, and a
@@ -858,6 +860,23 @@ def _run_pool(todo: list[Job], root: Path, outcome: Outcome, workers: int, seed_
                 return future, None, f"{type(exc).__name__}: {exc}"
 
         _schedule(todo, root, outcome, workers, submit, wait_one, seed_major)
+
+
+def die_with_parent(parent: int) -> None:
+    """Pool initializer: the worker is sent SIGTERM when the command that started it ends,
+    however it ends (Linux), so a killed command does not leave its workers training on
+    the jobs already handed to them."""
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    if os.getppid() != parent:  # the command ended before the call above took effect
+        os._exit(1)
 
 
 def _schedule(todo, root, outcome, capacity, submit, wait_one, seed_major=True) -> None:
