@@ -176,6 +176,7 @@ def test_the_suite_command_prints_its_plan_and_estimate(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "D4: stage A, no-comms runs to 2M" in err and "core-hours" in err
     assert "P: waits for the Pursuit pilot" in err
+    assert not any(tmp_path.iterdir())  # --plan writes nothing
     assert main(["decisive", "--budget", "smoke", "--out", str(tmp_path), "--plan"]) == 2
 
 

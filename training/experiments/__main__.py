@@ -220,15 +220,23 @@ def _run_suite(module, budget, root: Path, args) -> int:
     if not budget.extension:
         raise ExperimentError(f"{module.NAME} needs its own budget: --budget {module.NAME}")
     workers = 1 if args.ray or args.ray_address else args.jobs
-    t0, totals = time.time(), {"done": 0, "skipped": 0, "failed": 0}
-    append_event(root, event="invocation", command=module.NAME, seeds=budget.seeds)
-    while True:
+
+    def describe_plan() -> list:
         jobs = module.plan(root, budget, budget.seeds)
         print(f"{module.NAME} ({root}):", file=sys.stderr)
         print(
             "\n".join(module.describe(root, budget, budget.seeds, jobs, workers)), file=sys.stderr
         )
-        if args.plan or not module.unfinished(root, jobs):
+        return jobs
+
+    if args.plan:  # a look only: nothing is written
+        describe_plan()
+        return 0
+    t0, totals = time.time(), {"done": 0, "skipped": 0, "failed": 0}
+    append_event(root, event="invocation", command=module.NAME, seeds=budget.seeds)
+    while True:
+        jobs = describe_plan()
+        if not module.unfinished(root, jobs):
             break
         update_manifest(root, budget, module.NAME, jobs)
         outcome = _run(jobs, root, args, seed_major=False)
