@@ -286,3 +286,33 @@ def test_the_suite_runs_stage_by_stage_to_the_end_and_then_skips_everything(
     capsys.readouterr()
     assert main(argv) == 0
     assert "now: 0 jobs" in capsys.readouterr().err
+
+
+def test_the_report_shows_the_pursuit_ladder_from_the_stored_pilots(tmp_path):
+    """Each piloted version's row comes from its folder alone; a version without a stored
+    random reference is not rerun with this code's rules (another version's)."""
+    from swarm_mj.tasks.pursuit import Pursuit
+    from training.experiments import pursuit_pilot
+
+    pilot = common.resolve_budget("pilot")
+    pilots = tmp_path / "results" / "pilot"
+    old = pilots / "pursuit-v1" / "pilot"
+    (old / "runs").mkdir(parents=True)
+    current = pilots / Pursuit.version / "pilot"
+    random = pursuit_pilot.random_reference(pilot)
+    write_json_atomic(current / random.name / "eval.json", {"returns": [0.0] * 100})
+    write_json_atomic(current / random.name / "DONE", {"job": random.spec()})
+    for seed, catches in ((0, 1.0), (1, 0.2)):  # seed 1 falls short of +0.5
+        run = pursuit_pilot.run(pilot, "none", seed)
+        returns = [catches + 0.5 * (k % 2) for k in range(100)]
+        (current / run.name).mkdir(parents=True)
+        (current / run.name / "eval.jsonl").write_text(json.dumps({"returns": returns}) + "\n")
+        write_json_atomic(current / run.name / "DONE", {"job": run.spec()})
+
+    with pytest.raises(common.ExperimentError, match="cannot be rerun"):
+        pursuit_pilot.random_returns(old, pilot)
+    text = decisive_report.pilot_section(
+        decisive_report.Results(tmp_path / "results" / "decisive", TINY, TINY.seeds)
+    )
+    assert "| pursuit-v1 | no random reference stored | - | - |" in text
+    assert f"| {Pursuit.version} | +1.25 [1.20, 1.30] | +0.45 [0.40, 0.50] | fails |" in text

@@ -492,6 +492,42 @@ def source_learnt(res: Results, source: str) -> dict[int, bool | None]:
     return out
 
 
+def pilot_section(res: Results) -> str:
+    """Section 4's ladder as piloted: each Pursuit version's no-comms seeds against random."""
+    from training.experiments import pursuit_pilot
+    from training.experiments.common import resolve_budget
+
+    pilots = decisive.pilot_root(res.root).parent.parent
+    versions = pursuit_pilot.ladder(pilots, resolve_budget("pilot"))
+    rows = []
+    for version, verdicts in versions.items():
+        if verdicts is None:
+            rows.append([version, "no random reference stored", "-", "-"])
+            continue
+        cells, passes = [], []
+        for outcome in verdicts.values():
+            if outcome is None:
+                cells.append("not finished")
+                passes.append(None)
+                continue
+            ok, f = outcome
+            cells.append(f"{f['diff']:+.2f} [{f['low']:.2f}, {f['high']:.2f}]")
+            passes.append(ok)
+        pilot = "not finished" if None in passes else ("passes" if all(passes) else "fails")
+        rows.append([version, *cells, pilot])
+    header = (
+        "## Pursuit's feasibility pilot\n\n"
+        "Section 4: no comms, seeds 0 and 1, 2M env steps; final evaluation catches per "
+        "episode over the random policy's on the same 100 episodes, mean [95% t]. A seed "
+        "passes with at least +0.5 (and twice random) and the interval above 0; each failed "
+        "version moves one step up the registered ladder (`swarm_mj/tasks/pursuit.py`'s "
+        "version history), from `results/pilot/<version>/`."
+    )
+    if not rows:
+        return header + "\n\nNo pilot has run."
+    return header + "\n\n" + _table(["version", "seed 0", "seed 1", "pilot"], rows)
+
+
 def stage_a_section(res: Results, figdir: Path) -> str:
     rows = []
     plt = _pyplot()
@@ -903,6 +939,7 @@ def write(root: Path, budget: Budget, docs: Path) -> Path:
         "applied here as registered. Earlier results (the `short` budget and the 2M-step "
         f"Discovery runs, from logs not in the repository) are kept in [history]({HISTORY}).",
         verdict_section(res, fam, claim3(res), figdir),
+        pilot_section(res),
         stage_a_section(res, figdir),
         curves_section(res, figdir),
         secondary_section(res, fam, figdir),

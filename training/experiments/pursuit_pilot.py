@@ -86,9 +86,17 @@ def random_reference(budget: Budget) -> Job:
 
 
 def random_returns(root: Path, budget: Budget) -> np.ndarray:
-    """The random reference's returns, computed now (with this code) if not stored yet."""
+    """The random reference's returns, computed now (with this code) if not stored yet,
+    which only this code's own task version may do."""
+    from swarm_mj.tasks.pursuit import Pursuit
+
     job = random_reference(budget)
     if read_done(root, job.name) is None:
+        if budget.name == "pilot" and root.parent.name != Pursuit.version:
+            raise ExperimentError(
+                f"{root} holds no random reference, and this code is {Pursuit.version}, "
+                f"not {root.parent.name}: its random policy cannot be rerun here"
+            )
         execute(job, root, threads=1)
     return np.asarray(json.loads((root / job.name / "eval.json").read_text())["returns"])
 
@@ -123,6 +131,25 @@ def passed(root: Path, budget: Budget) -> bool | None:
     if any(v is None for v in verdicts.values()):
         return None
     return all(ok for ok, _ in verdicts.values())
+
+
+def ladder(pilots: Path, budget: Budget) -> dict[str, dict | None]:
+    """Every piloted task version under ``pilots`` (``results/pilot``), in version order ->
+    its seeds' verdicts, from stored results only (None: no random reference stored)."""
+    from swarm_mj.tasks.pursuit import Pursuit
+
+    def number(folder: Path) -> int:
+        return int(folder.name.rsplit("-v", 1)[1])
+
+    folders = [f for f in pilots.glob("pursuit-v*") if (f / "pilot").is_dir()]
+    out: dict[str, dict | None] = {}
+    for folder in sorted(folders, key=number):
+        root = folder / "pilot"
+        stored = read_done(root, random_reference(budget).name) is not None
+        out[folder.name] = (
+            seed_verdicts(root, budget) if stored or folder.name == Pursuit.version else None
+        )
+    return out
 
 
 def table(root: Path, budget: Budget) -> list[str]:
