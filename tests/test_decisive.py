@@ -243,7 +243,13 @@ def test_a_failed_pilot_of_the_ladders_last_version_makes_pursuit_not_learnable(
     names = {job.name for job in decisive_plan.plan(root, TINY, TINY.seeds)}
     assert not any("range0.35" in name for name in names)  # exp. 4 waits for Pursuit
 
+    def whole_suite_core_hours() -> float:
+        lines = decisive_plan.describe(root, TINY, TINY.seeds, [], 1)
+        return float(lines[-1].split("~")[1].split(" core-hours")[0])
+
+    waiting = whole_suite_core_hours()
     monkeypatch.setattr(pursuit_pilot, "LADDER_LAST", Pursuit.version)
+    assert whole_suite_core_hours() < waiting  # a Pursuit that never runs costs nothing
     state = decisive.budgets(root, TINY, TINY.seeds)
     assert state["P"]["not_learnable"]
     names = {job.name for job in decisive_plan.plan(root, TINY, TINY.seeds)}

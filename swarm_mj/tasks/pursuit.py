@@ -55,7 +55,11 @@ with no comms, seeds 0 and 1, 2M env steps, results in ``results/pilot/<version>
   [0.04, 0.18] evaders per episode more than the random policy (0.00).
 - v5, ladder step 4, the last the pre-registration allows: a catch radius of 0.25 (it was
   0.2), so two pursuers need not come as close to the evader at once. Everything else is
-  v4's. If this pilot fails too, Pursuit is "not learnable at this budget" (section 4).
+  v4's. Its pilot failed: seed 1 passed (+0.78 [0.63, 0.93] catches per episode over the
+  random policy's 0.01) but seed 0 did not (+0.25 [0.16, 0.34]). The ladder is exhausted:
+  Pursuit is "not learnable at this budget" (section 4), so the decisive suite runs no
+  Pursuit condition and claim 1c is not decided. v5 stays the task's version; any further
+  change needs an amendment of the pre-registration first.
 """
 
 from __future__ import annotations

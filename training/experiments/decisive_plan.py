@@ -147,10 +147,14 @@ def describe(root: Path, budget: Budget, seeds, jobs: list[Job], workers: int) -
         f"~{now['core_h']:.1f} core-hours, ~{now['wall_h']:.1f} h with {workers} job(s) at once"
     )
     guess = {g: st["B"] or max(3_000_000, st.get("next_t") or 0) for g, st in state.items()}
-    whole = []
+    whole = []  # a group found not learnable never runs
     for s in seeds:
         whole += [codec(budget, kind, s) for kind in CODECS]
-        whole += [run(budget, c, s, guess[c.group]) for c in (*CONDITIONS.values(), *EXP4.values())]
+        whole += [
+            run(budget, c, s, guess[c.group])
+            for c in (*CONDITIONS.values(), *EXP4.values())
+            if not state[c.group].get("not_learnable")
+        ]
     total = estimate(root, whole, workers)
     lines.append(
         f"  whole suite still to run (B = 3M where unknown): ~{total['core_h']:.0f} core-hours, "
