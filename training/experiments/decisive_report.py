@@ -556,11 +556,13 @@ def stage_a_section(res: Results, figdir: Path) -> str:
         if R is not None and R.size:
             steps = decisive.iteration_steps(res.budget) * np.arange(1, R.size + 1)
             ax.plot(steps, R, color=colour(f"{group}-none"), alpha=0.25, linewidth=0.8)
-            ends = np.arange(res.budget.extension, steps[-1] + 1, res.budget.extension)
-            W = [R[(steps > e - res.budget.extension) & (steps <= e)].mean() for e in ends]
+            # the checked t too: B steps end a little short of B (whole iterations)
+            checks = st.get("checked", [])
+            ext = res.budget.extension
+            ends = sorted({*np.arange(ext, steps[-1] + 1, ext).tolist(), *(c["t"] for c in checks)})
+            W = [R[(steps > e - ext) & (steps <= e)].mean() for e in ends]
             (line,) = ax.plot(ends, W, marker="o", label=f"{group} W(t)", linewidth=1.2)
             # the rule: W(t) above W(t - 0.5M) + 5% of W(t) - R0 is "still rising"
-            checks = st.get("checked", [])
             ax.scatter(
                 [c["t"] for c in checks],
                 [c["W_prev"] + max(c["threshold"], 0.0) for c in checks],
