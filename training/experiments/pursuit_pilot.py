@@ -136,7 +136,6 @@ def passed(root: Path, budget: Budget) -> bool | None:
 def ladder(pilots: Path, budget: Budget) -> dict[str, dict | None]:
     """Every piloted task version under ``pilots`` (``results/pilot``), in version order ->
     its seeds' verdicts, from stored results only (None: no random reference stored)."""
-    from swarm_mj.tasks.pursuit import Pursuit
 
     def number(folder: Path) -> int:
         return int(folder.name.rsplit("-v", 1)[1])
@@ -146,9 +145,7 @@ def ladder(pilots: Path, budget: Budget) -> dict[str, dict | None]:
     for folder in sorted(folders, key=number):
         root = folder / "pilot"
         stored = read_done(root, random_reference(budget).name) is not None
-        out[folder.name] = (
-            seed_verdicts(root, budget) if stored or folder.name == Pursuit.version else None
-        )
+        out[folder.name] = seed_verdicts(root, budget) if stored else None
     return out
 
 
