@@ -264,6 +264,7 @@ def test_a_failed_pilot_of_the_ladders_last_version_makes_pursuit_not_learnable(
     assert f"P: {decisive.NOT_LEARNABLE}" in capsys.readouterr().err
     text = decisive_report.write(root, TINY, tmp_path / "docs").read_text()
     assert f"Pursuit {decisive.NOT_LEARNABLE}; p = 1" in text
+    assert "Pursuit is **not learnable at this budget**" in text
     assert "waits for the Pursuit pilot" not in text
 
 

@@ -525,7 +525,14 @@ def pilot_section(res: Results) -> str:
     )
     if not rows:
         return header + "\n\nNo pilot has run."
-    return header + "\n\n" + _table(["version", "seed 0", "seed 1", "pilot"], rows)
+    text = header + "\n\n" + _table(["version", "seed 0", "seed 1", "pilot"], rows)
+    if res.state["P"].get("not_learnable"):
+        text += (
+            "\n\nThe last registered version failed too: Pursuit is **not learnable at this "
+            "budget**, no Pursuit condition of the suite runs, and 1c-s and 1c-n are not "
+            "decided (p = 1)."
+        )
+    return text
 
 
 def stage_a_section(res: Results, figdir: Path) -> str:
