@@ -62,10 +62,13 @@ def run_episodes(
     sink: EpisodeSink | None = None,
     label: str = "policy",
     iteration: int = -1,
+    term_sums: dict[str, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Play one episode in each of the env's worlds from ``env.reset(seed=seed)``.
 
-    Returns the episode returns and lengths ``[B]`` as reported by the env.
+    Returns the episode returns and lengths ``[B]`` as reported by the env. A dict passed
+    as ``term_sums`` is filled with each reward term's episode sum ``[B]`` (a task's
+    return can mix its objective with shaping: Pursuit's catches are its ``catch`` sums).
     """
     sink = sink or NULL_SINK
     obs, info = env.reset(seed=seed)
@@ -78,6 +81,10 @@ def run_episodes(
         actions = act(obs, env.agent_positions())
         obs, rewards, terminated, truncated, info = env.step(actions)
         ended = (np.asarray(terminated) | np.asarray(truncated)) & active
+        if term_sums is not None:
+            for name, values in info["reward_terms"].items():
+                term_sums.setdefault(name, np.zeros(num, dtype=np.float64))
+                term_sums[name] += np.where(active, values, 0.0)
         if ended.any():
             returns[ended] = np.asarray(info["episode_return"])[ended]
             lengths[ended] = np.asarray(info["episode_length"])[ended]

@@ -317,7 +317,7 @@ def test_the_report_shows_the_pursuit_ladder_from_the_stored_pilots(tmp_path):
         write_json_atomic(current / run.name / "DONE", {"job": run.spec()})
 
     with pytest.raises(common.ExperimentError, match="cannot be rerun"):
-        pursuit_pilot.random_returns(old, pilot)
+        pursuit_pilot.random_catches(old, pilot)
     text = decisive_report.pilot_section(
         decisive_report.Results(tmp_path / "results" / "decisive", TINY, TINY.seeds)
     )

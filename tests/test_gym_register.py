@@ -81,16 +81,18 @@ def test_import_registers_the_tasks_without_the_optional_libraries():
 
 
 def test_former_pursuit_versions_stay_registered_with_their_rules():
-    assert env_id("pursuit") == "swarm_mj/Pursuit-v5"
+    assert env_id("pursuit") == "swarm_mj/Pursuit-v6"
     rules = {
-        1: (1.0, 0.6, 0.2),
-        2: (1.0, 0.6, 0.2),
-        3: (0.75, 0.6, 0.2),
-        4: (0.75, 0.4, 0.2),
-        5: (0.75, 0.4, 0.25),
+        1: (1.0, 0.6, 0.2, 0.0),
+        2: (1.0, 0.6, 0.2, 0.0),
+        3: (0.75, 0.6, 0.2, 0.0),
+        4: (0.75, 0.4, 0.2, 0.0),
+        5: (0.75, 0.4, 0.25, 0.0),
+        6: (0.75, 0.4, 0.25, 1.0),
     }
-    for version, (flee_force, sense, catch) in rules.items():
+    for version, (flee_force, sense, catch, approach) in rules.items():
         env = gym.make_vec(f"swarm_mj/Pursuit-v{version}", num_envs=1, seed=0)
         assert env.task.config.flee_force == flee_force
         assert env.task.config.evader_sense_radius == sense
         assert env.task.config.catch_radius == catch
+        assert env.task.config.approach_weight == approach

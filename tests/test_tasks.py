@@ -57,11 +57,36 @@ def test_pursuit_catch_pays_and_respawns():
     place_agents(env, [[0.15, 0.0], [-0.15, 0.0], [0.8, 0.8]], world=0)
     place_agents(env, [[0.15, 0.0], [-0.6, 0.0], [0.8, 0.8]], world=1)
     obs, rew, term, trunc, info = env.step(zero_actions(env))
-    assert rew[:, 0].tolist() == [1.0, 0.0]
+    assert info["reward_terms"]["catch"].tolist() == [1.0, 0.0]
     assert info["events"]["catches"].tolist() == [1, 0]
     evader = env.sim.evader_pos()[0]
     assert np.linalg.norm(env.agent_positions()[0] - evader, axis=1).min() > 0.3
     assert (env.sim.evader_vel()[0] == 0).all()
+    # the shaping memory holds the distances to the respawned evader: its jump earns nothing
+    np.testing.assert_array_equal(env.task._prev_gap, env.task._gaps())
+
+
+def test_pursuit_approach_pays_for_closing_on_a_seen_evader_only():
+    env = swarm_mj.make_env("pursuit", num_envs=1, n_agents=3, seed=0, n_obstacles=0)
+    env.reset()
+    _place_evader(env, [0.0, 0.0])
+    # seen before and after; coming into view; never seen
+    place_agents(env, [[0.45, 0.0], [0.0, 0.501], [-0.9, -0.9]])
+    before = env.task._prev_gap = env.task._gaps()
+    towards = np.array([[[-1.0, 0.0], [0.0, -1.0], [1.0, 1.0]]], np.float32)
+    _, rew, _, _, info = env.step(towards)
+    after = env.task._gaps()[0]
+    assert before[0, 0] > after[0] and after[1] <= 0.5 < before[0, 1]  # as the test means
+    approach = info["reward_terms"]["approach"][0]
+    assert approach == pytest.approx(before[0, 0] - after[0], abs=1e-6)
+    assert rew[0, 0] == pytest.approx(approach + info["reward_terms"]["catch"][0], abs=1e-6)
+
+
+def test_pursuit_v5_rules_have_no_approach_term():
+    env = swarm_mj.make_env("pursuit", num_envs=1, n_agents=2, seed=0, approach_weight=0.0)
+    env.reset()
+    _, _, _, _, info = env.step(zero_actions(env))
+    assert sorted(info["reward_terms"]) == ["catch"]
 
 
 def test_pursuit_slot_shows_evader_only_within_visibility():

@@ -195,6 +195,7 @@ def _train(cfg, run, resume, make_env, episode_sink, progress) -> dict[str, Any]
         files.append_jsonl(run / "metrics.jsonl", row)
         last = iteration + 1 == cfg.num_iterations
         if eval_env is not None and ((iteration + 1) % cfg.eval_every == 0 or last):
+            term_sums: dict[str, np.ndarray] = {}
             returns, lengths = run_episodes(
                 eval_env,
                 policy.deterministic_act(cfg.eval_seed),
@@ -202,6 +203,7 @@ def _train(cfg, run, resume, make_env, episode_sink, progress) -> dict[str, Any]
                 cfg.max_steps,
                 episode_sink,
                 iteration=iteration + 1,
+                term_sums=term_sums,
             )
             evaluation = {
                 "iteration": iteration + 1,
@@ -209,6 +211,7 @@ def _train(cfg, run, resume, make_env, episode_sink, progress) -> dict[str, Any]
                 **summary(returns),
                 "mean_length": float(lengths.mean()),
                 "returns": returns.tolist(),
+                "term_returns": {k: v.tolist() for k, v in term_sums.items()},
             }
             files.append_jsonl(run / "eval.jsonl", evaluation)
             row["eval_return"] = evaluation["mean"]

@@ -1,4 +1,4 @@
-"""Pursuit-Evasion (``pursuit-v5``): find a fleeing evader and catch it together.
+"""Pursuit-Evasion (``pursuit-v6``): find a fleeing evader and catch it together.
 
 No VMAS scenario exists; the paper derives the task from Flocking by treating the target
 as a robber. Every rule of this version:
@@ -21,6 +21,10 @@ Lidar sees         obstacles and the evader
 Catch rule         caught when at least 2 pursuers have their centre within 0.25
                    of the evader's centre (v1-v4: 0.2)
 Reward (global)    ``catch``: +1 per catch
+                   ``approach``: over the pursuers that see the evader (within
+                   the visibility radius) before and after the step, previous
+                   minus current centre distance to it (v1-v5: none);
+                   distances are taken after a respawn, which earns nothing
 Respawn            a caught evader moves, in the same step, to the best of 32
                    uniform candidates: the one with the largest clearance from
                    every pursuer and obstacle, at rest
@@ -60,6 +64,15 @@ with no comms, seeds 0 and 1, 2M env steps, results in ``results/pilot/<version>
   Pursuit is "not learnable at this budget" (section 4), so the decisive suite runs no
   Pursuit condition and claim 1c is not decided. v5 stays the task's version; any further
   change needs an amendment of the pre-registration first.
+- v6, ladder step 5 (the pre-registration's amendment of 2026-12-18, made after the v1-v5
+  pilots): the ``approach`` shaping term, weight 1, beside the +1 per catch. Scripted
+  pursuers that drive at the evader whenever they see it catch 1.80 per episode under v5's
+  rules (``python -m training.experiments.pursuit_scripted``), so the rules allow catches
+  from what a pursuer observes; the learnt policies got little signal from a reward that
+  stays zero until two pursuers are close at once. The paper derives Pursuit from Flocking
+  "after modifying the reward", and Flocking is shaped towards its target. From v6 the
+  return includes the shaping, so the pilot and the suite measure catches (the episode sum
+  of the ``catch`` term) instead of the return. Everything else is v5's.
 """
 
 from __future__ import annotations
@@ -83,6 +96,7 @@ WANDER_NOISE = 0.5
 WANDER_FORCE = 0.5
 FLEE_FORCE = 0.75
 WALL_MARGIN = 0.25
+APPROACH_WEIGHT = 1.0
 RESPAWN_CANDIDATES = 32
 
 
@@ -109,6 +123,8 @@ class PursuitConfig(ObstacleConfig):
     1, the pursuers' top speed)."""
     wall_margin: float = WALL_MARGIN
     """Distance from a wall within which the evader is pushed back."""
+    approach_weight: float = APPROACH_WEIGHT
+    """Weight of the ``approach`` shaping term (v1-v5: 0, no such term)."""
 
     field_ranges: ClassVar[dict[str, Range]] = {
         "visibility_radius": positive,
@@ -119,21 +135,24 @@ class PursuitConfig(ObstacleConfig):
         "wander_force": between(0.0, 1.0),
         "flee_force": between(0.0, 1.0),
         "wall_margin": Range(0.0, ARENA_HALF, low_inclusive=False),
+        "approach_weight": non_negative,
     }
 
 
 @register_task
 class Pursuit(ObstacleTask):
     name = "pursuit"
-    version = "pursuit-v5"
+    version = "pursuit-v6"
     # the rules of earlier versions (v2 changed only the training network)
     former_versions = {
         1: {"flee_force": 1.0, "evader_sense_radius": 0.6, "catch_radius": 0.2},
         2: {"flee_force": 1.0, "evader_sense_radius": 0.6, "catch_radius": 0.2},
         3: {"evader_sense_radius": 0.6, "catch_radius": 0.2},
         4: {"catch_radius": 0.2},
+        5: {},
     }
-    state_attrs = ("_heading",)
+    former_versions = {v: {**rules, "approach_weight": 0.0} for v, rules in former_versions.items()}
+    state_attrs = ("_heading", "_prev_gap")
     Config = PursuitConfig
 
     @property
@@ -146,11 +165,17 @@ class Pursuit(ObstacleTask):
     def bind(self, sim):
         super().bind(sim)
         self._heading = np.zeros(sim.num_worlds)
+        self._prev_gap = np.zeros((sim.num_worlds, self.n_agents))
 
     def reset(self, ids, rng):
         self.place(ids, rng)
         self.sim.qvel[ids[:, None], self.sim.evader_dof] = 0.0
         self._heading[ids] = rng.uniform(-np.pi, np.pi, size=len(ids))
+        self._prev_gap[ids] = self._gaps()[ids]
+
+    def _gaps(self) -> np.ndarray:
+        """[W, N] centre distance from each pursuer to the evader."""
+        return np.linalg.norm(self.sim.agent_pos() - self.sim.evader_pos()[:, None], axis=-1)
 
     def control(self, t, rng):
         c, sim = self.config, self.sim
@@ -179,11 +204,19 @@ class Pursuit(ObstacleTask):
         sim.ctrl[:, sim.evader_ctrl[:2]] = force
 
     def reward(self):
-        gap = np.linalg.norm(self.sim.agent_pos() - self.sim.evader_pos()[:, None], axis=-1)
-        caught = (gap < self.config.catch_radius).sum(axis=1) >= self.config.catchers
-        return {"catch": caught.astype(np.float32)}, {"catches": caught.astype(np.int64)}
+        c, gap = self.config, self._gaps()
+        caught = (gap < c.catch_radius).sum(axis=1) >= c.catchers
+        terms = {"catch": caught.astype(np.float32)}
+        if c.approach_weight > 0:
+            # only pursuers that saw the evader on both sides of the step: coming into
+            # view (or a respawn) earns nothing
+            seen = (self._prev_gap <= c.visibility_radius) & (gap <= c.visibility_radius)
+            closer = np.where(seen, self._prev_gap - gap, 0.0).sum(axis=1)
+            terms["approach"] = (c.approach_weight * closer).astype(np.float32)
+        return terms, {"catches": caught.astype(np.int64), "_gap": gap}
 
     def update(self, events, rng):
+        self._prev_gap = events["_gap"]
         worlds = np.nonzero(events["catches"])[0]
         if len(worlds) == 0:
             return
@@ -199,6 +232,7 @@ class Pursuit(ObstacleTask):
         new = farthest_candidate(candidates, others, clearance)
         sim.qpos[worlds[:, None], sim.evader_qpos] = new
         sim.qvel[worlds[:, None], sim.evader_dof] = 0.0
+        self._prev_gap[worlds] = self._gaps()[worlds]
 
     def slot(self):
         rel = self.sim.evader_pos()[:, None] - self.sim.agent_pos()

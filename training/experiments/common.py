@@ -617,14 +617,22 @@ def _evaluate(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any
     torch.set_num_threads(threads)
     folder.mkdir(parents=True, exist_ok=True)
     sink = McapEpisodeSink(folder / MCAP_FILE, force=True, scene_worlds=MCAP_SCENE_WORLDS)
+    term_sums: dict[str, np.ndarray] = {}
     returns, lengths = run_episodes(
-        env, policy.deterministic_act(seed), seed, cfg.max_steps, sink, iteration=ckpt["iteration"]
+        env,
+        policy.deterministic_act(seed),
+        seed,
+        cfg.max_steps,
+        sink,
+        iteration=ckpt["iteration"],
+        term_sums=term_sums,
     )
     sink.close()
     result = {
         **summary(returns),
         "mean_length": float(lengths.mean()),
         "returns": returns.tolist(),
+        "term_returns": {k: v.tolist() for k, v in term_sums.items()},
         "source": job.source,
         "trained_with": {"comm_range": cfg.comm_range, "comm_dropout": cfg.comm_dropout},
         "evaluated_with": {k: job.config[k] for k in ("comm_range", "comm_dropout")},
@@ -651,10 +659,20 @@ def _random(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
     cfg = TrainConfig.from_dict({**job.config, "threads": threads})
     env = env_factory(threads)(cfg, cfg.eval_episodes, cfg.eval_seed)
     head, rng = head_for(env), np.random.default_rng(cfg.eval_seed)
+    term_sums: dict[str, np.ndarray] = {}
     returns, lengths = run_episodes(
-        env, lambda obs, pos: head.random(obs.shape[:2], rng), cfg.eval_seed, cfg.max_steps
+        env,
+        lambda obs, pos: head.random(obs.shape[:2], rng),
+        cfg.eval_seed,
+        cfg.max_steps,
+        term_sums=term_sums,
     )
-    result = {**summary(returns), "mean_length": float(lengths.mean()), "returns": returns.tolist()}
+    result = {
+        **summary(returns),
+        "mean_length": float(lengths.mean()),
+        "returns": returns.tolist(),
+        "term_returns": {k: v.tolist() for k, v in term_sums.items()},
+    }
     write_json_atomic(folder / "eval.json", result)
     return {k: result[k] for k in ("mean", "ci_low", "ci_high", "n")}
 

@@ -143,6 +143,19 @@ def colour(cond_id: str) -> str:
 
 
 # ---------------------------------------------------------------------- reading
+def primary(evaluation: dict[str, Any], task: str) -> dict[str, Any]:
+    """A stored evaluation with ``returns`` and ``mean`` in section 5's primary measure.
+    Pursuit's return includes the approach shaping from ``pursuit-v6``, so there they are
+    the catches per episode (amendment of 2026-12-18); other tasks keep their return."""
+    if task != "pursuit":
+        return evaluation
+    from training.evaluate import summary
+    from training.experiments.pursuit_pilot import episode_catches
+
+    catches = episode_catches(evaluation)
+    return {**evaluation, **summary(catches), "returns": catches.tolist()}
+
+
 class Results:
     """The finished jobs of one suite folder, looked up by condition and seed."""
 
@@ -182,14 +195,17 @@ class Results:
         return [s for s in self.seeds if self.done(self.job(cond_id, s)) is not None]
 
     def final(self, cond_id: str, seed: int) -> dict[str, Any] | None:
-        """The final deterministic evaluation (mean and the 100 episode returns)."""
+        """The final deterministic evaluation (mean and the 100 episode values) in the
+        primary measure (``primary``)."""
         job = self.job(cond_id, seed)
         if self.done(job) is None:
             return None
         if job.kind == "evaluate":
-            return json.loads((self.root / job.name / "eval.json").read_text())
-        rows = decisive.read_jsonl(self.root / job.name / "eval.jsonl")
-        return rows[-1] if rows else None
+            final = json.loads((self.root / job.name / "eval.json").read_text())
+        else:
+            rows = decisive.read_jsonl(self.root / job.name / "eval.jsonl")
+            final = rows[-1] if rows else None
+        return primary(final, self.condition(cond_id).task) if final else None
 
     def y(self, cond_id: str) -> list[float] | None:
         """Per-seed primary measure, only when every seed finished (section 6.2)."""
@@ -212,7 +228,8 @@ class Results:
         job = decisive.reference(self.budget, key)
         if self.done(job) is None:
             return None
-        return json.loads((self.root / job.name / "eval.json").read_text())
+        reference = json.loads((self.root / job.name / "eval.json").read_text())
+        return primary(reference, decisive.RANDOM[key][0])
 
     def codec(self, kind: str, seed: int) -> dict[str, Any] | None:
         marker = self.done(decisive.codec(self.budget, kind, seed))

@@ -3,7 +3,7 @@
 Pursuit with no comms and with a frozen agnostic codec (uniform samples within Pursuit's
 observation bounds, sets 1-4, 15000 x 256 pre-training steps), seeds 0 and 1, 2M env steps.
 Only the no-comms runs are read by the rule: seed s passes when, over the 100 final
-evaluation episodes (``eval_seed`` 12345), its mean return (catches) c and the uniform-random
+evaluation episodes (``eval_seed`` 12345), its mean catches c and the uniform-random
 policy's mean r on the same episodes (a job of the pilot, ``evals/random-pursuit-n4``)
 satisfy c >= r + 0.5, c >= 2 r, and the 95% t interval
 of the mean of the per-episode differences (policy - random) lies above 0. The pilot passes
@@ -49,10 +49,20 @@ def run(budget: Budget, comms: str, seed: int) -> Job:
     return train_job(budget, TASK, seed, comms, codec(budget, seed) if comms != "none" else None)
 
 
-LADDER_LAST = "pursuit-v5"
-"""The last task version section 4's ladder allows (its step 4, a catch radius of 0.25):
-if this version's pilot fails, Pursuit is "not learnable at this budget", and 1c-s and 1c-n
-are not decided (p = 1). A further change needs an amendment first."""
+LADDER_LAST = "pursuit-v6"
+"""The last task version section 4's ladder allows (step 5 of the amendment of 2026-12-18,
+the approach shaping): if this version's pilot fails, Pursuit is "not learnable at this
+budget", and 1c-s and 1c-n are not decided (p = 1). A further change needs an amendment
+first."""
+
+
+def episode_catches(evaluation: dict) -> np.ndarray:
+    """Catches in each episode of a stored evaluation: the episode sums of the ``catch``
+    term. Evaluations stored before ``pursuit-v6`` have no term sums, and their return was
+    the catches (the shaping came with v6)."""
+    if "term_returns" in evaluation:
+        return np.asarray(evaluation["term_returns"]["catch"])
+    return np.asarray(evaluation["returns"])
 
 SEED_MAJOR = False
 """Run the jobs in list order: the no-comms runs of every seed first, as they alone decide
@@ -85,9 +95,9 @@ def random_reference(budget: Budget) -> Job:
     return random_job(budget, TASK)
 
 
-def random_returns(root: Path, budget: Budget) -> np.ndarray:
-    """The random reference's returns, computed now (with this code) if not stored yet,
-    which only this code's own task version may do."""
+def random_catches(root: Path, budget: Budget) -> np.ndarray:
+    """The random reference's catches per episode, computed now (with this code) if not
+    stored yet, which only this code's own task version may do."""
     from swarm_mj.tasks.pursuit import Pursuit
 
     job = random_reference(budget)
@@ -98,7 +108,10 @@ def random_returns(root: Path, budget: Budget) -> np.ndarray:
                 f"not {root.parent.name}: its random policy cannot be rerun here"
             )
         execute(job, root, threads=1)
-    return np.asarray(json.loads((root / job.name / "eval.json").read_text())["returns"])
+    return episode_catches(json.loads((root / job.name / "eval.json").read_text()))
+
+
+random_returns = random_catches  # its former name: before pursuit-v6 the return was the catches
 
 
 def verdict(policy: np.ndarray, random: np.ndarray) -> tuple[bool, dict[str, float]]:
@@ -120,8 +133,8 @@ def seed_verdicts(root: Path, budget: Budget) -> dict[int, tuple[bool, dict] | N
             out[seed] = None
             continue
         rows = (folder / "eval.jsonl").read_text().splitlines()
-        returns = np.asarray(json.loads(rows[-1])["returns"])
-        out[seed] = verdict(returns, random_returns(root, budget))
+        policy = episode_catches(json.loads(rows[-1]))
+        out[seed] = verdict(policy, random_catches(root, budget))
     return out
 
 
