@@ -307,13 +307,16 @@ def test_the_report_shows_the_pursuit_ladder_from_the_stored_pilots(tmp_path):
     (old / "runs").mkdir(parents=True)
     current = pilots / Pursuit.version / "pilot"
     random = pursuit_pilot.random_reference(pilot)
-    write_json_atomic(current / random.name / "eval.json", {"returns": [0.0] * 100})
+    # the rule reads catches (the ``catch`` term), not the return with its shaping
+    shaped = {"returns": [-1.0] * 100, "term_returns": {"catch": [0.0] * 100}}
+    write_json_atomic(current / random.name / "eval.json", shaped)
     write_json_atomic(current / random.name / "DONE", {"job": random.spec()})
     for seed, catches in ((0, 1.0), (1, 0.2)):  # seed 1 falls short of +0.5
         run = pursuit_pilot.run(pilot, "none", seed)
-        returns = [catches + 0.5 * (k % 2) for k in range(100)]
+        per_episode = [catches + 0.5 * (k % 2) for k in range(100)]
+        row = {"returns": [c + 3.0 for c in per_episode], "term_returns": {"catch": per_episode}}
         (current / run.name).mkdir(parents=True)
-        (current / run.name / "eval.jsonl").write_text(json.dumps({"returns": returns}) + "\n")
+        (current / run.name / "eval.jsonl").write_text(json.dumps(row) + "\n")
         write_json_atomic(current / run.name / "DONE", {"job": run.spec()})
 
     with pytest.raises(common.ExperimentError, match="cannot be rerun"):
@@ -323,3 +326,14 @@ def test_the_report_shows_the_pursuit_ladder_from_the_stored_pilots(tmp_path):
     )
     assert "| pursuit-v1 | no random reference stored | - | - |" in text
     assert f"| {Pursuit.version} | +1.25 [1.20, 1.30] | +0.45 [0.40, 0.50] | fails |" in text
+
+
+def test_pursuit_is_measured_in_catches_and_other_tasks_in_return():
+    """Amendment of 2026-12-18: Pursuit's return includes the approach shaping, so its
+    primary measure is the episode sum of the ``catch`` term."""
+    stored = {"mean": 5.5, "returns": [5.0, 6.0], "term_returns": {"catch": [1.0, 2.0]}}
+    pursuit = decisive_report.primary(stored, "pursuit")
+    assert pursuit["returns"] == [1.0, 2.0] and pursuit["mean"] == 1.5
+    assert decisive_report.primary(stored, "discovery") is stored
+    # stored before pursuit-v6: no term sums, and the return was the catches
+    assert decisive_report.primary({"returns": [3.0]}, "pursuit")["mean"] == 3.0

@@ -82,6 +82,19 @@ def test_pursuit_approach_pays_for_closing_on_a_seen_evader_only():
     assert rew[0, 0] == pytest.approx(approach + info["reward_terms"]["catch"][0], abs=1e-6)
 
 
+def test_an_evaluations_term_sums_add_up_to_its_returns():
+    from swarm_mj.episodes import run_episodes
+
+    env = swarm_mj.make_env("pursuit", num_envs=8, n_agents=4, seed=0, max_steps=50)
+    rng = np.random.default_rng(0)
+    term_sums = {}
+    returns, _ = run_episodes(
+        env, lambda obs, pos: rng.uniform(-1, 1, (8, 4, 2)), 3, 50, term_sums=term_sums
+    )
+    assert sorted(term_sums) == ["approach", "catch"] and term_sums["approach"].any()
+    np.testing.assert_allclose(term_sums["catch"] + term_sums["approach"], returns, atol=1e-4)
+
+
 def test_pursuit_v5_rules_have_no_approach_term():
     env = swarm_mj.make_env("pursuit", num_envs=1, n_agents=2, seed=0, approach_weight=0.0)
     env.reset()

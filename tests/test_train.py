@@ -86,6 +86,7 @@ def test_trains_each_comms_variant(tmp_path, codec_path, comms):
     assert ("codec/ood_rate" in row) == (comms == "agnostic")
     evals = _rows(run / "eval.jsonl")
     assert [e["iteration"] for e in evals] == [2, 3] and evals[0]["n"] == 3
+    assert evals[-1]["term_returns"] == {"covering": evals[-1]["returns"]}  # its one term
     config = json.loads((run / "config.json").read_text())
     assert config["train"]["comms"] == comms and config["env"]["env"]["max_steps"] == 10
     assert (run / "codec.pt").exists() == (comms == "specific")

@@ -628,6 +628,10 @@ CURVE_PANELS = {
         "Experiment 1, Pursuit (4 agents)",
         ["P-agn-uniform", "P-spec-discovery", "P-none"],
     ),
+    "exp1_pursuit_catches": (
+        "Experiment 1, Pursuit: catches",
+        ["P-agn-uniform", "P-spec-discovery", "P-none"],
+    ),
     "controls": (
         "Controls, Discovery (4 agents)",
         [
@@ -653,20 +657,24 @@ CURVE_PANELS = {
     ),
     "sources": ("Source runs (own task)", ["F-spec", "D-spec"]),
 }
+CURVE_METRIC = {"exp1_pursuit_catches": ("reward/catch", "training catches")}
+"""Panels that draw another metric than the training return: Pursuit's return includes
+the approach shaping from ``pursuit-v6``, so its catches are drawn beside it."""
 
 
 def curves_section(res: Results, figdir: Path) -> str:
     """Mean training return over env steps with a 95% band, one panel per task and
     experiment, the conditions in fixed colours (as the paper draws them)."""
     plt = _pyplot()
-    fig, axes = plt.subplots(2, 4, figsize=(14, 6), squeeze=False, layout="constrained")
-    for ax, (title, conds) in zip(axes.flat, CURVE_PANELS.values(), strict=True):
+    fig, axes = plt.subplots(3, 3, figsize=(14, 9), squeeze=False, layout="constrained")
+    for ax, (panel, (title, conds)) in zip(axes.flat, CURVE_PANELS.items(), strict=True):
+        key, label = CURVE_METRIC.get(panel, ("episode_return", "training return"))
         for cond_id in conds:
             style = "--" if cond_id == "D-spec" and "Discovery" in title else "-"
-            _band(ax, res, cond_id, "episode_return", cond_id, colour(cond_id), style)
+            _band(ax, res, cond_id, key, cond_id, colour(cond_id), style)
         ax.set_title(title)
         ax.set_xlabel("env steps")
-        ax.set_ylabel("training return")
+        ax.set_ylabel(label)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="upper left")
         else:
@@ -677,7 +685,9 @@ def curves_section(res: Results, figdir: Path) -> str:
             "## Training curves",
             "Mean training episode return (64 episodes per iteration per seed) over env "
             "steps, with the 95% t band over seeds; the dashed Discovery curve is the "
-            "Discovery source run (D-spec), the reference the paper draws.",
+            "Discovery source run (D-spec), the reference the paper draws. Pursuit's "
+            "return includes the approach shaping (from `pursuit-v6`), so its training "
+            "catches per episode are drawn beside it.",
             f"![training curves](figures/{path.name})",
         ]
     )
