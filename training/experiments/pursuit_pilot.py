@@ -64,6 +64,7 @@ def episode_catches(evaluation: dict) -> np.ndarray:
         return np.asarray(evaluation["term_returns"]["catch"])
     return np.asarray(evaluation["returns"])
 
+
 SEED_MAJOR = False
 """Run the jobs in list order: the no-comms runs of every seed first, as they alone decide
 the pilot; the codecs and agnostic runs (recorded, never read by the rule) after them."""
