@@ -62,8 +62,8 @@ with no comms, seeds 0 and 1, 2M env steps, results in ``results/pilot/<version>
   v4's. Its pilot failed: seed 1 passed (+0.78 [0.63, 0.93] catches per episode over the
   random policy's 0.01) but seed 0 did not (+0.25 [0.16, 0.34]). The ladder is exhausted:
   Pursuit is "not learnable at this budget" (section 4), so the decisive suite runs no
-  Pursuit condition and claim 1c is not decided. v5 stays the task's version; any further
-  change needs an amendment of the pre-registration first.
+  Pursuit condition and claim 1c is not decided. A further change needed an amendment of
+  the pre-registration first (v6).
 - v6, ladder step 5 (the pre-registration's amendment of 2026-12-18, made after the v1-v5
   pilots): the ``approach`` shaping term, weight 1, beside the +1 per catch. Scripted
   pursuers that drive at the evader whenever they see it catch 1.80 per episode under v5's
@@ -73,6 +73,9 @@ with no comms, seeds 0 and 1, 2M env steps, results in ``results/pilot/<version>
   "after modifying the reward", and Flocking is shaped towards its target. From v6 the
   return includes the shaping, so the pilot and the suite measure catches (the episode sum
   of the ``catch`` term) instead of the return. Everything else is v5's.
+  Its pilot passed: the no-comms policies caught 2.28 and 2.59 evaders per episode, +2.27
+  [2.05, 2.49] and +2.58 [2.38, 2.78] over the random policy's 0.01, more than the scripted
+  chase. Its agnostic runs (recorded, never read by the rule) have not run yet.
 """
 
 from __future__ import annotations
