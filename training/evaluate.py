@@ -134,6 +134,20 @@ def summary(values: np.ndarray) -> dict[str, float]:
     return {"mean": mean, "ci_low": low, "ci_high": high, "n": int(np.asarray(values).size)}
 
 
+def episodes_record(
+    returns: np.ndarray, lengths: np.ndarray, term_sums: dict[str, np.ndarray]
+) -> dict[str, Any]:
+    """What a stored evaluation holds of its episodes: the summary of the returns, the mean
+    length, every episode's return, and each reward term's episode sums (``run_episodes``'s
+    ``term_sums``)."""
+    return {
+        **summary(returns),
+        "mean_length": float(lengths.mean()),
+        "returns": returns.tolist(),
+        "term_returns": {name: sums.tolist() for name, sums in term_sums.items()},
+    }
+
+
 # ---------------------------------------------------------------------- command line
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(

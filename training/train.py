@@ -35,7 +35,7 @@ from training import checkpoint as files
 from training.checkpoint import CHECKPOINT, load_checkpoint, resolve_checkpoint  # noqa: F401
 from training.config import TrainConfig, add_config_arguments, config_overrides
 from training.envs import MakeEnv, build_env, default_make_env  # noqa: F401
-from training.evaluate import evaluate_checkpoint, summary  # noqa: F401
+from training.evaluate import episodes_record, evaluate_checkpoint, summary  # noqa: F401
 from training.ippo import RolloutStorage, ppo_loss, update_kl_coeff
 from training.policy import Comms, Links, Policy, build_policy, head_for, load_policy  # noqa: F401
 from training.rollout import collect_rollout, fill_values
@@ -208,10 +208,7 @@ def _train(cfg, run, resume, make_env, episode_sink, progress) -> dict[str, Any]
             evaluation = {
                 "iteration": iteration + 1,
                 "step": global_step,
-                **summary(returns),
-                "mean_length": float(lengths.mean()),
-                "returns": returns.tolist(),
-                "term_returns": {k: v.tolist() for k, v in term_sums.items()},
+                **episodes_record(returns, lengths, term_sums),
             }
             files.append_jsonl(run / "eval.jsonl", evaluation)
             row["eval_return"] = evaluation["mean"]

@@ -601,7 +601,7 @@ def _evaluate(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any
     from swarm_mj.episodes import run_episodes
     from swarm_mj.record import McapEpisodeSink
     from training.checkpoint import CHECKPOINT
-    from training.evaluate import summary
+    from training.evaluate import episodes_record
     from training.policy import Links, load_policy
 
     source = root / job.source
@@ -629,10 +629,7 @@ def _evaluate(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any
     )
     sink.close()
     result = {
-        **summary(returns),
-        "mean_length": float(lengths.mean()),
-        "returns": returns.tolist(),
-        "term_returns": {k: v.tolist() for k, v in term_sums.items()},
+        **episodes_record(returns, lengths, term_sums),
         "source": job.source,
         "trained_with": {"comm_range": cfg.comm_range, "comm_dropout": cfg.comm_dropout},
         "evaluated_with": {k: job.config[k] for k in ("comm_range", "comm_dropout")},
@@ -653,7 +650,7 @@ def random_job(budget: Budget, task: str, n_agents: int = 4) -> Job:
 def _random(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
     from swarm_mj.episodes import run_episodes
     from training.config import TrainConfig
-    from training.evaluate import summary
+    from training.evaluate import episodes_record
     from training.policy import head_for
 
     cfg = TrainConfig.from_dict({**job.config, "threads": threads})
@@ -667,12 +664,7 @@ def _random(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
         cfg.max_steps,
         term_sums=term_sums,
     )
-    result = {
-        **summary(returns),
-        "mean_length": float(lengths.mean()),
-        "returns": returns.tolist(),
-        "term_returns": {k: v.tolist() for k, v in term_sums.items()},
-    }
+    result = episodes_record(returns, lengths, term_sums)
     write_json_atomic(folder / "eval.json", result)
     return {k: result[k] for k in ("mean", "ci_low", "ci_high", "n")}
 

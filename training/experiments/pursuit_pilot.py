@@ -11,7 +11,7 @@ when both seeds pass; otherwise the ladder of section 4 changes the task (a new 
 version) and the pilot runs again.
 
 ``python -m training.experiments pursuit-pilot --budget pilot --out
-results/pilot/pursuit-v2`` runs it (resumable; the folder names the task version the
+results/pilot/pursuit-v6`` runs it (resumable; the folder names the task version the
 pre-registration asks for, a new version gets a new folder); with ``--table`` it prints
 each seed's figures and the verdict.
 """

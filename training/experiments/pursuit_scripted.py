@@ -21,7 +21,9 @@ import argparse
 
 import numpy as np
 
-EVAL_SEED = 12345
+from training.config import TrainConfig
+
+EVAL_SEED = TrainConfig.eval_seed
 EPISODES = 100
 POLICIES = ("random", "visible-chase", "oracle-chase")
 
@@ -30,6 +32,8 @@ def catches(policy: str, rules: dict | None = None, seed: int = EVAL_SEED) -> np
     """Catches in each of the ``EPISODES`` episodes played by the scripted ``policy``."""
     import swarm_mj
 
+    if policy not in POLICIES:
+        raise ValueError(f"unknown policy {policy!r}: choose one of {', '.join(POLICIES)}")
     env = swarm_mj.make_env("pursuit", num_envs=EPISODES, n_agents=4, **(rules or {}))
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
@@ -43,14 +47,12 @@ def catches(policy: str, rules: dict | None = None, seed: int = EVAL_SEED) -> np
             action = rng.uniform(-1.0, 1.0, pos.shape)
         elif policy == "oracle-chase":
             action = chase
-        elif policy == "visible-chase":
+        else:  # visible-chase
             heading += rng.normal(0.0, 0.3, heading.shape)
             wander = np.stack([np.cos(heading), np.sin(heading)], -1)
             wander = np.where(np.abs(pos) > 0.85, -np.sign(pos), wander)
             seen = np.linalg.norm(to_evader, axis=-1, keepdims=True) <= env.task.slot_bound
             action = np.where(seen, chase, wander)
-        else:
-            raise ValueError(f"unknown policy {policy!r}: choose one of {', '.join(POLICIES)}")
         _, _, _, _, info = env.step(action.astype(np.float32))
         total += info["events"]["catches"]
     return total
@@ -74,8 +76,15 @@ def table(rules_version: int | None = None) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from swarm_mj.tasks.pursuit import Pursuit
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rules", type=int, help="play former version N's rules")
+    parser.add_argument(
+        "--rules",
+        type=int,
+        choices=sorted(Pursuit.former_versions),
+        help="play former version N's rules",
+    )
     args = parser.parse_args(argv)
     print("\n".join(table(args.rules)))
     return 0
