@@ -5,6 +5,7 @@ import pytest
 from helpers import place_agents, zero_actions
 
 import swarm_mj
+from swarm_mj.tasks.pursuit import Pursuit
 
 
 def _park_targets(env, far=(-0.9, 0.9)):
@@ -96,7 +97,8 @@ def test_an_evaluations_term_sums_add_up_to_its_returns():
 
 
 def test_pursuit_v5_rules_have_no_approach_term():
-    env = swarm_mj.make_env("pursuit", num_envs=1, n_agents=2, seed=0, approach_weight=0.0)
+    v5_rules = Pursuit.former_versions[5]
+    env = swarm_mj.make_env("pursuit", num_envs=1, n_agents=2, seed=0, **v5_rules)
     env.reset()
     _, _, _, _, info = env.step(zero_actions(env))
     assert sorted(info["reward_terms"]) == ["catch"]
