@@ -19,6 +19,7 @@ from training.experiments.common import (
     run_jobs,
     update_manifest,
 )
+from training.experiments.estimate import time_box
 
 
 def _seeds(text: str) -> tuple[int, ...]:
@@ -104,6 +105,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="git-commit each finished job's compact results as it finishes (results/ in "
         "a checkout), so a session that ends loses none",
     )
+    parser.add_argument(
+        "--hours",
+        type=float,
+        default=None,
+        metavar="H",
+        help="a time box: start only the jobs expected to end within H hours (the speeds of "
+        "--plan's estimate), let the running ones finish, then exit; a later start goes on",
+    )
     parser.add_argument("--quiet", action="store_true", help="only warnings and errors")
     return parser
 
@@ -161,6 +170,9 @@ def main(argv: list[str] | None = None) -> int:
             raise ExperimentError(f"--jobs must be >= 1, got {args.jobs}")
         if args.jobs > 1 and args.threads not in (None, 1):
             raise ExperimentError("--jobs runs each job on one thread; drop --threads")
+        if args.hours is not None and not args.hours > 0:
+            raise ExperimentError(f"--hours must be > 0, got {args.hours}")
+        args.deadline = None if args.hours is None else time.time() + args.hours * 3600
         if args.command in SUITES:
             return _run_suite(SUITES[args.command], budget, root, args)
         if args.plan:
@@ -186,13 +198,15 @@ def main(argv: list[str] | None = None) -> int:
             done=len(outcome.done),
             skipped=len(outcome.skipped),
             failed=len(outcome.failed),
+            deferred=len(outcome.deferred),
         )
     except UserError as exc:  # ExperimentError, and a bad config or codec of a job
         print(f"training.experiments: error: {exc}", file=sys.stderr)
         return EXIT_USER_ERROR
     summary = (
         f"{args.command} ({budget.name}): {len(outcome.done)} run, {len(outcome.skipped)} "
-        f"skipped, {len(outcome.failed)} failed, {len(outcome.blocked)} blocked -> {root}"
+        f"skipped, {len(outcome.failed)} failed, {len(outcome.blocked)} blocked, "
+        f"{len(outcome.deferred)} left for a later start -> {root}"
     )
     print(summary, file=sys.stderr)
     for name, error in outcome.failed.items():
@@ -202,6 +216,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(jobs, root: Path, args, seed_major: bool):
     """``run_jobs`` with the command line's scheduling flags."""
+    fits = None if args.deadline is None else time_box(root, jobs, args.deadline)
     return run_jobs(
         jobs,
         root,
@@ -211,6 +226,7 @@ def _run(jobs, root: Path, args, seed_major: bool):
         workers=args.jobs,
         seed_major=seed_major,
         on_done=git_committer(root) if args.commit else None,
+        fits=fits,
     )
 
 
@@ -232,7 +248,7 @@ def _run_suite(module, budget, root: Path, args) -> int:
     if args.plan:  # a look only: nothing is written
         describe_plan()
         return 0
-    t0, totals = time.time(), {"done": 0, "skipped": 0, "failed": 0}
+    t0, totals = time.time(), {"done": 0, "skipped": 0, "failed": 0, "deferred": 0}
     append_event(root, event="invocation", command=module.NAME, seeds=budget.seeds)
     while True:
         jobs = describe_plan()
@@ -242,10 +258,17 @@ def _run_suite(module, budget, root: Path, args) -> int:
         outcome = _run(jobs, root, args, seed_major=False)
         totals["done"] += len(outcome.done)
         totals["failed"] += len(outcome.failed)
+        totals["deferred"] = len(outcome.deferred)
         for name, error in outcome.failed.items():
             print(f"  failed: {name}: {error}", file=sys.stderr)
-        if not outcome.ok or not outcome.done:
+        if not outcome.ok or not outcome.done or outcome.deferred:
             break
+    if totals["deferred"]:
+        print(
+            f"{module.NAME}: --hours {args.hours:g} is up; {totals['deferred']} job(s) of "
+            "this plan left for a later start (the same command goes on)",
+            file=sys.stderr,
+        )
     append_event(
         root, event="invocation_end", command=module.NAME, wall_s=time.time() - t0, **totals
     )

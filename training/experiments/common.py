@@ -705,6 +705,8 @@ class Outcome:
     skipped: list[str] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
     blocked: list[str] = field(default_factory=list)
+    deferred: list[str] = field(default_factory=list)
+    """Jobs not started because they would not end in the time box (``--hours``)."""
     on_done: Callable[[Job], None] | None = None
     """Called after each job's ``DONE`` (``--commit``: commit its compact results)."""
 
@@ -740,10 +742,12 @@ def run_jobs(
     workers: int = 1,
     seed_major: bool = True,
     on_done: Callable[[Job], None] | None = None,
+    fits: Callable[[Job], bool] | None = None,
 ) -> Outcome:
     """Run every unfinished job, skipping finished ones; a failed job blocks only its
     dependents, the rest go on (a long sweep should not die of one bad run). ``workers`` >
-    1 runs that many jobs at once in local processes, each with one thread."""
+    1 runs that many jobs at once in local processes, each with one thread. ``fits(job)``
+    false leaves a job (and what needs it) for a later start: the time box of ``--hours``."""
     root = Path(root)
     outcome = Outcome(on_done=on_done)
     todo, jobs = [], unique(jobs)
@@ -755,12 +759,18 @@ def run_jobs(
     if outcome.skipped:
         log.info("%d of %d jobs already finished, skipped", len(outcome.skipped), len(jobs))
     todo = ordered(todo, done=outcome.skipped, seed_major=seed_major)
+    fits = fits or (lambda job: True)
     if use_ray:
-        _run_ray(todo, root, outcome, ray_address, seed_major)
+        _run_ray(todo, root, outcome, ray_address, seed_major, fits)
     elif workers > 1:
-        _run_pool(todo, root, outcome, workers, seed_major)
+        _run_pool(todo, root, outcome, workers, seed_major, fits)
     else:
-        _run_sequential(todo, root, outcome, threads or os.cpu_count() or 1)
+        _run_sequential(todo, root, outcome, threads or os.cpu_count() or 1, fits)
+    if outcome.deferred:
+        log.info(
+            "%d job(s) left for a later start: they would not end within --hours",
+            len(outcome.deferred),
+        )
     return outcome
 
 
@@ -785,13 +795,16 @@ def git_committer(root: Path) -> Callable[[Job], None]:
     return commit
 
 
-def _run_sequential(todo: list[Job], root: Path, outcome: Outcome, threads: int) -> None:
+def _run_sequential(todo: list[Job], root: Path, outcome: Outcome, threads: int, fits) -> None:
     broken: set[str] = set()
     for k, job in enumerate(todo, 1):
         if broken & set(job.deps):
             broken.add(job.name)
             outcome.blocked.append(job.name)
             log.warning("[%d/%d] %s: not run, a dependency failed", k, len(todo), job.name)
+            continue
+        if set(outcome.deferred) & set(job.deps) or not fits(job):
+            outcome.deferred.append(job.name)
             continue
         log.info("[%d/%d] %s: started", k, len(todo), job.name)
         append_event(root, event="start", job=job.name)
@@ -807,7 +820,7 @@ def _run_sequential(todo: list[Job], root: Path, outcome: Outcome, threads: int)
         log.info("[%d/%d] %s: done (%s)", k, len(todo), job.name, _describe(marker))
 
 
-def _run_ray(todo: list[Job], root: Path, outcome: Outcome, address, seed_major=True) -> None:
+def _run_ray(todo: list[Job], root: Path, outcome: Outcome, address, seed_major, fits) -> None:
     """The jobs as Ray tasks, on a local instance sized to this machine or a cluster."""
     try:
         import ray
@@ -840,10 +853,12 @@ def _run_ray(todo: list[Job], root: Path, outcome: Outcome, address, seed_major=
         except ray.exceptions.RayTaskError as exc:
             return ref, None, str(exc.cause if exc.cause else exc)
 
-    _schedule(todo, root, outcome, capacity, submit, wait_one, seed_major)
+    _schedule(todo, root, outcome, capacity, submit, wait_one, seed_major, fits)
 
 
-def _run_pool(todo: list[Job], root: Path, outcome: Outcome, workers: int, seed_major=True) -> None:
+def _run_pool(
+    todo: list[Job], root: Path, outcome: Outcome, workers: int, seed_major, fits
+) -> None:
     """The jobs in ``workers`` local processes (one core each), without Ray."""
     import concurrent.futures
     import multiprocessing
@@ -869,7 +884,7 @@ def _run_pool(todo: list[Job], root: Path, outcome: Outcome, workers: int, seed_
             except Exception as exc:  # noqa: BLE001 - reported, dependents blocked
                 return future, None, f"{type(exc).__name__}: {exc}"
 
-        _schedule(todo, root, outcome, workers, submit, wait_one, seed_major)
+        _schedule(todo, root, outcome, workers, submit, wait_one, seed_major, fits)
 
 
 def die_with_parent(parent: int) -> None:
@@ -889,12 +904,13 @@ def die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
-def _schedule(todo, root, outcome, capacity, submit, wait_one, seed_major=True) -> None:
+def _schedule(todo, root, outcome, capacity, submit, wait_one, seed_major, fits) -> None:
     """Submit jobs as their dependencies finish, lowest (seed, position) first, keeping no
     more CPUs in flight than ``capacity``: a pool alone would run every dependency-free job
     of every seed before the dependents of seed 0, so a cut-short sweep would hold no
-    complete seed. ``submit(job) -> handle``; ``wait_one(handles) -> (handle, marker,
-    error)`` for the first job to end."""
+    complete seed. A ready job that ``fits`` refuses is passed over for the next one, and
+    is asked again whenever a core frees. ``submit(job) -> handle``; ``wait_one(handles)
+    -> (handle, marker, error)`` for the first job to end."""
     index = {job.name: i for i, job in enumerate(todo)}
     waiting = {job.name: {d for d in job.deps if d in index} for job in todo}
 
@@ -904,14 +920,25 @@ def _schedule(todo, root, outcome, capacity, submit, wait_one, seed_major=True) 
     ready = [key(job) for job in todo if not waiting[job.name]]
     heapq.heapify(ready)
     in_flight: dict[Any, Job] = {}
+    started: set[str] = set()
     used = 0
     while ready or in_flight:
+        passed_over = []
         while ready and (not in_flight or used + todo[ready[0][1]].cpus <= capacity):
-            job = todo[heapq.heappop(ready)[1]]
+            item = heapq.heappop(ready)
+            job = todo[item[1]]
+            if not fits(job):
+                passed_over.append(item)
+                continue
             in_flight[submit(job)] = job
+            started.add(job.name)
             used += job.cpus
             append_event(root, event="start", job=job.name)
             log.info("%s: started", job.name)
+        for item in passed_over:
+            heapq.heappush(ready, item)
+        if not in_flight:  # every ready job is passed over: nothing will change
+            break
         handle, marker, error = wait_one(in_flight)
         job = in_flight.pop(handle)
         used -= job.cpus
@@ -929,6 +956,9 @@ def _schedule(todo, root, outcome, capacity, submit, wait_one, seed_major=True) 
                 deps.discard(job.name)
                 if not deps:
                     heapq.heappush(ready, key(other))
+    outcome.deferred += [
+        job.name for job in todo if job.name not in started and job.name not in outcome.blocked
+    ]
 
 
 def _block_dependents(failed: str, todo: list[Job], waiting: dict[str, set], outcome) -> None:

@@ -13,10 +13,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from training.experiments import decisive, decisive_report
-from training.experiments.common import Budget, Job, is_done, read_done
+from training.experiments.common import Budget, Job, is_done
 from training.experiments.decisive import (
     CODECS,
     CONDITIONS,
@@ -30,6 +28,7 @@ from training.experiments.decisive import (
     reference,
     run,
 )
+from training.experiments.estimate import estimate
 
 NAME = decisive.NAME
 TITLE = "Decisive suite (pre-registered)"
@@ -77,53 +76,6 @@ def exp4_ready(root: Path, budget: Budget, seeds, state) -> bool:
 
 def unfinished(root: Path, jobs: list[Job]) -> list[Job]:
     return [job for job in jobs if not is_done(root, job)]
-
-
-# ---------------------------------------------------------------------- the estimate
-DEFAULT_SPS = {256: 2200.0, 512: 770.0}
-"""Env-steps/s of one 1-thread fp32 job at width 256 and 512, 4 agents, measured on an AMD
-EPYC (2 cores) with a second job beside it; used until the suite has its own runs."""
-AGENT_FACTOR = {3: 1.1, 4: 1.0, 5: 0.8, 10: 0.45}
-"""Speed relative to 4 agents (section 7's ratios; 3 agents assumed a little faster)."""
-DEFAULT_CODEC_S = 400.0
-
-
-def _speed(done_runs: list[dict], job: Job) -> float:
-    """Measured env-steps/s of finished runs like ``job`` (task, agents, width), else the
-    defaults above."""
-    key = (job.config["task"], job.config["n_agents"], job.config.get("width", 256))
-    same = [d["result"]["sps"] for d in done_runs if _key(d) == key and d["result"].get("sps")]
-    if same:
-        return float(np.mean(same))
-    width = key[2]
-    return DEFAULT_SPS.get(width, DEFAULT_SPS[256]) * AGENT_FACTOR.get(key[1], 4 / key[1])
-
-
-def _key(done: dict) -> tuple:
-    c = done["job"]["config"]
-    return (c["task"], c["n_agents"], c.get("width", 256))
-
-
-def estimate(root: Path, jobs: list[Job], workers: int) -> dict[str, float]:
-    """Core-hours and wall hours of the unfinished ``jobs`` with ``workers`` parallel jobs."""
-    markers = [read_done(root, j.name) for j in jobs]
-    done_runs = [m for m in markers if m is not None and m["job"]["kind"] == "train"]
-    codec_walls = [m["wall_s"] for m in markers if m is not None and m["job"]["kind"] == "pretrain"]
-    codec_s = float(np.mean(codec_walls)) if codec_walls else DEFAULT_CODEC_S
-    seconds, steps = 0.0, 0
-    for job, marker in zip(jobs, markers, strict=True):
-        if is_done(root, job):
-            continue
-        if job.kind == "train":
-            previous = marker["job"]["config"]["steps"] if marker else 0
-            todo = job.config["steps"] - previous
-            steps += todo
-            seconds += todo / _speed(done_runs, job)
-        elif job.kind == "pretrain":
-            seconds += codec_s
-        else:
-            seconds += 30.0
-    return {"steps": steps, "core_h": seconds / 3600, "wall_h": seconds / 3600 / max(workers, 1)}
 
 
 def describe(root: Path, budget: Budget, seeds, jobs: list[Job], workers: int) -> list[str]:

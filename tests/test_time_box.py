@@ -1,0 +1,105 @@
+"""``--hours``: jobs that would not end in the time box are left, with what needs them, for
+a later start; and the estimate it rests on."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+
+from training.experiments import common
+from training.experiments.__main__ import main
+from training.experiments.common import Job, run_jobs, write_json_atomic
+from training.experiments.estimate import Speeds, time_box
+
+CODEC = Job("codecs/discovery-uniform-s0", "pretrain", 0, {})
+RUN_CONFIG = {"task": "discovery", "n_agents": 4, "steps": 120}
+DEPENDENT = Job("runs/a-s0", "train", 0, RUN_CONFIG, deps=(CODEC.name,))
+OTHER = Job("runs/b-s1", "train", 1, RUN_CONFIG)
+
+
+def _marker(job: Job) -> dict:
+    return {"job": job.spec(), "wall_s": 1.0, "result": {}}
+
+
+def _refuse_codecs(job: Job) -> bool:
+    return job.kind != "pretrain"
+
+
+def test_sequential_jobs_outside_the_box_are_left_with_their_dependents(tmp_path, monkeypatch):
+    ran = []
+
+    def execute(job, root, threads):
+        ran.append(job)
+        return _marker(job)
+
+    monkeypatch.setattr(common, "execute", execute)
+    outcome = run_jobs([CODEC, DEPENDENT, OTHER], tmp_path, threads=1, fits=_refuse_codecs)
+    assert ran == [OTHER]
+    assert outcome.done == [OTHER.name]
+    assert outcome.deferred == [CODEC.name, DEPENDENT.name]
+    assert outcome.ok  # left for later is neither failed nor blocked
+
+
+def test_the_pool_passes_over_a_job_outside_the_box_and_runs_the_next(tmp_path):
+    submitted = []
+
+    def submit(job):
+        submitted.append(job.name)
+        return job.name
+
+    def wait_one(handles):
+        name = next(iter(handles))
+        return name, _marker(next(j for j in (CODEC, DEPENDENT, OTHER) if j.name == name)), None
+
+    outcome = common.Outcome()
+    jobs = [CODEC, DEPENDENT, OTHER]
+    common._schedule(jobs, tmp_path, outcome, 2, submit, wait_one, True, _refuse_codecs)
+    assert submitted == [OTHER.name]
+    assert outcome.deferred == [CODEC.name, DEPENDENT.name]
+    starts = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    assert [e["job"] for e in starts if e["event"] == "start"] == [OTHER.name]
+
+
+def _finished_run(root, job: Job, steps: int, wall_s: float) -> None:
+    done = {**job.spec(), "config": {**job.config, "steps": steps}}
+    result = {"env_steps": steps, "resumed": False, "sps": 1e9}
+    write_json_atomic(root / job.name / "DONE", {"job": done, "wall_s": wall_s, "result": result})
+
+
+def test_an_extension_whose_checkpoint_is_gone_costs_the_whole_run(tmp_path):
+    """A new checkout has the committed results of a shorter run but not its checkpoint:
+    the trainer starts it again from step 0, and the estimate says so."""
+    _finished_run(tmp_path, OTHER, steps=80, wall_s=1.0)
+    assert Speeds(tmp_path, [OTHER]).steps_left(OTHER) == 120
+    (tmp_path / OTHER.name / "checkpoint.pt").write_bytes(b"")
+    assert Speeds(tmp_path, [OTHER]).steps_left(OTHER) == 40
+
+
+def test_the_speed_of_finished_runs_is_their_steps_over_wall_time(tmp_path):
+    """Evaluations included: a run's own training speed (``sps``) would be too high."""
+    _finished_run(tmp_path, OTHER, steps=80, wall_s=2.0)
+    longer = Job("runs/c-s2", "train", 2, {**RUN_CONFIG, "steps": 400})
+    speeds = Speeds(tmp_path, [OTHER, longer])
+    assert speeds.sps(longer) == 40.0 and speeds.seconds(longer) == 10.0
+    fits = time_box(tmp_path, [OTHER, longer], deadline=time.time() + 5)
+    assert not fits(longer)
+    assert time_box(tmp_path, [OTHER, longer], deadline=time.time() + 60)(longer)
+
+
+def test_a_time_box_too_short_for_any_job_runs_none(tmp_path, capsys):
+    argv = ["ood-detection", "--budget", "smoke", "--out", str(tmp_path), "--seeds", "0"]
+    assert main([*argv, "--hours", "1e-6"]) == 0
+    root = tmp_path / "smoke"
+    assert not list(root.glob("*/*/DONE"))
+    events = [json.loads(line) for line in (root / "events.jsonl").read_text().splitlines()]
+    assert events[-1]["event"] == "invocation_end" and events[-1]["deferred"] > 0
+    assert "left for a later start" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("hours", ["0", "-1"])
+def test_a_time_box_must_be_positive(tmp_path, capsys, hours):
+    argv = ["decisive", "--budget", "decisive", "--out", str(tmp_path), "--hours", hours]
+    assert main(argv) == 2
+    assert "--hours must be > 0" in capsys.readouterr().err
