@@ -123,6 +123,24 @@ def test_stage_a_extends_a_rising_baseline_before_anything_else(tmp_path):
     assert not common.is_done(root, first[0])
 
 
+def test_a_cut_short_extension_keeps_the_stage_where_its_longest_run_went(tmp_path):
+    """Seeds 0-1 extended to 120 steps, seed 2's extension stopped before its DONE (a session
+    that ended): the stage stays at 120 and plans seed 2 to 120, not every seed back to 80,
+    which would refuse the finished 120-step runs."""
+    root = tmp_path / "decisive"
+    _fixture(root, rising_d4=True)
+    cond = decisive.CONDITIONS["D4-none"]
+    for s in (0, 1):
+        longer = decisive.run(TINY, cond, s, 120)
+        _write_run(root, longer, [1.0, 2.0, 3.0], np.full(EPISODES, 5.0))
+    (root / decisive.run(TINY, cond, 2, 80).name / "DONE").unlink()
+    state = decisive.budgets(root, TINY, TINY.seeds, pilot=lambda root: True)
+    assert state["D4"]["B"] is None and state["D4"]["next_t"] == 120
+    jobs = decisive_plan.plan(root, TINY, TINY.seeds)[: len(TINY.seeds)]
+    assert [j.config["steps"] for j in jobs] == [120] * 5
+    assert [common.is_done(root, j) for j in jobs] == [True, True, False, False, False]
+
+
 def test_job_names_tell_the_two_rollout_codecs_apart():
     names = {decisive.run(TINY, c, 0, 80).name for c in decisive.CONDITIONS.values()}
     assert len(names) == len(decisive.CONDITIONS)

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from training.experiments import common
+from training.experiments import common, estimate
 from training.experiments.__main__ import main
 from training.experiments.common import Job, run_jobs, write_json_atomic
 from training.experiments.estimate import Speeds, time_box
@@ -103,3 +103,13 @@ def test_a_time_box_must_be_positive(tmp_path, capsys, hours):
     argv = ["decisive", "--budget", "decisive", "--out", str(tmp_path), "--hours", hours]
     assert main(argv) == 2
     assert "--hours must be > 0" in capsys.readouterr().err
+
+
+def test_a_kind_not_run_yet_is_scaled_by_how_fast_this_machine_ran_the_others(tmp_path):
+    """Ten agents at width 512 have no finished run: their default speed is scaled by the
+    ratio of the 4-agent runs' measured speed to their own default."""
+    _finished_run(tmp_path, OTHER, steps=1100, wall_s=1.0)  # half the 4-agent default
+    ten = Job("runs/d-s0", "train", 0, {**RUN_CONFIG, "n_agents": 10, "width": 512})
+    speeds = Speeds(tmp_path, [OTHER, ten])
+    expected = estimate.DEFAULT_SPS[512] * estimate.AGENT_FACTOR[10] * 1100 / 2200
+    assert speeds.sps(ten) == pytest.approx(expected)

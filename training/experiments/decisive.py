@@ -196,6 +196,13 @@ def stage_a(root: Path, budget: Budget, seeds: tuple[int, ...], group: str) -> d
     state = analysis.budget_from_plateau(
         R, iteration_steps(budget), budget.steps, budget.extension, budget.cap
     )
+    # a seed whose extension is running or was cut short has no DONE, so the curve is
+    # incomplete; the stage stays where its longest finished run has gone, never back
+    # (a plan for fewer steps would find those runs finished with more, and refuse them)
+    finished = [read_done(root, n) for n in names]
+    longest = max((d["job"]["config"]["steps"] for d in finished if d), default=0)
+    if state["B"] is None and longest > state["next_t"]:
+        state = {**state, "next_t": longest}
     return {**state, "runs": names, "R": R}
 
 

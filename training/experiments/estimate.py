@@ -1,8 +1,9 @@
 """How long jobs will take: the suite's compute estimate (``--plan``) and the time box of
 ``--hours`` (start only the jobs that will end in time).
 
-Speeds come from the finished runs of the same folder (task, agents, width), else from the
-defaults below; a pre-training job costs the mean of the finished ones.
+Speeds come from the finished runs of the same folder (task, agents, width); a kind not run
+yet gets the defaults below, scaled by how fast this machine ran the kinds that did run. A
+pre-training job costs the mean of the finished ones.
 """
 
 from __future__ import annotations
@@ -27,6 +28,11 @@ OTHER_JOB_S = 30.0
 
 def _key(config: dict) -> tuple:
     return (config["task"], config["n_agents"], config.get("width", 256))
+
+
+def _default_sps(key: tuple) -> float:
+    agents, width = key[1], key[2]
+    return DEFAULT_SPS.get(width, DEFAULT_SPS[256]) * AGENT_FACTOR.get(agents, 4 / agents)
 
 
 def _run_speed(marker: dict) -> float | None:
@@ -56,8 +62,8 @@ class Speeds:
         key = _key(job.config)
         if key in self.runs:
             return float(np.mean(self.runs[key]))
-        width, agents = key[2], key[1]
-        return DEFAULT_SPS.get(width, DEFAULT_SPS[256]) * AGENT_FACTOR.get(agents, 4 / agents)
+        ratios = [np.mean(speeds) / _default_sps(k) for k, speeds in self.runs.items()]
+        return _default_sps(key) * (float(np.mean(ratios)) if ratios else 1.0)
 
     def steps_left(self, job: Job) -> int:
         """Env steps ``job`` still has to train: an extension resumes from its checkpoint,
