@@ -113,3 +113,57 @@ def test_a_kind_not_run_yet_is_scaled_by_how_fast_this_machine_ran_the_others(tm
     speeds = Speeds(tmp_path, [OTHER, ten])
     expected = estimate.DEFAULT_SPS[512] * estimate.AGENT_FACTOR[10] * 1100 / 2200
     assert speeds.sps(ten) == pytest.approx(expected)
+
+
+class _TwoStageSuite:
+    """A suite whose second job is planned only once its first has finished (as stage A
+    gates the conditions), beside a job far too long for any box."""
+
+    NAME = "decisive"
+
+    def __init__(self, second_steps: int):
+        self.first = Job("runs/first-s0", "train", 0, RUN_CONFIG)
+        self.second = Job("runs/second-s0", "train", 0, {**RUN_CONFIG, "steps": second_steps})
+        self.long = Job("runs/long-s1", "train", 1, {**RUN_CONFIG, "steps": 10**9})
+
+    def plan(self, root, budget, seeds):
+        second = [self.second] if common.is_done(root, self.first) else []
+        return [self.first, self.long, *second]
+
+    def describe(self, root, budget, seeds, jobs, workers):
+        return []
+
+    def unfinished(self, root, jobs):
+        return [job for job in jobs if not common.is_done(root, job)]
+
+
+def _suite(tmp_path, monkeypatch, suite) -> list[str]:
+    from training.experiments import __main__ as cli
+
+    ran = []
+
+    def execute(job, root, threads):
+        ran.append(job.name)
+        write_json_atomic(root / job.name / "DONE", _marker(job))
+        return _marker(job)
+
+    monkeypatch.setattr(common, "execute", execute)
+    monkeypatch.setattr(cli, "SUITES", {"decisive": suite})
+    argv = ["decisive", "--budget", "decisive", "--out", str(tmp_path), "--hours", "1"]
+    assert main([*argv, "--quiet"]) == 0
+    return ran
+
+
+def test_a_time_boxed_suite_still_plans_and_runs_its_next_stage(tmp_path, monkeypatch, capsys):
+    """The long job is left, but the stage that the first job's end opens still runs."""
+    suite = _TwoStageSuite(second_steps=200)
+    assert _suite(tmp_path, monkeypatch, suite) == [suite.first.name, suite.second.name]
+    assert "1 job(s) of this plan left for a later start" in capsys.readouterr().err
+
+
+def test_a_time_boxed_suite_leaves_a_stage_that_would_not_end_in_time(
+    tmp_path, monkeypatch, capsys
+):
+    suite = _TwoStageSuite(second_steps=10**9)  # days at any default speed
+    assert _suite(tmp_path, monkeypatch, suite) == [suite.first.name]
+    assert "2 job(s) of this plan left for a later start" in capsys.readouterr().err

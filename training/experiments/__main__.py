@@ -261,7 +261,7 @@ def _run_suite(module, budget, root: Path, args) -> int:
         totals["deferred"] = len(outcome.deferred)
         for name, error in outcome.failed.items():
             print(f"  failed: {name}: {error}", file=sys.stderr)
-        if not outcome.ok or not outcome.done or outcome.deferred:
+        if not outcome.ok or not outcome.done:  # a time box that starts nothing ends too
             break
     if totals["deferred"]:
         print(
