@@ -103,6 +103,9 @@ def test_the_report_applies_the_registered_rules_and_is_byte_for_byte(tmp_path):
     assert c3["3b-4"]["verdict"] == "holds"
     text = page.read_text()
     assert "| 1b |" in text and "**holds**" in text and "B(D4) = 80" in text
+    gains = text.split("Plateau gain", 1)[1].split("\n\n", 2)[1].splitlines()
+    assert gains[0] == "| condition | B | gain | rule |"
+    assert all(row.endswith("| plateaued |") for row in gains[2:]) and len(gains) > 2
     assert str(tmp_path) not in text.replace(str(root), "")
 
 

@@ -844,14 +844,14 @@ def gain_table(res: Results) -> str:
         R = np.mean([[row["episode_return"] for row in r[:n]] for r in runs], axis=0)
         B = res.B(cond_id)
         check = analysis.plateau(R, decisive.iteration_steps(res.budget), B, res.budget.extension)
-        rising = "still rising" if not check["fired"] else ""
-        rows.append([cond_id, f"{_steps(B)}", _num(check["gain"]), rising])
+        rule = "plateaued" if check["fired"] else "still rising"
+        rows.append([cond_id, f"{_steps(B)}", _num(check["gain"]), rule])
     if not rows:
         return ""
     return "\n\n".join(
         [
             "Plateau gain W(B) − W(B − 0.5M) of every finished condition:",
-            _table(["condition", "B", "gain", ""], rows),
+            _table(["condition", "B", "gain", "rule"], rows),
         ]
     )
 
