@@ -6,16 +6,24 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 import swarm_mj
 from swarm_mj.record import read_recording
 from training import train as train_module
-from training.experiments import EXPERIMENTS, common, limited_links, ood_detection
+from training.experiments import (
+    EXPERIMENTS,
+    common,
+    limited_links,
+    ood_agents,
+    ood_detection,
+)
 from training.experiments.__main__ import main
 from training.experiments.common import (
     BUDGETS,
@@ -287,3 +295,72 @@ def test_workers_of_a_killed_command_stop(tmp_path):
         assert not alive, "the worker outlived its command"
     finally:
         command.kill()
+
+
+# ------------------------------------------------- a new checkout: DONE without its files
+@pytest.fixture(scope="module")
+def detection(tmp_path_factory) -> Path:
+    """ood-detection for one seed: a codec and the agnostic runs that load it."""
+    out = tmp_path_factory.mktemp("detection")
+    assert _run(out, "ood-detection", seeds="0") == 0
+    return out
+
+
+def _as_new_checkout(detection: Path, tmp_path: Path) -> tuple[Path, str, str]:
+    """A copy of ``detection`` as git would bring it to another machine, with one run left
+    to train: the codec's DONE and codec.json but not its codec.pt."""
+    shutil.copytree(detection, tmp_path, dirs_exist_ok=True)
+    root = tmp_path / "smoke"
+    codec = ood_agents.small_sets_codec(SMOKE, 0).name
+    run = ood_detection.run(SMOKE, "4 agents", 0).name
+    (root / codec / "codec.pt").unlink()
+    for name in ("DONE", "checkpoint.pt"):
+        (root / run / name).unlink()
+    return root, codec, run
+
+
+def test_a_finished_job_whose_files_are_not_here_is_recomputed(detection, tmp_path):
+    original = detection / "smoke" / ood_agents.small_sets_codec(SMOKE, 0).name / "codec.pt"
+    root, codec, run = _as_new_checkout(detection, tmp_path)
+    recorded = {f: (root / codec / f).read_bytes() for f in ("DONE", "codec.json")}
+    jobs = ood_detection.jobs(SMOKE, (0,))
+    todo = [j for j in jobs if not common.is_done(root, j)]
+    assert [j.name for j in common.lacking_outputs(root, jobs, todo)] == [codec]
+    before = len(_rows(root / "events.jsonl"))
+    assert _run(tmp_path, "ood-detection", seeds="0") == 0
+    # the recorded results stay as committed; the codec is the one first trained, bit for bit
+    assert {f: (root / codec / f).read_bytes() for f in recorded} == recorded
+    first, again = (torch.load(p)["state_dict"] for p in (original, root / codec / "codec.pt"))
+    assert first.keys() == again.keys()
+    assert all(torch.equal(first[k], again[k]) for k in first)
+    assert (root / run / "DONE").is_file()
+    events = [(e["event"], e.get("job")) for e in _rows(root / "events.jsonl")[before:]]
+    assert ("recomputed", codec) in events and ("done", run) in events
+    assert events.index(("recomputed", codec)) < events.index(("done", run))
+    assert not (root / common.RECOMPUTE / codec).exists()
+
+
+def test_a_recomputation_that_differs_from_the_record_changes_nothing(detection, tmp_path, capsys):
+    root, codec, run = _as_new_checkout(detection, tmp_path)
+    done = json.loads((root / codec / "DONE").read_text())
+    done["result"]["threshold"] += 1e-3  # as if recorded on a machine that computes otherwise
+    common.write_json_atomic(root / codec / "DONE", done)
+    recorded = (root / codec / "DONE").read_bytes()
+    assert _run(tmp_path, "ood-detection", seeds="0") == 1
+    assert "differs from its DONE (threshold: recorded" in capsys.readouterr().err
+    assert (root / codec / "DONE").read_bytes() == recorded
+    assert not (root / codec / "codec.pt").exists() and not (root / run / "DONE").exists()
+
+
+def test_evaluations_need_their_runs_checkpoint_and_the_runs_their_codec(tmp_path):
+    jobs = limited_links.jobs(SMOKE, (0,))
+    evaluation = next(j for j in jobs if j.kind == "evaluate")
+    source = next(j for j in jobs if j.name == evaluation.source)
+    codec = next(j for j in jobs if j.name == source.codec_from)
+    for job in (source, codec):
+        common.write_json_atomic(tmp_path / job.name / "DONE", {"job": job.spec()})
+    assert common.lacking_outputs(tmp_path, jobs, [evaluation]) == [codec, source]
+    (tmp_path / codec.name / "codec.pt").write_bytes(b"")
+    assert common.lacking_outputs(tmp_path, jobs, [evaluation]) == [source]
+    (tmp_path / source.name / "checkpoint.pt").write_bytes(b"")
+    assert common.lacking_outputs(tmp_path, jobs, [evaluation]) == []

@@ -10,7 +10,10 @@ once.
 Restarting is cheap and safe: a job that finished wrote ``DONE`` (atomically, last) and is
 skipped; a training job with a checkpoint resumes from it through the trainer's resume; any
 other unfinished job starts again from scratch. ``DONE`` stores the job's spec, so a results
-folder can never silently mix two configurations of one name.
+folder can never silently mix two configurations of one name. A finished job whose files an
+unfinished one reads (its codec, its checkpoint) but that this machine lacks, as in a new
+checkout where git holds the job's ``DONE`` but not its ignored files, is recomputed into a
+scratch folder; its result must equal the recorded one, and only the lacking files move in.
 
 Jobs run one after another in this process (each with every core), or as Ray tasks
 (``--ray``), each with its CPU share, scheduled as soon as its dependencies are done.
@@ -44,6 +47,11 @@ EVENTS = "events.jsonl"
 CODEC_FILE = "codec.pt"
 """Pre-training jobs and task-specific training runs both leave their codec under this name."""
 MCAP_FILE = "eval.mcap"
+RECOMPUTE = ".recompute"
+"""Scratch folder under the results root where a finished job is recomputed (git-ignored)."""
+MACHINE_FIELDS = frozenset({"train_s", "sps", "resumed"})
+"""Fields of a job's result that describe the machine or the session, not the computation:
+a recomputation may differ there and nowhere else."""
 MCAP_SCENE_WORLDS = 2
 """Worlds drawn in the Foxglove scene of an evaluation MCAP (all worlds are still logged)."""
 NOISE_STREAM = 7
@@ -673,7 +681,12 @@ RUNNERS = {"pretrain": _pretrain, "train": _train, "evaluate": _evaluate, "rando
 
 
 def execute(job: Job, root: Path, threads: int) -> dict[str, Any]:
-    """Run ``job`` into ``root / job.name`` and write its ``DONE`` marker; returns the marker."""
+    """Run ``job`` into ``root / job.name`` and write its ``DONE`` marker; returns the marker.
+    A job already finished (the scheduler runs one only when this machine lacks its outputs)
+    is recomputed instead."""
+    recorded = read_done(root, job.name)
+    if recorded is not None and recorded["job"] == job.spec():
+        return recompute(job, root, threads, recorded)
     folder = root / job.name
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -688,6 +701,66 @@ def execute(job: Job, root: Path, threads: int) -> dict[str, Any]:
     }
     write_json_atomic(folder / DONE, marker)
     return marker
+
+
+def recompute(job: Job, root: Path, threads: int, recorded: dict[str, Any]) -> dict[str, Any]:
+    """Run the finished ``job`` again into a scratch folder and move into its folder only the
+    files that folder lacks, after checking that the result equals ``recorded`` (jobs are
+    deterministic, so a difference means another machine or code). The recorded ``DONE``
+    and compact results stay as they are; returns the recorded marker with this wall time
+    and ``recomputed``: the files moved in."""
+    import shutil
+
+    folder, scratch = root / job.name, root / RECOMPUTE / job.name
+    shutil.rmtree(scratch, ignore_errors=True)
+    scratch.mkdir(parents=True)
+    t0 = time.perf_counter()
+    result = json.loads(
+        json.dumps(RUNNERS[job.kind](job, root, scratch, threads), default=_json_default)
+    )
+    differs = {
+        key: (recorded["result"].get(key), value)
+        for key, value in result.items()
+        if key not in MACHINE_FIELDS and recorded["result"].get(key) != value
+    }
+    if differs:
+        detail = "; ".join(f"{k}: recorded {a!r}, now {b!r}" for k, (a, b) in differs.items())
+        raise ExperimentError(
+            f"{folder} was recomputed because this machine lacks files that other jobs read, "
+            f"but the result differs from its DONE ({detail}). Nothing in it was changed; the "
+            f"recomputation is in {scratch}. Run what needs it on the machine that made it "
+            f"({recorded.get('machine', {}).get('cpu', 'unknown')}), or move {folder} aside "
+            "to train it again (what was trained on it must then train again too)"
+        )
+    moved = []
+    for path in sorted(scratch.iterdir()):
+        if path.is_file() and not (folder / path.name).exists():
+            os.replace(path, folder / path.name)
+            moved.append(path.name)
+    shutil.rmtree(scratch, ignore_errors=True)
+    return {**recorded, "wall_s": time.perf_counter() - t0, "recomputed": moved}
+
+
+def lacking_outputs(root: Path, jobs: Sequence[Job], todo: Sequence[Job]) -> list[Job]:
+    """The finished jobs among ``jobs`` with a file that an unfinished job of ``todo`` reads,
+    or that one of them does, missing on this machine (git keeps a job's ``DONE`` and compact
+    results, not its checkpoint); ``run_jobs`` recomputes them first."""
+    from training.checkpoint import CHECKPOINT
+
+    by_name = {job.name: job for job in jobs}
+    lacking: dict[str, Job] = {}
+    frontier = list(todo)
+    while frontier:
+        job = frontier.pop()
+        needs = [(job.codec_from, CODEC_FILE), (job.source, CHECKPOINT)]
+        for name, file in needs:
+            dep = by_name.get(name) if name else None
+            if dep is None or name in lacking or (root / name / file).is_file():
+                continue
+            if is_done(root, dep):
+                lacking[name] = dep
+                frontier.append(dep)
+    return [job for job in jobs if job.name in lacking]
 
 
 def _execute_spec(spec: dict[str, Any], root: str, threads: int) -> dict[str, Any]:
@@ -712,7 +785,8 @@ class Outcome:
 
     def finish(self, root: Path, job: Job, marker: dict[str, Any]) -> None:
         self.done.append(job.name)
-        append_event(root, event="done", job=job.name, wall_s=marker["wall_s"])
+        event = "recomputed" if "recomputed" in marker else "done"
+        append_event(root, event=event, job=job.name, wall_s=marker["wall_s"])
         if self.on_done is not None:
             self.on_done(job)
 
@@ -729,6 +803,9 @@ def _describe(marker: dict[str, Any]) -> str:
             parts.append(f"{key} {result[key]:.4g}")
     if result.get("resumed"):
         parts.append("resumed")
+    if "recomputed" in marker:
+        moved = ", ".join(marker["recomputed"]) or "nothing"
+        parts.append(f"recomputed, the recorded result; moved in: {moved}")
     return ", ".join(parts)
 
 
@@ -758,6 +835,15 @@ def run_jobs(
             todo.append(job)
     if outcome.skipped:
         log.info("%d of %d jobs already finished, skipped", len(outcome.skipped), len(jobs))
+    lacking = {job.name: job for job in lacking_outputs(root, jobs, todo)}
+    if lacking:
+        log.info(
+            "%d finished job(s) to recompute: this machine lacks files others read (%s)",
+            len(lacking),
+            ", ".join(lacking),
+        )
+        outcome.skipped = [name for name in outcome.skipped if name not in lacking]
+        todo = _before_first_reader(todo, lacking)
     todo = ordered(todo, done=outcome.skipped, seed_major=seed_major)
     fits = fits or (lambda job: True)
     if use_ray:
@@ -772,6 +858,25 @@ def run_jobs(
             len(outcome.deferred),
         )
     return outcome
+
+
+def _before_first_reader(todo: list[Job], lacking: dict[str, Job]) -> list[Job]:
+    """``todo`` with each job of ``lacking`` just before the first job that reads its files,
+    so that a recomputation runs when it is needed, not ahead of the whole plan."""
+    out: list[Job] = []
+    placed: set[str] = set()
+
+    def place(job: Job) -> None:
+        for name in (job.codec_from, job.source):
+            if name in lacking and name not in placed:
+                placed.add(name)
+                place(lacking[name])
+                out.append(lacking[name])
+
+    for job in todo:
+        place(job)
+        out.append(job)
+    return out
 
 
 def git_committer(root: Path) -> Callable[[Job], None]:

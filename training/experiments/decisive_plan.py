@@ -93,10 +93,12 @@ def describe(root: Path, budget: Budget, seeds, jobs: list[Job], workers: int) -
         else:
             note = "" if st["plateaued"] else " (baseline not plateaued: the cap)"
             lines.append(f"  {group}: B = {st['B'] / 1e6:g}M{note}")
-    now = estimate(root, unfinished(root, jobs), workers)
+    now = estimate(root, jobs, workers)
+    again = f" (+{now['recompute']} finished, recomputed: their files are not on this machine)"
     lines.append(
-        f"  now: {len(unfinished(root, jobs))} jobs, {now['steps'] / 1e6:.0f}M env steps, "
-        f"~{now['core_h']:.1f} core-hours, ~{now['wall_h']:.1f} h with {workers} job(s) at once"
+        f"  now: {len(unfinished(root, jobs))} jobs{again if now['recompute'] else ''}, "
+        f"{now['steps'] / 1e6:.0f}M env steps, ~{now['core_h']:.1f} core-hours, "
+        f"~{now['wall_h']:.1f} h with {workers} job(s) at once"
     )
     guess = {g: st["B"] or max(3_000_000, st.get("next_t") or 0) for g, st in state.items()}
     whole = []  # a group found not learnable never runs

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from training.experiments.common import Job, is_done, read_done
+from training.experiments.common import Job, is_done, lacking_outputs, read_done
 
 DEFAULT_SPS = {256: 2200.0, 512: 770.0}
 """Env-steps/s of one 1-thread fp32 job at width 256 and 512, 4 agents, measured on an AMD
@@ -84,12 +84,20 @@ class Speeds:
 
 
 def estimate(root: Path, jobs: list[Job], workers: int) -> dict[str, float]:
-    """Core-hours and wall hours of the unfinished ``jobs`` with ``workers`` parallel jobs."""
+    """Core-hours and wall hours of the unfinished ``jobs`` with ``workers`` parallel jobs,
+    and of the finished ones recomputed first (``recompute``: their outputs are not here)."""
     speeds = Speeds(root, jobs)
     todo = [job for job in jobs if not is_done(root, job)]
+    lacking = lacking_outputs(root, jobs, todo)
+    todo += lacking
     seconds = sum(speeds.seconds(job) for job in todo)
     steps = sum(speeds.steps_left(job) for job in todo if job.kind == "train")
-    return {"steps": steps, "core_h": seconds / 3600, "wall_h": seconds / 3600 / max(workers, 1)}
+    return {
+        "steps": steps,
+        "core_h": seconds / 3600,
+        "wall_h": seconds / 3600 / max(workers, 1),
+        "recompute": len(lacking),
+    }
 
 
 def time_box(root: Path, jobs: list[Job], deadline: float) -> Callable[[Job], bool]:
