@@ -313,7 +313,8 @@ def _as_new_checkout(detection: Path, tmp_path: Path) -> tuple[Path, str, str]:
     root = tmp_path / "smoke"
     codec = ood_agents.small_sets_codec(SMOKE, 0).name
     run = ood_detection.run(SMOKE, "4 agents", 0).name
-    (root / codec / "codec.pt").unlink()
+    for name in ("codec.pt", "codec.pt.lock"):  # git-ignored
+        (root / codec / name).unlink()
     for name in ("DONE", "checkpoint.pt"):
         (root / run / name).unlink()
     return root, codec, run
@@ -336,6 +337,8 @@ def test_a_finished_job_whose_files_are_not_here_is_recomputed(detection, tmp_pa
     assert (root / run / "DONE").is_file()
     events = [(e["event"], e.get("job")) for e in _rows(root / "events.jsonl")[before:]]
     assert ("recomputed", codec) in events and ("done", run) in events
+    moved = [e["files"] for e in _rows(root / "events.jsonl") if e["event"] == "recomputed"]
+    assert moved == [["codec.pt"]]  # nothing the folder holds is replaced, no lock moves in
     assert events.index(("recomputed", codec)) < events.index(("done", run))
     assert not (root / common.RECOMPUTE / codec).exists()
 

@@ -734,6 +734,8 @@ def recompute(job: Job, root: Path, threads: int, recorded: dict[str, Any]) -> d
         )
     moved = []
     for path in sorted(scratch.iterdir()):
+        if path.suffix == ".lock" or path.name == ".lock":  # a writer's lock, not an output
+            continue
         if path.is_file() and not (folder / path.name).exists():
             os.replace(path, folder / path.name)
             moved.append(path.name)
@@ -785,8 +787,16 @@ class Outcome:
 
     def finish(self, root: Path, job: Job, marker: dict[str, Any]) -> None:
         self.done.append(job.name)
-        event = "recomputed" if "recomputed" in marker else "done"
-        append_event(root, event=event, job=job.name, wall_s=marker["wall_s"])
+        if "recomputed" in marker:
+            append_event(
+                root,
+                event="recomputed",
+                job=job.name,
+                wall_s=marker["wall_s"],
+                files=marker["recomputed"],
+            )
+        else:
+            append_event(root, event="done", job=job.name, wall_s=marker["wall_s"])
         if self.on_done is not None:
             self.on_done(job)
 
