@@ -747,22 +747,27 @@ def lacking_outputs(root: Path, jobs: Sequence[Job], todo: Sequence[Job]) -> lis
     """The finished jobs among ``jobs`` with a file that an unfinished job of ``todo`` reads,
     or that one of them does, missing on this machine (git keeps a job's ``DONE`` and compact
     results, not its checkpoint); ``run_jobs`` recomputes them first."""
-    from training.checkpoint import CHECKPOINT
-
     by_name = {job.name: job for job in jobs}
     lacking: dict[str, Job] = {}
     frontier = list(todo)
     while frontier:
         job = frontier.pop()
-        needs = [(job.codec_from, CODEC_FILE), (job.source, CHECKPOINT)]
-        for name, file in needs:
-            dep = by_name.get(name) if name else None
+        for name, file in _reads(job):
+            dep = by_name.get(name)
             if dep is None or name in lacking or (root / name / file).is_file():
                 continue
             if is_done(root, dep):
                 lacking[name] = dep
                 frontier.append(dep)
     return [job for job in jobs if job.name in lacking]
+
+
+def _reads(job: Job) -> list[tuple[str, str]]:
+    """(job, file) of each output of another job that ``job`` loads."""
+    from training.checkpoint import CHECKPOINT
+
+    needs = [(job.codec_from, CODEC_FILE), (job.source, CHECKPOINT)]
+    return [(name, file) for name, file in needs if name]
 
 
 def _execute_spec(spec: dict[str, Any], root: str, threads: int) -> dict[str, Any]:
@@ -877,7 +882,7 @@ def _before_first_reader(todo: list[Job], lacking: dict[str, Job]) -> list[Job]:
     placed: set[str] = set()
 
     def place(job: Job) -> None:
-        for name in (job.codec_from, job.source):
+        for name, _ in _reads(job):
             if name in lacking and name not in placed:
                 placed.add(name)
                 place(lacking[name])
