@@ -228,6 +228,35 @@ def test_commit_records_a_finished_jobs_compact_results_only(tmp_path):
     assert not any(name.endswith(".pt") or name == "unrelated.txt" for name in committed)
 
 
+def test_git_keeps_the_policies_experiment_4_deploys_and_no_other(tmp_path):
+    """Experiment 4's deployments may run on a machine that did not train their policy
+    (amendment 2026-12-19 (b)): the repository's ignore rules keep exactly those policies."""
+    import subprocess
+
+    repo = Path(__file__).resolve().parents[1]
+
+    def kept(job_name: str, file: str) -> bool:
+        path = f"results/decisive/{job_name}/{file}"
+        ignored = subprocess.run(["git", "check-ignore", "-q", path], cwd=repo, check=False)
+        assert ignored.returncode in (0, 1), path  # 0 ignored, 1 kept, else not a repository
+        return ignored.returncode == 1
+
+    budget = BUDGETS["decisive"]
+    sources = {
+        decisive.deployment(budget, s, 1, label).source
+        for s in budget.seeds
+        for label in decisive.DEPLOYMENTS
+    }
+    runs = {
+        decisive.run(budget, cond, s, 1).name
+        for s in budget.seeds
+        for cond in (*decisive.CONDITIONS.values(), *decisive.EXP4.values())
+    }
+    assert len(sources) == len(budget.seeds) and sources < runs
+    assert all(kept(name, "policy.pt") and not kept(name, "checkpoint.pt") for name in sources)
+    assert not any(kept(name, "policy.pt") for name in runs - sources)
+
+
 def test_experiment_4_is_planned_only_once_1b_holds_on_the_whole_family(tmp_path, monkeypatch):
     root = tmp_path / "decisive"
     _fixture(root)

@@ -71,7 +71,13 @@ def test_every_job_leaves_its_files(suite):
         if kind == "codecs":
             assert (folder / "codec.pt").is_file() and (folder / "codec.json").is_file()
         elif kind == "runs":
-            for file in ("config.json", "metrics.jsonl", "eval.jsonl", "checkpoint.pt"):
+            for file in (
+                "config.json",
+                "metrics.jsonl",
+                "eval.jsonl",
+                "checkpoint.pt",
+                "policy.pt",
+            ):
                 assert (folder / file).is_file(), (name, file)
             assert [r["iteration"] for r in _rows(folder / "metrics.jsonl")] == [1, 2]
             episodes = [e for e in read_recording(folder / "eval.mcap").episodes if e.complete]
@@ -355,7 +361,7 @@ def test_a_recomputation_that_differs_from_the_record_changes_nothing(detection,
     assert not (root / codec / "codec.pt").exists() and not (root / run / "DONE").exists()
 
 
-def test_evaluations_need_their_runs_checkpoint_and_the_runs_their_codec(tmp_path):
+def test_evaluations_need_their_runs_policy_and_the_runs_their_codec(tmp_path):
     jobs = limited_links.jobs(SMOKE, (0,))
     evaluation = next(j for j in jobs if j.kind == "evaluate")
     source = next(j for j in jobs if j.name == evaluation.source)
@@ -365,5 +371,22 @@ def test_evaluations_need_their_runs_checkpoint_and_the_runs_their_codec(tmp_pat
     assert common.lacking_outputs(tmp_path, jobs, [evaluation]) == [codec, source]
     (tmp_path / codec.name / "codec.pt").write_bytes(b"")
     assert common.lacking_outputs(tmp_path, jobs, [evaluation]) == [source]
-    (tmp_path / source.name / "checkpoint.pt").write_bytes(b"")
+    (tmp_path / source.name / "policy.pt").write_bytes(b"")
     assert common.lacking_outputs(tmp_path, jobs, [evaluation]) == []
+    # a run from before runs exported their policy: its checkpoint holds the same one
+    (tmp_path / source.name / "policy.pt").rename(tmp_path / source.name / "checkpoint.pt")
+    assert common.lacking_outputs(tmp_path, jobs, [evaluation]) == []
+
+
+def test_an_evaluation_needs_only_its_runs_policy(suite, tmp_path):
+    """As in a checkout that git brought: the run's policy.pt, not its checkpoint. The
+    evaluation computed from it equals the one made beside the checkpoint, bit for bit."""
+    shutil.copytree(suite, tmp_path, dirs_exist_ok=True)
+    root = tmp_path / "smoke"
+    evaluation = next(j for j in limited_links.jobs(SMOKE, (0,)) if j.kind == "evaluate")
+    recorded = json.loads((root / evaluation.name / "eval.json").read_text())
+    (root / evaluation.name / "DONE").unlink()
+    (root / evaluation.source / "checkpoint.pt").unlink()
+    assert _run(tmp_path, "limited-links", seeds="0") == 0
+    assert json.loads((root / evaluation.name / "eval.json").read_text()) == recorded
+    assert not (root / evaluation.source / "checkpoint.pt").exists()  # nothing recomputed

@@ -2,9 +2,10 @@
 
 A run folder holds ``config.json`` (train + env config, the codec's identity),
 ``metrics.jsonl`` (one line per iteration), ``eval.jsonl`` (one line per evaluation),
-``checkpoint.pt`` (the latest, written atomically) and ``codec.pt`` when ``--comms
-specific`` trains its encoder there. Every write that replaces a file goes through a
-temporary sibling and a rename, so a kill never leaves a torn file.
+``checkpoint.pt`` (the latest, written atomically), ``codec.pt`` when ``--comms
+specific`` trains its encoder there, and ``policy.pt`` (the final policy alone) where the
+experiments export it. Every write that replaces a file goes through a temporary sibling and
+a rename, so a kill never leaves a torn file.
 """
 
 from __future__ import annotations
@@ -28,6 +29,9 @@ from training.config import TrainConfig
 CHECKPOINT = "checkpoint.pt"
 CHECKPOINT_FORMAT = "swarm_mj.ippo/1"
 CODEC = "codec.pt"
+POLICY = "policy.pt"
+POLICY_KEYS = ("format", "iteration", "global_step", "config", "agent", "codec")
+"""What ``policy.pt`` keeps of a checkpoint: enough for ``load_policy``, not to resume."""
 LATENT_STATS_SETS = 16384
 """At most this many rollout sets (evenly strided) fit a task-specific codec's latent
 statistics when it is saved."""
@@ -199,6 +203,15 @@ def save_checkpoint(run: Path, state: dict[str, Any]) -> None:
     """``state`` (networks, optimiser, generators, counters, config) as ``RUN/checkpoint.pt``."""
     payload = {"format": CHECKPOINT_FORMAT, **state}
     atomic_write(run / CHECKPOINT, lambda tmp: torch.save(payload, tmp))
+
+
+def save_policy(run: Path) -> Path:
+    """``RUN/policy.pt``: the latest checkpoint without the optimiser and generator state
+    (a third of its size), which deploys the policy on any machine but cannot resume it."""
+    ckpt = load_checkpoint(run / CHECKPOINT)
+    policy = {key: ckpt[key] for key in POLICY_KEYS}
+    atomic_write(run / POLICY, lambda tmp: torch.save(policy, tmp))
+    return run / POLICY
 
 
 def ship_specific_codec(

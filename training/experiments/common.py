@@ -568,6 +568,7 @@ def _last_eval(folder: Path) -> dict[str, Any] | None:
 
 def _train(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
     from swarm_mj.record import McapEpisodeSink
+    from training.checkpoint import save_policy
     from training.config import TrainConfig
     from training.train import CHECKPOINT, train
 
@@ -591,6 +592,7 @@ def _train(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
         episode_sink=sink,
         progress=False,
     )
+    save_policy(folder)  # what an evaluation job loads; git may keep it where a checkpoint is not
     rows = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines()]
     evaluation = _last_eval(folder) or {}
     return {
@@ -608,7 +610,6 @@ def _evaluate(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any
 
     from swarm_mj.episodes import run_episodes
     from swarm_mj.record import McapEpisodeSink
-    from training.checkpoint import CHECKPOINT
     from training.evaluate import episodes_record
     from training.policy import Links, load_policy
 
@@ -617,7 +618,7 @@ def _evaluate(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any
     noise = run_done["job"]["noise_agents"] if run_done else 0
     episodes, seed = job.config["episodes"], job.config["eval_seed"]
     cfg, env, policy, ckpt = load_policy(
-        source / CHECKPOINT,
+        final_policy(source),
         make_env=env_factory(threads, noise),
         num_envs=episodes,
         links=Links(job.config["comm_range"], job.config["comm_dropout"]),
@@ -754,7 +755,7 @@ def lacking_outputs(root: Path, jobs: Sequence[Job], todo: Sequence[Job]) -> lis
         job = frontier.pop()
         for name, file in _reads(job):
             dep = by_name.get(name)
-            if dep is None or name in lacking or (root / name / file).is_file():
+            if dep is None or name in lacking or _here(root / name, file):
                 continue
             if is_done(root, dep):
                 lacking[name] = dep
@@ -762,12 +763,28 @@ def lacking_outputs(root: Path, jobs: Sequence[Job], todo: Sequence[Job]) -> lis
     return [job for job in jobs if job.name in lacking]
 
 
+def _here(folder: Path, file: str) -> bool:
+    from training.checkpoint import CHECKPOINT, POLICY
+
+    return (folder / file).is_file() or (file == POLICY and (folder / CHECKPOINT).is_file())
+
+
 def _reads(job: Job) -> list[tuple[str, str]]:
     """(job, file) of each output of another job that ``job`` loads."""
-    from training.checkpoint import CHECKPOINT
+    from training.checkpoint import POLICY
 
-    needs = [(job.codec_from, CODEC_FILE), (job.source, CHECKPOINT)]
+    needs = [(job.codec_from, CODEC_FILE), (job.source, POLICY)]
     return [(name, file) for name, file in needs if name]
+
+
+def final_policy(run: Path) -> Path:
+    """``RUN/policy.pt``, made from the run's checkpoint where a run finished before runs
+    exported it (the checkpoint holds the same final policy)."""
+    from training.checkpoint import CHECKPOINT, POLICY, save_policy
+
+    if not (run / POLICY).is_file() and (run / CHECKPOINT).is_file():
+        save_policy(run)
+    return run / POLICY
 
 
 def _execute_spec(spec: dict[str, Any], root: str, threads: int) -> dict[str, Any]:
