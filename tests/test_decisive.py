@@ -228,7 +228,7 @@ def test_commit_records_a_finished_jobs_compact_results_only(tmp_path):
     assert not any(name.endswith(".pt") or name == "unrelated.txt" for name in committed)
 
 
-def test_git_keeps_the_policies_experiment_4_deploys_and_no_other(tmp_path):
+def test_git_keeps_the_policies_experiment_4_deploys_and_no_other():
     """Experiment 4's deployments may run on a machine that did not train their policy
     (amendment 2026-12-19 (b)): the repository's ignore rules keep exactly those policies."""
     import subprocess

@@ -764,6 +764,7 @@ def lacking_outputs(root: Path, jobs: Sequence[Job], todo: Sequence[Job]) -> lis
 
 
 def _here(folder: Path, file: str) -> bool:
+    """Whether ``folder`` has ``file``, or a checkpoint to make the policy from."""
     from training.checkpoint import CHECKPOINT, POLICY
 
     return (folder / file).is_file() or (file == POLICY and (folder / CHECKPOINT).is_file())
