@@ -252,7 +252,11 @@ def test_git_keeps_the_policies_experiment_4_deploys_and_no_other():
         for s in budget.seeds
         for cond in (*decisive.CONDITIONS.values(), *decisive.EXP4.values())
     }
-    assert len(sources) == len(budget.seeds) and sources < runs
+    retrained = {
+        decisive.deployed_run(budget, s, 1).name for s in decisive.RETRAINED_FOR_DEPLOYMENT
+    }
+    assert len(sources) == len(budget.seeds) and retrained <= sources
+    assert sources - retrained < runs
     assert all(kept(name, "policy.pt") and not kept(name, "checkpoint.pt") for name in sources)
     assert not any(kept(name, "policy.pt") for name in runs - sources)
 
@@ -261,12 +265,48 @@ def test_experiment_4_is_planned_only_once_1b_holds_on_the_whole_family(tmp_path
     root = tmp_path / "decisive"
     _fixture(root)
     monkeypatch.setattr(decisive, "pilot_passed", lambda root: True)
-    names = {job.name for job in decisive_plan.plan(root, TINY, TINY.seeds)}
-    assert "runs/discovery-n4-agnostic-uniform1234-range0.35-s0" in names
-    assert any(name.startswith("evals/discovery-n4-agnostic-uniform1234-s0@") for name in names)
+    jobs = {job.name: job for job in decisive_plan.plan(root, TINY, TINY.seeds)}
+    assert "runs/discovery-n4-agnostic-uniform1234-range0.35-s0" in jobs
+    # amendment 2026-12-20: seed 0's deployments read its run trained again, the others
+    # the condition's run; the retrained run is the same computation under another name
+    sources = {job.seed: job.source for name, job in jobs.items() if "@" in name}
+    retrained = "runs/discovery-n4-agnostic-uniform1234-s0-retrained"
+    assert sources[0] == retrained and sources[1] == "runs/discovery-n4-agnostic-uniform1234-s1"
+    recorded = jobs["runs/discovery-n4-agnostic-uniform1234-s0"]
+    assert jobs[retrained] == dataclasses.replace(recorded, name=retrained)
     monkeypatch.setattr(decisive, "pilot_passed", lambda root: None)  # Pursuit not decided
     names = {job.name for job in decisive_plan.plan(root, TINY, TINY.seeds)}
     assert not any("range0.35" in name for name in names)
+
+
+def test_experiment_4_deploys_seed_0s_retrained_run_and_the_page_says_so(tmp_path):
+    """Amendment 2026-12-20: seed 0's recorded D4-agn-uniform run has no policy on any
+    machine, so 4b and the deployment costs read its run trained again, and the page gives
+    both runs' final evaluations and CPUs; the recorded run keeps its place in 1b."""
+    root = tmp_path / "results" / "decisive"
+    _fixture(root)
+    recorded = decisive.run(TINY, decisive.CONDITIONS["D4-agn-uniform"], 0, 80)
+    again = decisive.deployed_run(TINY, 0, 80)
+    assert again.name == f"{recorded.name}-retrained"
+    _write_run(root, again, [10.0, 10.0], np.full(EPISODES, 10.5), codec=True)
+    for job, cpu, final in ((recorded, "CPU A", 10.25), (again, "CPU B", 10.5)):
+        done = json.loads((root / job.name / "DONE").read_text())
+        done.update(machine={"cpu": cpu}, result={"eval_return": final})
+        write_json_atomic(root / job.name / "DONE", done)
+    for s in TINY.seeds:
+        for k, label in enumerate(decisive.DEPLOYMENTS):
+            job = decisive.deployment(TINY, s, 80, label)
+            mean = 9.0 - k + 0.1 * s
+            evaluation = {"mean": mean, "returns": [mean] * EPISODES}
+            write_json_atomic(root / job.name / "eval.json", evaluation)
+            write_json_atomic(root / job.name / "DONE", {"job": job.spec(), "wall_s": 1.0})
+    res = decisive_report.Results(root, TINY, TINY.seeds)
+    assert decisive.deployment(TINY, 0, 80, "full").source == again.name
+    assert res.y("D4-agn-uniform@dropout0.5") == pytest.approx([7.0, 7.1, 7.2, 7.3, 7.4])
+    assert res.y("D4-agn-uniform")[0] != 10.5  # 1b: the recorded run's final evaluation
+    text = decisive_report.write(root, TINY, tmp_path / "docs").read_text()
+    assert "Seed 0's deployed policy is its run trained again" in text
+    assert "10.50 (CPU B) against the recorded run's 10.25 (CPU A)" in text
 
 
 def test_a_failed_pilot_of_the_ladders_last_version_makes_pursuit_not_learnable(

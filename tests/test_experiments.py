@@ -390,3 +390,22 @@ def test_an_evaluation_needs_only_its_runs_policy(suite, tmp_path):
     assert _run(tmp_path, "limited-links", seeds="0") == 0
     assert json.loads((root / evaluation.name / "eval.json").read_text()) == recorded
     assert not (root / evaluation.source / "checkpoint.pt").exists()  # nothing recomputed
+
+
+@pytest.mark.skipif(not Path("/proc/cpuinfo").is_file(), reason="reads /proc/cpuinfo")
+def test_a_done_names_the_cpu_beyond_its_model_name():
+    """Two CPUs under one model name train differently (amendment 2026-12-20): the family,
+    model and stepping that tell them apart are recorded."""
+    from training.experiments.common import machine
+
+    text = Path("/proc/cpuinfo").read_text()
+    first = dict(
+        (key.strip(), value.strip())
+        for key, _, value in (line.partition(":") for line in text.split("\n\n")[0].splitlines())
+    )
+    made = machine()
+    assert made["cpu"] == first.get("model name", made["cpu"])
+    if "cpu family" in first:
+        assert made["cpu_id"].endswith(
+            f"family {first['cpu family']} model {first['model']} stepping {first['stepping']}"
+        )

@@ -427,16 +427,27 @@ def append_event(root: Path, **event: Any) -> None:
 
 
 def machine() -> dict[str, Any]:
-    """What the wall times were measured on."""
-    model = platform.processor() or platform.machine()
+    """What the wall times were measured on. ``cpu_id`` (vendor, family, model, stepping)
+    tells apart CPUs under one model name: two "AMD EPYC" generations train differently
+    (preregistration, amendment 2026-12-20)."""
+    info: dict[str, str] = {}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
+            key, _, value = line.partition(":")
+            if not key.strip():
+                break  # the first processor's block is enough
+            info.setdefault(key.strip(), value.strip())
     except OSError:
         pass
-    return {"cpu": model, "cores": os.cpu_count(), "python": platform.python_version()}
+    out = {
+        "cpu": info.get("model name") or platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+    }
+    ids = [info.get(k) for k in ("vendor_id", "cpu family", "model", "stepping")]
+    if all(ids):
+        out["cpu_id"] = "{} family {} model {} stepping {}".format(*ids)
+    return out
 
 
 def update_manifest(root: Path, budget: Budget, experiment: str, jobs: Sequence[Job]) -> None:
@@ -730,7 +741,7 @@ def recompute(job: Job, root: Path, threads: int, recorded: dict[str, Any]) -> d
             f"{folder} was recomputed because this machine lacks files that other jobs read, "
             f"but the result differs from its DONE ({detail}). Nothing in it was changed; the "
             f"recomputation is in {scratch}. Run what needs it on the machine that made it "
-            f"({recorded.get('machine', {}).get('cpu', 'unknown')}), or move {folder} aside "
+            f"({_cpu(recorded)}), or move {folder} aside "
             "to train it again (what was trained on it must then train again too)"
         )
     moved = []
@@ -742,6 +753,12 @@ def recompute(job: Job, root: Path, threads: int, recorded: dict[str, Any]) -> d
             moved.append(path.name)
     shutil.rmtree(scratch, ignore_errors=True)
     return {**recorded, "wall_s": time.perf_counter() - t0, "recomputed": moved}
+
+
+def _cpu(marker: dict[str, Any]) -> str:
+    """The CPU a ``DONE`` names: its ``cpu_id`` where recorded, else its model name."""
+    made = marker.get("machine", {})
+    return made.get("cpu_id") or made.get("cpu", "unknown")
 
 
 def lacking_outputs(root: Path, jobs: Sequence[Job], todo: Sequence[Job]) -> list[Job]:

@@ -118,6 +118,10 @@ DEPLOYMENTS = {
     "range0.35": (0.35, 0.0),
 }
 """Experiment 4's evaluations of the full-links D4-agn-uniform policy: label -> links."""
+RETRAINED_FOR_DEPLOYMENT = (0,)
+"""Seeds whose full-links D4-agn-uniform policy is trained again, into its own folder, for
+experiment 4's deployments: the recorded run's checkpoint is gone and training differs
+across CPUs (preregistration, amendment 2026-12-20). Their 1b result stays the recorded run's."""
 RANDOM = {"D4": ("discovery", 4), "D5": ("discovery", 5), "D10": ("discovery", 10)}
 RANDOM.update(P=("pursuit", 4), F=("flocking", 4))
 """Random-policy references on each group's evaluation episodes (F: the Flocking source)."""
@@ -150,11 +154,19 @@ def run(budget: Budget, cond: Condition, seed: int, steps: int) -> Job:
     )
 
 
+def deployed_run(budget: Budget, seed: int, steps: int) -> Job:
+    """The full-links D4-agn-uniform run whose final policy experiment 4 deploys: the
+    condition's run, or for a seed of ``RETRAINED_FOR_DEPLOYMENT`` the same job trained
+    again into ``RUN-retrained``."""
+    job = run(budget, CONDITIONS["D4-agn-uniform"], seed, steps)
+    if seed in RETRAINED_FOR_DEPLOYMENT:
+        job = dataclasses.replace(job, name=f"{job.name}-retrained")
+    return job
+
+
 def deployment(budget: Budget, seed: int, steps: int, label: str) -> Job:
     eval_budget = dataclasses.replace(budget, steps=steps)
-    return evaluate_job(
-        eval_budget, run(budget, CONDITIONS["D4-agn-uniform"], seed, steps), *DEPLOYMENTS[label]
-    )
+    return evaluate_job(eval_budget, deployed_run(budget, seed, steps), *DEPLOYMENTS[label])
 
 
 def reference(budget: Budget, key: str) -> Job:

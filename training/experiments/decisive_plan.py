@@ -14,7 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from training.experiments import decisive, decisive_report
-from training.experiments.common import Budget, Job, is_done
+from training.experiments.common import Budget, Job, is_done, unique
 from training.experiments.decisive import (
     CODECS,
     CONDITIONS,
@@ -23,6 +23,7 @@ from training.experiments.decisive import (
     RANDOM,
     budgets,
     codec,
+    deployed_run,
     deployment,
     pilot_root,
     reference,
@@ -54,6 +55,7 @@ def plan(root: Path, budget: Budget, seeds: tuple[int, ...]) -> list[Job]:
         B = state["D4"]["B"]
         for s in seeds:
             rest += [run(budget, cond, s, B) for cond in EXP4.values()]
+            rest.append(deployed_run(budget, s, B))  # the condition's own run unless retrained
             rest += [deployment(budget, s, B, label) for label in DEPLOYMENTS]
     return first + rest
 
@@ -109,7 +111,8 @@ def describe(root: Path, budget: Budget, seeds, jobs: list[Job], workers: int) -
             for c in (*CONDITIONS.values(), *EXP4.values())
             if not state[c.group].get("not_learnable")
         ]
-    total = estimate(root, whole, workers)
+        whole.append(deployed_run(budget, s, guess["D4"]))
+    total = estimate(root, unique(whole), workers)
     lines.append(
         f"  whole suite still to run (B = 3M where unknown): ~{total['core_h']:.0f} core-hours, "
         f"~{total['wall_h']:.0f} h with {workers} job(s) at once"

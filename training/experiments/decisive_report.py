@@ -874,7 +874,29 @@ def deployment_table(res: Results) -> str:
             "Experiment 4 deployment costs of the full-links agnostic policy (deployed − full "
             "links, paired t over seeds, df 4):",
             _table(["deployed with", "cost [95% paired]"], rows),
+            *filter(None, (retrained_note(res, s) for s in decisive.RETRAINED_FOR_DEPLOYMENT)),
         ]
+    )
+
+
+def retrained_note(res: Results, seed: int) -> str:
+    """Where a deployed policy is not the recorded run's (amendment 2026-12-20): both
+    runs' final evaluations and the CPUs that made them."""
+    B = res.B("D4-agn-uniform")
+    again = res.done(decisive.deployed_run(res.budget, seed, B))
+    recorded = res.done(decisive.run(res.budget, CONDITIONS["D4-agn-uniform"], seed, B))
+    if again is None or recorded is None:
+        return ""
+
+    def made(marker: dict[str, Any]) -> str:
+        cpu = marker["machine"]
+        return f"{marker['result']['eval_return']:.2f} ({cpu.get('cpu_id') or cpu['cpu']})"
+
+    return (
+        f"Seed {seed}'s deployed policy is its run trained again (amendment 2026-12-20), "
+        f"since training differs across CPUs and the recorded run's checkpoint is gone: final "
+        f"evaluation {made(again)} against the recorded run's {made(recorded)}. Claim 1b and "
+        "the training curves use the recorded run; 4b and the costs above, the retrained one."
     )
 
 
