@@ -741,7 +741,7 @@ def recompute(job: Job, root: Path, threads: int, recorded: dict[str, Any]) -> d
             f"{folder} was recomputed because this machine lacks files that other jobs read, "
             f"but the result differs from its DONE ({detail}). Nothing in it was changed; the "
             f"recomputation is in {scratch}. Run what needs it on the machine that made it "
-            f"({_cpu(recorded)}), or move {folder} aside "
+            f"({cpu_of(recorded)}), or move {folder} aside "
             "to train it again (what was trained on it must then train again too)"
         )
     moved = []
@@ -755,7 +755,7 @@ def recompute(job: Job, root: Path, threads: int, recorded: dict[str, Any]) -> d
     return {**recorded, "wall_s": time.perf_counter() - t0, "recomputed": moved}
 
 
-def _cpu(marker: dict[str, Any]) -> str:
+def cpu_of(marker: dict[str, Any]) -> str:
     """The CPU a ``DONE`` names: its ``cpu_id`` where recorded, else its model name."""
     made = marker.get("machine", {})
     return made.get("cpu_id") or made.get("cpu", "unknown")

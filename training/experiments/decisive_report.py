@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from training.experiments import analysis, decisive
-from training.experiments.common import Budget, Job, read_done
+from training.experiments.common import Budget, Job, cpu_of, read_done
 from training.experiments.decisive import CONDITIONS, DEPLOYMENTS, EXP4
 
 ALPHA, FAMILY_SIZE = 0.05, 11
@@ -889,8 +889,7 @@ def retrained_note(res: Results, seed: int) -> str:
         return ""
 
     def made(marker: dict[str, Any]) -> str:
-        cpu = marker["machine"]
-        return f"{marker['result']['eval_return']:.2f} ({cpu.get('cpu_id') or cpu['cpu']})"
+        return f"{marker['result']['eval_return']:.2f} ({cpu_of(marker)})"
 
     return (
         f"Seed {seed}'s deployed policy is its run trained again (amendment 2026-12-20), "
