@@ -307,6 +307,8 @@ def test_experiment_4_deploys_seed_0s_retrained_run_and_the_page_says_so(tmp_pat
     text = decisive_report.write(root, TINY, tmp_path / "docs").read_text()
     assert "Seed 0's deployed policy is its run trained again" in text
     assert "10.50 (CPU B) against the recorded run's 10.25 (CPU A)" in text
+    assert "| D4-agn-uniform, seed 0 trained again | D4 | 80 | 1/1 |" in text  # progress
+    assert "| D4-agn-uniform@dropout0.5 | D4 | 80 | 5/5 |" in text
 
 
 def test_a_failed_pilot_of_the_ladders_last_version_makes_pursuit_not_learnable(

@@ -914,6 +914,7 @@ def progress_section(res: Results) -> str:
         else:
             status = "waits for B"
         rows.append([cond_id, group, _steps(B) if B else "-", status])
+    rows += exp4_deployment_progress(res)
     codecs = [
         [kind, f"{sum(res.codec(kind, s) is not None for s in res.seeds)}/{len(res.seeds)}"]
         for kind in decisive.CODECS
@@ -925,6 +926,23 @@ def progress_section(res: Results) -> str:
             _table(["codec", "seeds finished"], codecs),
         ]
     )
+
+
+def exp4_deployment_progress(res: Results) -> list[list[str]]:
+    """Progress rows of experiment 4's deployments and of the runs trained again for them
+    (amendment 2026-12-20), once the D4 budget is known."""
+    B = res.B("D4-agn-uniform")
+    if B is None:
+        return []
+    again = decisive.RETRAINED_FOR_DEPLOYMENT
+    done = sum(res.done(decisive.deployed_run(res.budget, s, B)) is not None for s in again)
+    seeds = ", ".join(str(s) for s in again)
+    name = f"D4-agn-uniform, seed {seeds} trained again"
+    rows = [[name, "D4", _steps(B), f"{done}/{len(again)}"]]
+    for label in DEPLOYMENTS:
+        cond_id = f"D4-agn-uniform@{label}"
+        rows.append([cond_id, "D4", _steps(B), f"{len(res.finished(cond_id))}/{len(res.seeds)}"])
+    return rows
 
 
 def _stage_a_status(res: Results, group: str) -> str:
