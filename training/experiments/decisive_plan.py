@@ -54,9 +54,11 @@ def plan(root: Path, budget: Budget, seeds: tuple[int, ...]) -> list[Job]:
     if exp4_ready(root, budget, seeds, state):
         B = state["D4"]["B"]
         for s in seeds:
-            rest += [run(budget, cond, s, B) for cond in EXP4.values()]
-            rest.append(deployed_run(budget, s, B))  # the condition's own run unless retrained
+            # the run the deployments read first (the condition's own run unless retrained):
+            # with its five evaluations of seconds, it completes the seed's 4b
+            rest.append(deployed_run(budget, s, B))
             rest += [deployment(budget, s, B, label) for label in DEPLOYMENTS]
+            rest += [run(budget, cond, s, B) for cond in EXP4.values()]
     return first + rest
 
 
