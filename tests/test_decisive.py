@@ -288,7 +288,10 @@ def test_experiment_4_deploys_seed_0s_retrained_run_and_the_page_says_so(tmp_pat
     recorded = decisive.run(TINY, decisive.CONDITIONS["D4-agn-uniform"], 0, 80)
     again = decisive.deployed_run(TINY, 0, 80)
     assert again.name == f"{recorded.name}-retrained"
-    _write_run(root, again, [10.0, 10.0], np.full(EPISODES, 10.5), codec=True)
+    recorded_final = decisive.read_jsonl(root / recorded.name / "eval.jsonl")[-1]["returns"]
+    again_final = np.array(recorded_final)
+    again_final[:3] += 1.0  # the two trainings' policies agree on all but 3 episodes
+    _write_run(root, again, [10.0, 10.0], again_final, codec=True)
     for job, cpu, final in ((recorded, "CPU A", 10.25), (again, "CPU B", 10.5)):
         done = json.loads((root / job.name / "DONE").read_text())
         done.update(machine={"cpu": cpu}, result={"eval_return": final})
@@ -307,6 +310,7 @@ def test_experiment_4_deploys_seed_0s_retrained_run_and_the_page_says_so(tmp_pat
     text = decisive_report.write(root, TINY, tmp_path / "docs").read_text()
     assert "Seed 0's deployed policy is its run trained again" in text
     assert "10.50 (CPU B) against the recorded run's 10.25 (CPU A)" in text
+    assert f"equal on {EPISODES - 3} of the {EPISODES} episodes" in text
     assert "| D4-agn-uniform, seed 0 trained again | D4 | 80 | 1/1 |" in text  # progress
     assert "| D4-agn-uniform@dropout0.5 | D4 | 80 | 5/5 |" in text
 

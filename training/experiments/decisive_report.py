@@ -881,12 +881,20 @@ def deployment_table(res: Results) -> str:
 
 def retrained_note(res: Results, seed: int) -> str:
     """Where a deployed policy is not the recorded run's (amendment 2026-12-20): both
-    runs' final evaluations and the CPUs that made them."""
+    runs' final evaluations, the CPUs that made them, and on how many episodes they agree
+    (equal means need not be one policy)."""
     B = res.B("D4-agn-uniform")
-    again = res.done(decisive.deployed_run(res.budget, seed, B))
-    recorded = res.done(decisive.run(res.budget, CONDITIONS["D4-agn-uniform"], seed, B))
+    jobs = (
+        decisive.deployed_run(res.budget, seed, B),
+        decisive.run(res.budget, CONDITIONS["D4-agn-uniform"], seed, B),
+    )
+    again, recorded = (res.done(job) for job in jobs)
     if again is None or recorded is None:
         return ""
+    episodes = [
+        decisive.read_jsonl(res.root / job.name / "eval.jsonl")[-1]["returns"] for job in jobs
+    ]
+    agree = sum(a == b for a, b in zip(*episodes, strict=True))
 
     def made(marker: dict[str, Any]) -> str:
         return f"{marker['result']['eval_return']:.2f} ({cpu_of(marker)})"
@@ -894,8 +902,9 @@ def retrained_note(res: Results, seed: int) -> str:
     return (
         f"Seed {seed}'s deployed policy is its run trained again (amendment 2026-12-20), "
         f"since training differs across CPUs and the recorded run's checkpoint is gone: final "
-        f"evaluation {made(again)} against the recorded run's {made(recorded)}. Claim 1b and "
-        "the training curves use the recorded run; 4b and the costs above, the retrained one."
+        f"evaluation {made(again)} against the recorded run's {made(recorded)}, equal on "
+        f"{agree} of the {len(episodes[0])} episodes. Claim 1b and the training curves use "
+        "the recorded run; 4b and the costs above, the retrained one."
     )
 
 
