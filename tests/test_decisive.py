@@ -274,6 +274,17 @@ def test_experiment_4_is_planned_only_once_1b_holds_on_the_whole_family(tmp_path
     assert sources[0] == retrained and sources[1] == "runs/discovery-n4-agnostic-uniform1234-s1"
     recorded = jobs["runs/discovery-n4-agnostic-uniform1234-s0"]
     assert jobs[retrained] == dataclasses.replace(recorded, name=retrained)
+    # the deployments first (they complete 4b), then 4a's condition for every seed, then
+    # the secondary conditions
+    trainings = {
+        decisive.run(TINY, cond, s, 80).name: "4a" if cond.id == decisive.EXP4_CLAIMED else "2nd"
+        for cond in decisive.EXP4.values()
+        for s in TINY.seeds
+    }
+    kinds = ["deploy" if "@" in name else trainings.get(name) for name in jobs]
+    kinds = [kind for kind in kinds if kind is not None]
+    assert kinds == sorted(kinds, key=["deploy", "4a", "2nd"].index)
+    assert kinds.count("4a") == len(TINY.seeds) and kinds.count("2nd") == 2 * len(TINY.seeds)
     monkeypatch.setattr(decisive, "pilot_passed", lambda root: None)  # Pursuit not decided
     names = {job.name for job in decisive_plan.plan(root, TINY, TINY.seeds)}
     assert not any("range0.35" in name for name in names)

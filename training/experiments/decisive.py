@@ -110,6 +110,8 @@ EXP4 = {
     )
 }
 """Experiment 4's training runs; they start only once 1b holds (section 8)."""
+EXP4_CLAIMED = "D4-agn-uniform-range0.35"
+"""The one of them a claim (4a) reads; the other two are secondary measures."""
 DEPLOYMENTS = {
     "full": (None, 0.0),
     "dropout0.2": (None, 0.2),

@@ -20,6 +20,7 @@ from training.experiments.decisive import (
     CONDITIONS,
     DEPLOYMENTS,
     EXP4,
+    EXP4_CLAIMED,
     RANDOM,
     budgets,
     codec,
@@ -58,7 +59,10 @@ def plan(root: Path, budget: Budget, seeds: tuple[int, ...]) -> list[Job]:
             # with its five evaluations of seconds, it completes the seed's 4b
             rest.append(deployed_run(budget, s, B))
             rest += [deployment(budget, s, B, label) for label in DEPLOYMENTS]
-            rest += [run(budget, cond, s, B) for cond in EXP4.values()]
+        # then 4a's condition for every seed, so that a session's time box decides 4a
+        # before it trains the secondary conditions
+        conditions = sorted(EXP4.values(), key=lambda cond: cond.id != EXP4_CLAIMED)
+        rest += [run(budget, cond, s, B) for cond in conditions for s in seeds]
     return first + rest
 
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from training.experiments import analysis, decisive
 from training.experiments.common import Budget, Job, cpu_of, read_done
-from training.experiments.decisive import CONDITIONS, DEPLOYMENTS, EXP4
+from training.experiments.decisive import CONDITIONS, DEPLOYMENTS, EXP4, EXP4_CLAIMED
 
 ALPHA, FAMILY_SIZE = 0.05, 11
 LAST_CODEC_ITERATIONS = 10
@@ -86,7 +86,7 @@ COMPARISONS = {
         "none",
     ),
     "4a": (
-        "D4-agn-uniform-range0.35",
+        EXP4_CLAIMED,
         "D4-none",
         "(ours) Agnostic trained and deployed with a 0.35 m range still scores higher than "
         "no comms.",
