@@ -97,6 +97,7 @@ def test_the_report_applies_the_registered_rules_and_is_byte_for_byte(tmp_path):
     # 0.1 above specific is inside delta = 0.1 x (5 - 1): "no benefit"
     assert fam["1a"]["verdict"] == "contradicted (no benefit)"
     assert fam["4a"]["p"] == 1 and fam["4a"]["verdict"] == "not decided"  # exp. 4 not run
+    assert "experiment 4 runs only once 1b holds" in page.read_text()
     assert all(c["p_adj"] >= c["p"] for c in fam.values())
     c3 = decisive_report.claim3(decisive_report.Results(root, TINY, TINY.seeds))
     assert c3["3a"]["verdict"] == "contradicted"  # error 0.2 above threshold 0.1 in every seed
@@ -324,6 +325,9 @@ def test_experiment_4_deploys_seed_0s_retrained_run_and_the_page_says_so(tmp_pat
     assert f"equal on {EPISODES - 3} of the {EPISODES} episodes" in text
     assert "| D4-agn-uniform, seed 0 trained again | D4 | 80 | 1/1 |" in text  # progress
     assert "| D4-agn-uniform@dropout0.5 | D4 | 80 | 5/5 |" in text
+    # 4a waits on its trainings, no longer on 1b
+    row_4a = next(line for line in text.splitlines() if line.startswith("| 4a |"))
+    assert "not run: D4-agn-uniform-range0.35 0/5 |" in row_4a and "1b holds" not in row_4a
 
 
 def test_a_failed_pilot_of_the_ladders_last_version_makes_pursuit_not_learnable(

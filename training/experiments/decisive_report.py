@@ -485,13 +485,19 @@ def _notes(res: Results, cid: str, c: dict) -> str:
         notes.append(f"Pursuit {decisive.NOT_LEARNABLE}; p = 1")
     elif group == "P" and not st.get("runs"):
         notes.append("Pursuit pilot not passed")
-    if cid.startswith("4") and res.y(c["A"]) is None:
+    if cid.startswith("4") and res.y(c["A"]) is None and not exp4_started(res):
         notes.append("experiment 4 runs only once 1b holds (section 8)")
     if cid in SOURCES:
         failed = [s for s, ok in source_learnt(res, SOURCES[cid]).items() if ok is False]
         if failed:
             notes.append(f"source encoder did not learn (seeds {', '.join(map(str, failed))})")
     return "; ".join(notes)
+
+
+def exp4_started(res: Results) -> bool:
+    """Whether any job of experiment 4 has finished: it is planned only once 1b holds."""
+    deployed = [f"D4-agn-uniform@{label}" for label in DEPLOYMENTS]
+    return any(res.finished(cond_id) for cond_id in (*EXP4, *deployed))
 
 
 def source_learnt(res: Results, source: str) -> dict[int, bool | None]:
