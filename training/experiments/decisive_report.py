@@ -23,6 +23,8 @@ from training.experiments.decisive import CONDITIONS, DEPLOYMENTS, EXP4, EXP4_CL
 
 ALPHA, FAMILY_SIZE = 0.05, 11
 LAST_CODEC_ITERATIONS = 10
+DEPLOYED = {label: f"D4-agn-uniform@{label}" for label in DEPLOYMENTS}
+"""Experiment 4's deployments as the report's condition ids: label -> id."""
 HISTORY = "history/results-short.md"
 """The earlier pages (short budget, 2M-step runs): numbers of git-ignored logs, kept as
 they were; this page links to them."""
@@ -496,8 +498,7 @@ def _notes(res: Results, cid: str, c: dict) -> str:
 
 def exp4_started(res: Results) -> bool:
     """Whether any job of experiment 4 has finished: it is planned only once 1b holds."""
-    deployed = [f"D4-agn-uniform@{label}" for label in DEPLOYMENTS]
-    return any(res.finished(cond_id) for cond_id in (*EXP4, *deployed))
+    return any(res.finished(cond_id) for cond_id in (*EXP4, *DEPLOYED.values()))
 
 
 def source_learnt(res: Results, source: str) -> dict[int, bool | None]:
@@ -863,14 +864,14 @@ def gain_table(res: Results) -> str:
 
 
 def deployment_table(res: Results) -> str:
-    full = [res.final("D4-agn-uniform@full", s) for s in res.seeds]
+    full = [res.final(DEPLOYED["full"], s) for s in res.seeds]
     if any(f is None for f in full):
         return ""
     rows = []
     for label in DEPLOYMENTS:
         if label == "full":
             continue
-        other = [res.final(f"D4-agn-uniform@{label}", s) for s in res.seeds]
+        other = [res.final(DEPLOYED[label], s) for s in res.seeds]
         if any(o is None for o in other):
             continue
         cost = analysis.paired_t([o["mean"] for o in other], [f["mean"] for f in full])
@@ -954,8 +955,7 @@ def exp4_deployment_progress(res: Results) -> list[list[str]]:
     seeds = ", ".join(str(s) for s in again)
     name = f"D4-agn-uniform, seed {seeds} trained again"
     rows = [[name, "D4", _steps(B), f"{done}/{len(again)}"]]
-    for label in DEPLOYMENTS:
-        cond_id = f"D4-agn-uniform@{label}"
+    for cond_id in DEPLOYED.values():
         rows.append([cond_id, "D4", _steps(B), f"{len(res.finished(cond_id))}/{len(res.seeds)}"])
     return rows
 
