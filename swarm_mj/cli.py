@@ -3,8 +3,9 @@
 Commands that need the learning code (pretrain, train, evaluate) import ``training``
 inside the command, so the library stays importable without it; they parse their own
 arguments. This is the one module of ``swarm_mj`` that may import ``training``: it also
-hands ``record --policy CHECKPOINT`` its policy loader. Every ``UserError`` becomes one
-line on stderr and exit status 2.
+hands ``record --policy CHECKPOINT`` its policy loader. Every ``UserError``, and every
+failure of the machine (a full disk, a name too long), becomes one line on stderr and exit
+status 2; Ctrl-C exits 130 with one line (``swarm_mj.errors.run_reporting``).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import sys
 
 import numpy as np
 
-from swarm_mj.errors import EXIT_USER_ERROR, UserError
+from swarm_mj.errors import UserError, run_reporting
 
 # command -> "module[:function]" whose function(argv) (default main) runs it
 DELEGATED = {
@@ -177,18 +178,13 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] in DELEGATED:
         module_name, _, function = DELEGATED[argv[0]].partition(":")
         entry = getattr(importlib.import_module(module_name), function or "main")
-        try:
-            return entry(argv[1:]) or 0
-        except UserError as err:  # one the command did not report itself
-            print(f"swarm-mj {argv[0]}: error: {err}", file=sys.stderr)
-            return EXIT_USER_ERROR
+        # what the command did not report itself
+        return run_reporting(f"swarm-mj {argv[0]}", lambda: entry(argv[1:]))
     args = build_parser().parse_args(argv)
-    try:
-        return args.fn(args)
-    except (UserError, ValueError, TypeError) as err:
-        # bad input (unknown task, robot, config key): one line, no traceback
-        print(f"swarm-mj {args.command}: error: {err}", file=sys.stderr)
-        return EXIT_USER_ERROR
+    # bad input (unknown task, robot, config key): one line, no traceback
+    return run_reporting(
+        f"swarm-mj {args.command}", lambda: args.fn(args), user_errors=(ValueError, TypeError)
+    )
 
 
 if __name__ == "__main__":

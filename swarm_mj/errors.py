@@ -11,6 +11,8 @@ It subclasses ``ValueError`` so that code and tests written against the older
 
 from __future__ import annotations
 
+import errno
+
 
 class UserError(ValueError):
     """A bad input the user can fix: one message naming the problem and the fix."""
@@ -27,3 +29,60 @@ EXIT_USER_ERROR = 2
 class ConfigError(UserError):
     """A config value outside its meaning: the message names the field, the value and the
     valid range."""
+
+
+EXIT_INTERRUPTED = 130
+"""The exit status of every command stopped by Ctrl-C (128 + SIGINT, as shells report it)."""
+
+_FIXES = {
+    errno.ENOSPC: "free some space and run it again",
+    errno.EDQUOT: "free some space (the disk quota is used up) and run it again",
+    errno.ENAMETOOLONG: "choose a shorter name",
+    errno.EACCES: "choose a path you may write",
+    errno.EPERM: "choose a path you may write",
+    errno.EROFS: "choose a path on a writable file system",
+    errno.ENOENT: "check the path",
+    errno.ENOTDIR: "a part of the path is a file, not a folder: check the path",
+    errno.EISDIR: "give a file path, not a folder",
+}
+
+
+def machine_message(err: OSError, doing: str = "") -> str:
+    """One line for an operating-system failure (full disk, name too long, no permission):
+    what was being done (default: the path), what failed, and what to do."""
+    what = err.strerror or str(err) or type(err).__name__
+    doing = doing or (str(err.filename) if err.filename else "")
+    fix = _FIXES.get(err.errno, "check the path and the machine, then run it again")
+    return f"{doing + ': ' if doing else ''}{what}; {fix}"
+
+
+class WriteError(UserError):
+    """The machine refused a write (full disk, quota, permission): the file being replaced is
+    as it was, the temporary file is removed, and the message names the path and the fix."""
+
+    def __init__(self, err: OSError, path, doing: str = "writing"):
+        self.errno, self.path = err.errno, path
+        super().__init__(machine_message(err, f"{doing} {path}"))
+
+
+def run_reporting(prog: str, call, *, user_errors: tuple[type[BaseException], ...] = ()) -> int:
+    """``call()``'s exit status, with what a user can act on reported as one line on stderr:
+    a ``UserError`` (or one of ``user_errors``) or a failure of the machine (``OSError``)
+    exits 2, Ctrl-C exits 130; anything else is a bug and keeps its traceback."""
+    import sys
+
+    try:
+        return call() or 0
+    except KeyboardInterrupt:
+        print(
+            f"{prog}: interrupted (Ctrl-C); what was written before is kept, and a run "
+            "goes on with --resume",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
+    except (UserError, *user_errors) as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except OSError as err:
+        print(f"{prog}: error: {machine_message(err)}", file=sys.stderr)
+        return EXIT_USER_ERROR

@@ -1,10 +1,13 @@
 """Output paths: checked before the work starts, and held by one writer at a time.
 
 ``check_writable`` fails at once, with one clear message, where a command would otherwise
-do all its work and then die writing the result. ``hold`` takes an OS lock (``fcntl.flock``
-on a lock file beside the output) that the kernel releases when the holding process dies, so
-a killed run never leaves a stale lock; a second writer is refused, told which process holds
-the output.
+do all its work and then die writing the result: a name longer than the file system takes,
+a folder that cannot be made or written, a file where a folder is meant (or the reverse),
+or a place inside a folder that another process holds. ``hold`` takes an OS lock
+(``fcntl.flock`` on a lock file beside the output) that the kernel releases when the holding
+process dies, so a killed run never leaves a stale lock; a second writer is refused, told
+which process holds the output. ``check_new`` refuses, before the work, a file that exists
+unless ``--force`` allows it.
 """
 
 from __future__ import annotations
@@ -17,11 +20,82 @@ from pathlib import Path
 
 from swarm_mj.errors import UserError
 
+NAME_MAX = 255
+"""The longest file name (one path component, in bytes) where the file system does not say."""
+_HELD: set[Path] = set()
+"""The folders and files this process holds (``hold``): it may write inside them."""
+
+
+def check_name_lengths(path: str | Path, *, what: str = "output") -> Path:
+    """Refuse a path with a component longer than the file system takes (``ENAMETOOLONG``
+    would otherwise come from deep inside the work, or from a mere ``exists()``)."""
+    path = Path(path)
+    try:
+        limit = os.pathconf(_existing_ancestor(path), "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = NAME_MAX
+    for part in path.parts:
+        size = len(os.fsencode(part))
+        if size > limit:
+            raise UserError(
+                f"cannot write {what} {path}: the name {part[:24]}... is {size} bytes, "
+                f"longer than the {limit} a file name may have here; choose a shorter name"
+            )
+    return path
+
+
+def _existing_ancestor(path: Path) -> Path:
+    """The nearest ancestor of ``path`` that exists (stat errors count as missing)."""
+    for parent in (path, *path.parents):
+        try:
+            os.stat(parent)
+            return parent
+        except OSError:
+            continue
+    return Path(".")
+
+
+def check_not_held(path: str | Path, *, what: str = "output") -> Path:
+    """Refuse a path inside a folder (or at a file) that another process holds with
+    ``hold``: that folder has one writer, and it is not this command."""
+    path = Path(path).absolute()
+    for place in (path, *path.parents):
+        lock = place / ".lock" if place.is_dir() else place.with_name(place.name + ".lock")
+        if place in _HELD or not lock.is_file():
+            continue
+        try:
+            fd = os.open(lock, os.O_RDONLY)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "another process"
+            raise UserError(
+                f"cannot write {what} {path}: {place} is in use by process {holder}; wait "
+                "for it to finish, or choose a path outside it"
+            ) from None
+        finally:
+            os.close(fd)  # closing releases the probe's shared lock
+    return path
+
+
+def check_new(path: str | Path, *, force: bool, what: str = "output", flag: str = "--out") -> Path:
+    """Refuse, before the work, to replace an existing file unless ``force`` (``--force``)."""
+    path = Path(path)
+    if path.exists() and not force:
+        raise UserError(
+            f"{what} {path} exists; pass --force to overwrite it or choose another {flag}"
+        )
+    return path
+
 
 def check_writable(path: str | Path, *, what: str = "output", folder: bool = False) -> Path:
-    """Refuse at once an output that cannot be written: its nearest existing ancestor must be
-    a writable folder, and a file output must not be an existing folder (nor the reverse)."""
-    path = Path(path)
+    """Refuse at once an output that cannot be written: no name too long, its nearest
+    existing ancestor a writable folder, not inside a folder another process holds, and a
+    file output not an existing folder (nor the reverse)."""
+    path = check_name_lengths(path, what=what)
+    check_not_held(path, what=what)
     if path.exists():
         if folder and not path.is_dir():
             raise UserError(f"{what} {path} is a file, not a folder; choose another path")
@@ -66,6 +140,11 @@ def hold(path: str | Path, *, what: str = "output", folder: bool = False) -> Ite
             ) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, str(os.getpid()).encode(), 0)
-        yield path
+        held = path.absolute()
+        _HELD.add(held)
+        try:
+            yield path
+        finally:
+            _HELD.discard(held)
     finally:
         os.close(fd)  # closing the descriptor releases the lock

@@ -75,7 +75,7 @@ class RobotModel:
     ctrl_high: np.ndarray
     """Upper control bound per actuator."""
     xml: str = field(repr=False)
-    """The file's text, kept so that recordings can attach it."""
+    """The file's text (its includes inlined), kept so that recordings can attach it."""
     holonomic: bool = True
     """Its actuators push the root slides x, y directly (forces in the world frame);
     otherwise it is a differential drive: actuators 0 and 1 are the left and right wheel."""
@@ -124,6 +124,98 @@ def resolve_robot_path(robot: str | Path) -> Path:
     return path
 
 
+def expand_includes(path: Path, xml: str) -> str:
+    """``xml`` (the text of ``path``) with every ``<include file="F"/>`` replaced by the
+    children of F's root, F resolved against the robot file's folder as MuJoCo does for a
+    file it opens (``MjSpec.from_string`` would resolve it against the working folder).
+    A file without includes is returned as it is, byte for byte."""
+    if "<include" not in xml:
+        return xml
+    root = ET.fromstring(xml)
+    if not _inline(root, path.parent, [path]):
+        return xml
+    return ET.tostring(root, encoding="unicode")
+
+
+def _inline(node: ET.Element, folder: Path, chain: list[Path]) -> bool:
+    """Replace the includes under ``node`` in place; whether there were any."""
+    found = False
+    for i, child in enumerate(list(node)):
+        if child.tag != "include":
+            found = _inline(child, folder, chain) or found
+            continue
+        found = True
+        part = _include_path(chain[0], folder, child.get("file"))
+        if part in chain:
+            raise RobotContractError(
+                chain[0],
+                f"{part.name} includes itself (through {chain[-1].name})",
+                "break the loop",
+            )
+        try:
+            sub = ET.fromstring(part.read_text(encoding="utf-8"))
+        except (ET.ParseError, UnicodeDecodeError) as err:
+            raise RobotContractError(
+                chain[0], f"included file {part} is not well-formed UTF-8 XML ({err})", "fix it"
+            ) from None
+        _inline(sub, folder, [*chain, part])
+        node.remove(child)
+        for k, grandchild in enumerate(sub):
+            node.insert(i + k, grandchild)
+    return found
+
+
+def _include_path(robot: Path, folder: Path, name: str | None) -> Path:
+    if not name:
+        raise RobotContractError(robot, "an <include> has no file attribute", "name the file")
+    part = (folder / name).resolve()
+    if not part.is_file():
+        raise RobotContractError(
+            robot,
+            f'<include file="{name}"> not found at {part}',
+            "give the path relative to the robot file's folder",
+        )
+    return part
+
+
+def robot_sources(robot: str | Path) -> list[Path]:
+    """Every file the robot compiles from: its MJCF file, each file it includes, and the
+    asset files (meshes, textures, height fields) it names that exist."""
+    path = resolve_robot_path(robot)
+    sources, seen = [path], {path}
+    try:
+        root = ET.fromstring(expand_includes(path, path.read_text(encoding="utf-8")))
+    except (OSError, UnicodeDecodeError, ET.ParseError):
+        return sources  # load_robot names the problem
+    text = path.read_text(encoding="utf-8")
+    for include in ET.fromstring(text).iter("include") if "<include" in text else ():
+        _collect_includes(path, include.get("file"), sources, seen)
+    compiler = root.find("compiler")
+    keys = ("meshdir", "texturedir", "assetdir")
+    dirs = [compiler.get(k) for k in keys] if compiler is not None else []
+    for node in root.iter():
+        name = node.get("file")
+        if node.tag == "include" or not name:
+            continue
+        for base in [*(d for d in dirs if d), ""]:
+            candidate = (path.parent / base / name).resolve()
+            if candidate.is_file() and candidate not in seen:
+                seen.add(candidate)
+                sources.append(candidate)
+                break
+    return sources
+
+
+def _collect_includes(robot: Path, name: str | None, sources: list, seen: set) -> None:
+    part = _include_path(robot, robot.parent, name)
+    if part in seen:
+        return
+    seen.add(part)
+    sources.append(part)
+    for include in ET.fromstring(part.read_text(encoding="utf-8")).iter("include"):
+        _collect_includes(robot, include.get("file"), sources, seen)
+
+
 def load_robot(robot: str | Path) -> RobotModel:
     """Load and validate a robot by built-in name or path (see assets/robots/README.md)."""
     path = resolve_robot_path(robot)
@@ -143,6 +235,7 @@ def load_robot(robot: str | Path) -> RobotModel:
         ET.fromstring(xml)
     except ET.ParseError as err:
         raise RobotContractError(path, f"malformed XML ({err})", "fix the XML syntax") from None
+    xml = expand_includes(path, xml)
     try:
         spec = mujoco.MjSpec.from_string(xml)
         spec.modelfiledir = str(path.parent)

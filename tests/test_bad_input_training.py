@@ -205,9 +205,9 @@ KILLER = textwrap.dedent(
     def dying_save(payload, path, *args, **kwargs):
         calls.append(path)
         if len(calls) == 2:  # the second checkpoint: half a file, then the kill
-            with open(path, "wb") as f:
-                f.write(b"PK\\x03\\x04 torn")
-                f.flush()
+            f = path if hasattr(path, "write") else open(path, "wb")
+            f.write(b"PK\\x03\\x04 torn")
+            f.flush()
             os.kill(os.getpid(), signal.SIGKILL)
         return real_save(payload, path, *args, **kwargs)
 

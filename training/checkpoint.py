@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from swarm_mj.errors import UserError
+from swarm_mj.errors import UserError, WriteError
 from training.config import TrainConfig
 
 CHECKPOINT = "checkpoint.pt"
@@ -32,6 +32,11 @@ CODEC = "codec.pt"
 POLICY = "policy.pt"
 POLICY_KEYS = ("format", "iteration", "global_step", "config", "agent", "codec")
 """What ``policy.pt`` keeps of a checkpoint: enough for ``load_policy``, not to resume."""
+RESUMABLE = ("steps", "checkpoint_every", "eval_every", "eval_episodes", "eval_seed")
+"""Fields --resume may change: they decide how long and how often, not what is learnt."""
+NOT_DECIDING = (*RESUMABLE, "threads", "codec")
+"""Fields a run's checkpoint and its config may differ in: the above, the threads, and the
+codec's path (its bytes are checked by their sha256)."""
 LATENT_STATS_SETS = 16384
 """At most this many rollout sets (evenly strided) fit a task-specific codec's latent
 statistics when it is saved."""
@@ -39,10 +44,25 @@ statistics when it is saved."""
 
 # ---------------------------------------------------------------------- plain files
 def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """Write to a temporary sibling then rename, so a kill never leaves a torn file."""
+    """Write to a temporary sibling then rename, so a kill never leaves a torn file; a write
+    that fails (a full disk, Ctrl-C) removes the sibling and leaves ``path`` as it was, and
+    a refusal of the machine becomes a ``WriteError`` naming the file."""
     tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    os.replace(tmp, path)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise WriteError(exc, path) from exc
+        raise
+
+
+def torch_save(payload: Any, path: Path) -> None:
+    """``torch.save`` through a Python file, so that a full disk is an ``OSError`` with its
+    errno (torch's own writer reports it as a bare ``RuntimeError``)."""
+    with open(path, "wb") as f:
+        torch.save(payload, f)
 
 
 def json_safe(value: Any) -> Any:
@@ -59,8 +79,13 @@ def json_safe(value: Any) -> Any:
 
 
 def append_jsonl(path: Path, row: dict) -> None:
-    with path.open("a") as f:
-        f.write(json.dumps(json_safe(row)) + "\n")
+    """Append one row; on a full disk the row may be torn, which ``truncate_jsonl`` drops on
+    ``--resume``."""
+    try:
+        with path.open("a") as f:
+            f.write(json.dumps(json_safe(row)) + "\n")
+    except OSError as exc:
+        raise WriteError(exc, path, "appending to") from exc
 
 
 def truncate_jsonl(path: Path, iterations: int) -> None:
@@ -141,12 +166,21 @@ def check_codec_unchanged(cfg: TrainConfig, saved: dict[str, Any] | None) -> Tra
 
 # ---------------------------------------------------------------------- the robot file
 def robot_sha256(robot: str) -> str | None:
-    """The sha256 of the robot's MJCF file (built-in name or path), None if it is missing."""
-    from swarm_mj.robots import resolve_robot_path
+    """The sha256 of every file the robot compiles from (built-in name or path), None if one
+    is missing: its MJCF file's own sha256 when it includes nothing, else that of each file's
+    name (relative to the robot's folder) and bytes in turn."""
+    from swarm_mj.robots import robot_sources
 
     try:
-        return sha256(resolve_robot_path(robot))
-    except UserError:
+        sources = robot_sources(robot)
+        if len(sources) == 1:
+            return sha256(sources[0])
+        digest, folder = hashlib.sha256(), sources[0].parent
+        for path in sources:
+            digest.update(os.path.relpath(path, folder).encode() + b"\0")
+            digest.update(hashlib.sha256(path.read_bytes()).digest())
+        return digest.hexdigest()
+    except (UserError, OSError):
         return None
 
 
@@ -155,13 +189,18 @@ def robot_record(cfg: TrainConfig) -> dict[str, Any]:
 
 
 def check_robot_unchanged(cfg: TrainConfig, saved: dict[str, Any] | None) -> None:
-    """Refuse a robot file edited since the run started: its physics would not be the
-    physics the policy learnt (runs from before this record was kept are not checked)."""
+    """Refuse a robot file, or a file it includes or names, edited since the run started:
+    its physics would not be the physics the policy learnt (runs from before this record
+    was kept are not checked)."""
     if not saved or not saved.get("sha256"):
         return
     now = robot_sha256(cfg.robot)
     if now != saved["sha256"]:
-        state = "is missing" if now is None else "changed since this run started (sha256 differs)"
+        state = (
+            "or a file it includes is missing"
+            if now is None
+            else "or a file it includes changed since this run started (sha256 differs)"
+        )
         raise UserError(
             f"robot file {cfg.robot} {state}; restore it, or start a new run with the new robot"
         )
@@ -202,7 +241,7 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
 def save_checkpoint(run: Path, state: dict[str, Any]) -> None:
     """``state`` (networks, optimiser, generators, counters, config) as ``RUN/checkpoint.pt``."""
     payload = {"format": CHECKPOINT_FORMAT, **state}
-    atomic_write(run / CHECKPOINT, lambda tmp: torch.save(payload, tmp))
+    atomic_write(run / CHECKPOINT, lambda tmp: torch_save(payload, tmp))
 
 
 def save_policy(run: Path) -> Path:
@@ -210,7 +249,7 @@ def save_policy(run: Path) -> Path:
     (a third of its size), which deploys the policy on any machine but cannot resume it."""
     ckpt = load_checkpoint(run / CHECKPOINT)
     policy = {key: ckpt[key] for key in POLICY_KEYS}
-    atomic_write(run / POLICY, lambda tmp: torch.save(policy, tmp))
+    atomic_write(run / POLICY, lambda tmp: torch_save(policy, tmp))
     return run / POLICY
 
 
@@ -234,13 +273,18 @@ def ship_specific_codec(
 
 
 def starting_checkpoint(run: Path, resume: bool) -> dict[str, Any] | None:
-    """The checkpoint a resume starts from (None for a fresh run), after refusing a folder
+    """The checkpoint a resume starts from (None for a fresh run, and for a resumed one cut
+    before its first checkpoint, which starts again from step 0), after refusing a folder
     whose state does not match the request."""
     ckpt_path = run / CHECKPOINT
     if resume:
-        if not ckpt_path.is_file():
+        if ckpt_path.is_file():
+            return load_checkpoint(ckpt_path)
+        if not (run / "config.json").is_file():
             raise UserError(f"nothing to resume: no {ckpt_path}; start the run without --resume")
-        return load_checkpoint(ckpt_path)
+        for name in ("metrics.jsonl", "eval.jsonl"):  # rows of the cut start are dropped
+            truncate_jsonl(run / name, 0)
+        return None
     if ckpt_path.exists():
         raise UserError(
             f"{run} already holds a run; pass --resume to continue it or choose another --out"
@@ -249,6 +293,65 @@ def starting_checkpoint(run: Path, resume: bool) -> dict[str, Any] | None:
     if stale:  # a run cut before its first checkpoint: appending would mix two runs
         raise UserError(
             f"{run} holds {' and '.join(stale)} but no checkpoint (a run stopped before its "
-            "first checkpoint); delete those files or choose another --out"
+            "first checkpoint); pass --resume to start it again from step 0, or delete those "
+            "files, or choose another --out"
         )
     return None
+
+
+def _plain(config: dict[str, Any]) -> dict[str, Any]:
+    """A config as JSON holds it (tuples as lists), so that two records compare by value."""
+    return json.loads(json.dumps(json_safe(config)))
+
+
+def config_differences(
+    ckpt_config: dict[str, Any], config: dict[str, Any], ignore: tuple[str, ...] = NOT_DECIDING
+) -> list[str]:
+    """'field: value in the checkpoint, value now' for every field both records hold (a
+    field newer than the checkpoint is not in it) that decides the run and differs."""
+    saved, now = _plain(ckpt_config), _plain(config)
+    return [
+        f"{key} {saved[key]!r} in the checkpoint, {now[key]!r} in the config"
+        for key in sorted(saved.keys() & now.keys())
+        if key not in ignore and saved[key] != now[key]
+    ]
+
+
+def check_same_run(ckpt: dict[str, Any], cfg: TrainConfig, where: Path, doing: str) -> None:
+    """Refuse a checkpoint whose run is not ``cfg`` (an edited config.json, a checkpoint of
+    another run copied in), naming each difference."""
+    differs = config_differences(ckpt.get("config") or {}, cfg.to_dict())
+    if differs:
+        raise UserError(
+            f"cannot {doing} {where}: its checkpoint is not the run its config.json describes "
+            f"({'; '.join(differs)}); restore the run's own config.json or checkpoint.pt, or "
+            "start a new run"
+        )
+
+
+def check_resume(run: Path, ckpt: dict[str, Any], cfg: TrainConfig) -> dict[str, Any] | None:
+    """Refuse a resume that would not continue the run its checkpoint holds: another config,
+    an edited robot, or a ``steps`` below what the run has done. Returns the robot record
+    the run started with."""
+    check_same_run(ckpt, cfg, run, "resume")
+    robot = ckpt.get("robot") or read_run_config(run).get("robot")
+    check_robot_unchanged(cfg, robot)
+    if cfg.num_iterations < ckpt["iteration"]:
+        raise UserError(
+            f"--steps {cfg.steps:,} is below the {ckpt['global_step']:,} env steps this run "
+            f"has done ({ckpt['iteration']} iterations): a resume cannot undo them; give "
+            f"--steps of at least {ckpt['global_step']:,}, or evaluate the run as it is"
+        )
+    return robot
+
+
+def next_episode_file(folder: Path) -> Path:
+    """``folder/eval-NNN.mcap`` numbered one past the highest there, so that a name never
+    collides with a file of an earlier invocation, even after some were deleted."""
+    numbers = [-1]
+    if folder.is_dir():
+        for path in folder.glob("eval-*.mcap"):
+            digits = path.stem.removeprefix("eval-")
+            if digits.isdigit():
+                numbers.append(int(digits))
+    return folder / f"eval-{max(numbers) + 1:03d}.mcap"

@@ -21,6 +21,7 @@ from swarm_mj.errors import UserError
 from training.checkpoint import (
     check_codec_unchanged,
     check_robot_unchanged,
+    check_same_run,
     codec_record,
     load_checkpoint,
     read_run_config,
@@ -364,10 +365,11 @@ def load_policy(
         raise UserError(f"{checkpoint}: {exc}") from exc
     config_file = checkpoint.parent / "config.json"
     saved = {"codec": codec_record(cfg)}
-    if config_file.is_file():
+    if config_file.is_file():  # the run folder's config must describe this checkpoint's run
         saved = read_run_config(checkpoint.parent)
+        check_same_run(ckpt, TrainConfig.from_dict(saved["train"]), checkpoint.parent, "evaluate")
     cfg = check_codec_unchanged(cfg, saved.get("codec"))
-    check_robot_unchanged(cfg, saved.get("robot"))
+    check_robot_unchanged(cfg, ckpt.get("robot") or saved.get("robot"))
     if n_agents is not None and cfg.agent_id and n_agents != cfg.n_agents:
         raise UserError(
             f"this policy was trained with agent ids for {cfg.n_agents} agents; "

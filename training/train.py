@@ -42,7 +42,7 @@ from training.rollout import collect_rollout, fill_values
 from training.timing import Timer, untimed
 
 UsageError = UserError  # the name older callers catch
-RESUMABLE = ("steps", "checkpoint_every", "eval_every", "eval_episodes", "eval_seed")
+RESUMABLE = files.RESUMABLE
 """Fields --resume may change: they decide how long and how often, not what is learnt."""
 STREAM_ACTIONS, STREAM_MINIBATCH, STREAM_RESET = 1, 2, 3
 
@@ -78,10 +78,8 @@ def _train(cfg, run, resume, make_env, episode_sink, progress) -> dict[str, Any]
 
     torch.set_num_threads(cfg.threads)
     ckpt = files.starting_checkpoint(run, resume)
-    saved_robot = None
-    if ckpt is not None:  # the physics the policy learnt must be the physics it resumes in
-        saved_robot = files.read_run_config(run).get("robot")
-        files.check_robot_unchanged(cfg, saved_robot)
+    # a resume continues the run its checkpoint holds, in the physics the policy learnt
+    robot = files.robot_record(cfg) if ckpt is None else files.check_resume(run, ckpt, cfg)
 
     # --- env, policy, optimiser, generators
     env = build_env(make_env, cfg, cfg.num_envs, cfg.seed)
@@ -111,7 +109,7 @@ def _train(cfg, run, resume, make_env, episode_sink, progress) -> dict[str, Any]
             "train": cfg.to_dict(),
             "env": env.config_dict(),
             "codec": files.codec_record(cfg) if ckpt is None else files.saved_codec_record(run),
-            "robot": files.robot_record(cfg) if ckpt is None else saved_robot,
+            "robot": robot,
             "obs_dim": env.obs_dim,
             "latent_dim": comms.latent_dim,
             "policy_in_dim": in_dim,
@@ -148,6 +146,7 @@ def _train(cfg, run, resume, make_env, episode_sink, progress) -> dict[str, Any]
                 "torch_rng": generator.get_state(),
                 "numpy_rng": rng.bit_generator.state,
                 "config": cfg.to_dict(),
+                "robot": robot,  # what decides the run travels with its weights
             },
         )
 
@@ -382,10 +381,8 @@ def main(argv: list[str] | None = None) -> int:
         if not args.no_record:
             from swarm_mj.record import McapEpisodeSink
 
-            # one file per invocation, so a resumed run never touches an earlier file
-            folder = Path(args.out) / "episodes"
-            index = len(list(folder.glob("eval-*.mcap"))) if folder.is_dir() else 0
-            sink = McapEpisodeSink(folder / f"eval-{index:03d}.mcap")
+            # one new file per invocation, so a resumed run never touches an earlier file
+            sink = McapEpisodeSink(files.next_episode_file(Path(args.out) / "episodes"))
         train(cfg, args.out, resume=args.resume, progress=not args.quiet, episode_sink=sink)
     except UserError as exc:
         print(f"swarm-mj train: error: {exc}", file=sys.stderr)

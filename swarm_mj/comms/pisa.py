@@ -36,7 +36,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from swarm_mj.errors import UserError
+from swarm_mj.errors import UserError, WriteError
 
 CHECKPOINT_FORMAT = "swarm_mj.pisa/1"
 """Tag stored in every checkpoint; bump it when the file layout changes."""
@@ -371,8 +371,15 @@ class SetAutoencoder(nn.Module):
             "metadata": meta,
         }
         tmp = path.with_name(path.name + ".tmp")
-        torch.save(payload, tmp)
-        tmp.replace(path)  # never leave a half-written checkpoint under the real name
+        try:  # never leave a half-written checkpoint under the real name, nor its .tmp
+            with open(tmp, "wb") as f:  # a Python file: a full disk is an OSError
+                torch.save(payload, f)
+            tmp.replace(path)
+        except BaseException as exc:
+            tmp.unlink(missing_ok=True)
+            if isinstance(exc, OSError):
+                raise WriteError(exc, path) from exc
+            raise
         self.metadata = meta
         return path
 

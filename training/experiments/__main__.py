@@ -8,7 +8,8 @@ import sys
 import time
 from pathlib import Path
 
-from swarm_mj.errors import EXIT_USER_ERROR, UserError
+from swarm_mj.errors import run_reporting
+from swarm_mj.outputs import check_writable
 from training.experiments import CHECKS, EXPERIMENTS, SUITES
 from training.experiments.common import (
     BUDGETS,
@@ -113,6 +114,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="a time box: start only the jobs expected to end within H hours (the speeds of "
         "--plan's estimate), let the running ones finish, then exit; a later start goes on",
     )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="report --budget decisive: replace a page (and figures) under --docs that this "
+        "report did not make from --out",
+    )
     parser.add_argument("--quiet", action="store_true", help="only warnings and errors")
     return parser
 
@@ -141,68 +148,74 @@ def _configure_logging(level: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Exit status 0 when every job finished, 1 when some failed, 2 on a usage error."""
+    """Exit status 0 when every job finished, 1 when some failed, 2 on a usage error or a
+    failure of the machine (one line, no traceback), 130 on Ctrl-C."""
     args = build_parser().parse_args(argv)
     _configure_logging(logging.WARNING if args.quiet else logging.INFO)
-    try:
-        budget = resolve_budget(args.budget, args.seeds)
-        root = Path(args.out) / budget.name
-        if args.command == "report" and budget.name in SUITES:
-            from training.experiments.decisive_report import write
+    # ExperimentError, a bad config or codec of a job, a full disk: one line
+    return run_reporting("training.experiments", lambda: _main(args))
 
-            path = write(root, budget, Path(args.docs))
-            logging.getLogger("training.experiments").info("report written to %s", path)
-            return 0
-        if args.command == "report":
-            from training.experiments.report import write_report
 
-            path = write_report(root, Path(args.figures) if args.figures else None)
-            logging.getLogger("training.experiments").info("report written to %s", path)
-            return 0
-        if args.table:
-            if args.command not in CHECKS:
-                raise ExperimentError(f"--table applies to {', '.join(CHECKS)}")
-            print("\n".join(CHECKS[args.command].table(root, budget)))
-            return 0
-        if args.threads is not None and args.threads < 1:
-            raise ExperimentError(f"--threads must be >= 1, got {args.threads}")
-        if args.jobs < 1:
-            raise ExperimentError(f"--jobs must be >= 1, got {args.jobs}")
-        if args.jobs > 1 and args.threads not in (None, 1):
-            raise ExperimentError("--jobs runs each job on one thread; drop --threads")
-        if args.hours is not None and not args.hours > 0:
-            raise ExperimentError(f"--hours must be > 0, got {args.hours}")
-        args.deadline = None if args.hours is None else time.time() + args.hours * 3600
-        if args.command in SUITES:
-            return _run_suite(SUITES[args.command], budget, root, args)
-        if args.plan:
-            raise ExperimentError(f"--plan applies to {', '.join(SUITES)}")
-        names = list(EXPERIMENTS) if args.command == "all" else [args.command]
-        jobs, modules = [], {**EXPERIMENTS, **CHECKS}
-        for name in names:
-            if hasattr(modules[name], "check"):  # a check may refuse a folder before any work
-                modules[name].check(root, budget)
-            experiment_jobs = modules[name].jobs(budget, budget.seeds)
-            update_manifest(root, budget, name, experiment_jobs)
-            jobs += experiment_jobs
-        t0 = time.time()
-        append_event(root, event="invocation", command=args.command, seeds=budget.seeds)
-        # a single check may order its own jobs (the pilot: the deciding runs first)
-        seed_major = len(names) > 1 or getattr(modules[names[0]], "SEED_MAJOR", True)
-        outcome = _run(jobs, root, args, seed_major)
-        append_event(
-            root,
-            event="invocation_end",
-            command=args.command,
-            wall_s=time.time() - t0,
-            done=len(outcome.done),
-            skipped=len(outcome.skipped),
-            failed=len(outcome.failed),
-            deferred=len(outcome.deferred),
-        )
-    except UserError as exc:  # ExperimentError, and a bad config or codec of a job
-        print(f"training.experiments: error: {exc}", file=sys.stderr)
-        return EXIT_USER_ERROR
+def _main(args) -> int:
+    budget = resolve_budget(args.budget, args.seeds)
+    root = Path(args.out) / budget.name
+    if args.command == "report" and budget.name in SUITES:
+        from training.experiments.decisive_report import write
+
+        path = write(root, budget, Path(args.docs))
+        logging.getLogger("training.experiments").info("report written to %s", path)
+        return 0
+    if args.command == "report":
+        from training.experiments.report import write_report
+
+        if args.figures:  # before the figures are drawn, not after
+            check_writable(args.figures, what="--figures folder", folder=True)
+        path = write_report(root, Path(args.figures) if args.figures else None)
+        logging.getLogger("training.experiments").info("report written to %s", path)
+        return 0
+    if args.table:
+        if args.command not in CHECKS:
+            raise ExperimentError(f"--table applies to {', '.join(CHECKS)}")
+        print("\n".join(CHECKS[args.command].table(root, budget)))
+        return 0
+    if args.threads is not None and args.threads < 1:
+        raise ExperimentError(f"--threads must be >= 1, got {args.threads}")
+    if args.jobs < 1:
+        raise ExperimentError(f"--jobs must be >= 1, got {args.jobs}")
+    if args.jobs > 1 and args.threads not in (None, 1):
+        raise ExperimentError("--jobs runs each job on one thread; drop --threads")
+    if args.hours is not None and not args.hours > 0:
+        raise ExperimentError(f"--hours must be > 0, got {args.hours}")
+    args.deadline = None if args.hours is None else time.time() + args.hours * 3600
+    if not args.plan:  # a look writes nothing; a run writes under --out alone
+        check_writable(root, what="--out results folder", folder=True)
+    if args.command in SUITES:
+        return _run_suite(SUITES[args.command], budget, root, args)
+    if args.plan:
+        raise ExperimentError(f"--plan applies to {', '.join(SUITES)}")
+    names = list(EXPERIMENTS) if args.command == "all" else [args.command]
+    jobs, modules = [], {**EXPERIMENTS, **CHECKS}
+    for name in names:
+        if hasattr(modules[name], "check"):  # a check may refuse a folder before any work
+            modules[name].check(root, budget)
+        experiment_jobs = modules[name].jobs(budget, budget.seeds)
+        update_manifest(root, budget, name, experiment_jobs)
+        jobs += experiment_jobs
+    t0 = time.time()
+    append_event(root, event="invocation", command=args.command, seeds=budget.seeds)
+    # a single check may order its own jobs (the pilot: the deciding runs first)
+    seed_major = len(names) > 1 or getattr(modules[names[0]], "SEED_MAJOR", True)
+    outcome = _run(jobs, root, args, seed_major)
+    append_event(
+        root,
+        event="invocation_end",
+        command=args.command,
+        wall_s=time.time() - t0,
+        done=len(outcome.done),
+        skipped=len(outcome.skipped),
+        failed=len(outcome.failed),
+        deferred=len(outcome.deferred),
+    )
     summary = (
         f"{args.command} ({budget.name}): {len(outcome.done)} run, {len(outcome.skipped)} "
         f"skipped, {len(outcome.failed)} failed, {len(outcome.blocked)} blocked, "
