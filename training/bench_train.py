@@ -38,6 +38,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from training import time_to_return
 from training.config import TrainConfig, bf16_is_fast
 from training.envs import default_make_env
 from training.ippo import ActorCritic, RolloutStorage
@@ -304,7 +305,16 @@ def main(argv: list[str] | None = None) -> int:
         help="only the bare forward+backward of the actor and critic, fp32 against bf16, at "
         "widths 256 and 512 (does this CPU gain from bf16?)",
     )
+    parser.add_argument(
+        "--time-to-return",
+        action="store_true",
+        help="wall seconds to a given training return, per configuration and seed "
+        "(training/time_to_return.py); with --table, only the table of the stored results",
+    )
+    time_to_return.add_arguments(parser)
     args = parser.parse_args(argv)
+    if args.time_to_return or args.table:
+        return time_to_return.main(args)
     if args.bare:
         torch.set_num_threads(args.threads)
         print(f"machine: {machine()}, {args.threads} thread(s), bf16 units: {bf16_is_fast()}")

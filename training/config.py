@@ -290,7 +290,50 @@ adaptive coefficient halves every iteration and the KL penalty fades out: the cl
 surrogate does the work, and the penalty only re-engages (x1.5 per iteration) once an
 update moves the policy by more than 2 x kl_target."""
 
-PRESETS: dict[str, dict[str, Any]] = {"default": {}, "paper": PAPER}
+DECISIVE: dict[str, Any] = {
+    "num_envs": 64,
+    "rollout_steps": 200,
+    "max_steps": 200,
+    "steps": 2_000_000,
+    "latent_dim": 72,
+    "max_set_size": 32,
+    "codec_metrics_every": 10,
+    "standardise_latent": True,
+    "width": 256,
+    "depth": 2,
+    "agent_id": False,
+    "init_log_std": 0.0,
+    "precision": AUTO,
+    "lr": 1e-3,
+    "adam_eps": 1e-5,
+    "gamma": 0.99,
+    "gae_lambda": 0.9,
+    "clip": 0.2,
+    "kl_coeff": 0.01,
+    "kl_target": 0.01,
+    "vf_coeff": 1.0,
+    "ent_coeff": 0.0,
+    "num_epochs": 4,
+    "minibatch_size": 1600,
+    "max_grad_norm": 0.5,
+    "norm_adv": True,
+    "checkpoint_every": 10,
+    "eval_every": 10,
+    "eval_episodes": 20,
+    "eval_seed": 12345,
+}
+"""The settings the pre-registered suite ran with (the defaults of commit 0ac2d38), every
+one written out so that a later change of the defaults cannot reach the suite: the
+experiments (``training.experiments``) build every run from this preset, and
+``--preset decisive`` gives it to ``swarm-mj train``."""
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "decisive": DECISIVE,
+    # the paper's table where it differs, over the settings its differences were measured
+    # against (the suite's)
+    "paper": {**DECISIVE, **PAPER},
+}
 
 
 # ---------------------------------------------------------------------- command line
