@@ -15,10 +15,10 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from swarm_mj.errors import UserError
+from swarm_mj.errors import UserError, WriteError
 
 NAME_MAX = 255
 """The longest file name (one path component, in bytes) where the file system does not say."""
@@ -111,6 +111,21 @@ def check_writable(path: str | Path, *, what: str = "output", folder: bool = Fal
             f"cannot write {what} {path}: {parent} is not writable; choose another path"
         )
     return path
+
+
+def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+    """Write to a temporary sibling then rename, so a kill never leaves a torn file; a write
+    that fails (a full disk, Ctrl-C) removes the sibling and leaves ``path`` as it was, and
+    a refusal of the machine becomes a ``WriteError`` naming the file."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise WriteError(exc, path) from exc
+        raise
 
 
 def lock_path(path: Path, folder: bool) -> Path:

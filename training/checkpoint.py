@@ -16,7 +16,6 @@ import hashlib
 import json
 import math
 import os
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +23,7 @@ import numpy as np
 import torch
 
 from swarm_mj.errors import UserError, WriteError
+from swarm_mj.outputs import atomic_write
 from training.config import TrainConfig
 
 CHECKPOINT = "checkpoint.pt"
@@ -43,21 +43,6 @@ statistics when it is saved."""
 
 
 # ---------------------------------------------------------------------- plain files
-def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """Write to a temporary sibling then rename, so a kill never leaves a torn file; a write
-    that fails (a full disk, Ctrl-C) removes the sibling and leaves ``path`` as it was, and
-    a refusal of the machine becomes a ``WriteError`` naming the file."""
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException as exc:
-        tmp.unlink(missing_ok=True)
-        if isinstance(exc, OSError):
-            raise WriteError(exc, path) from exc
-        raise
-
-
 def torch_save(payload: Any, path: Path) -> None:
     """``torch.save`` through a Python file, so that a full disk is an ``OSError`` with its
     errno (torch's own writer reports it as a bare ``RuntimeError``)."""

@@ -44,7 +44,7 @@ from swarm_mj import flags
 from swarm_mj.comms.pisa import SetAutoencoder
 from swarm_mj.config import check_fields
 from swarm_mj.errors import EXIT_USER_ERROR, UserError
-from swarm_mj.outputs import check_writable, hold
+from swarm_mj.outputs import atomic_write, check_new, check_writable, hold
 
 DATA_SOURCES = ("uniform", "rollout")
 EnvFactory = Callable[..., Any]
@@ -334,6 +334,8 @@ def pretrain(
     The checkpoint and its metrics JSON are checked writable before any work, and held by
     this process (a second pre-training into the same file is refused) until written."""
     out = config.out_path
+    if out.suffix == ".json":  # its metrics would overwrite it
+        raise PretrainError(f"--out {out}: the codec file cannot end in .json; use FILE.pt")
     check_writable(out.with_suffix(".json"), what="metrics file")
     with hold(out, what="codec file"):
         return _pretrain(config, env_factory, progress)
@@ -467,8 +469,8 @@ def _pretrain(
     }
     out = config.out_path
     model.save(out)
-    metrics_path = out.with_suffix(".json")
-    metrics_path.write_text(json.dumps({"checkpoint": str(out), **metrics}, indent=2) + "\n")
+    text = json.dumps({"checkpoint": str(out), **metrics}, indent=2) + "\n"
+    atomic_write(out.with_suffix(".json"), lambda tmp: tmp.write_text(text))
     return model, metrics
 
 
@@ -488,7 +490,11 @@ def build_parser() -> argparse.ArgumentParser:
         choices={"data": DATA_SOURCES},
         metavars={"out": "FILE.pt"},
     )
-    p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="overwrite an existing --out file and the metrics .json beside it",
+    )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
 
@@ -500,10 +506,9 @@ def main(argv: Sequence[str] | None = None, env_factory: EnvFactory | None = Non
     args = parser.parse_args(argv)
     try:
         config = PretrainConfig(**flags.given_fields(args, PretrainConfig))
-        if config.out_path.exists() and not args.force:
-            raise UserError(
-                f"{config.out_path} exists; pass --force to overwrite it or choose another --out"
-            )
+        # both files it writes, before the work: the metrics .json may be another file's
+        check_new(config.out_path, force=args.force, what="codec file")
+        check_new(config.out_path.with_suffix(".json"), force=args.force, what="metrics file")
         _, metrics = pretrain(config, env_factory=env_factory, progress=not args.no_progress)
     except UserError as exc:
         print(f"swarm-mj pretrain: error: {exc}", file=sys.stderr)

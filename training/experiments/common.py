@@ -36,7 +36,8 @@ from typing import Any
 import numpy as np
 
 from swarm_mj.episodes import EpisodeSink
-from swarm_mj.errors import UserError
+from swarm_mj.errors import UserError, WriteError
+from swarm_mj.outputs import atomic_write
 
 log = logging.getLogger("training.experiments")
 
@@ -373,11 +374,11 @@ def ordered(jobs: Sequence[Job], done: Iterable[str] = (), seed_major: bool = Tr
 
 # ---------------------------------------------------------------------- files
 def write_json_atomic(path: Path, value: Any) -> None:
-    """Write then rename, so a kill never leaves a torn marker or manifest."""
+    """Write then rename, so a kill never leaves a torn marker or manifest; a full disk
+    leaves the file as it was, no temporary beside it, and one ``WriteError``."""
+    text = json.dumps(value, indent=2, default=_json_default) + "\n"
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(value, indent=2, default=_json_default) + "\n")
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: tmp.write_text(text))
 
 
 def _json_default(value: Any) -> Any:
@@ -389,8 +390,52 @@ def _json_default(value: Any) -> Any:
 
 
 def read_done(root: Path, name: str) -> dict[str, Any] | None:
+    """The job's ``DONE`` marker, None while it has not finished. A damaged marker (torn,
+    not JSON) is named once on stderr and counts as not finished, so that a plan still
+    prints and a run of the suite computes the job again."""
     path = root / name / DONE
-    return json.loads(path.read_text()) if path.is_file() else None
+    if not path.is_file():
+        return None
+    marker, problem = _read_result(path)
+    if problem is None:
+        return marker
+    if path not in _DAMAGED:
+        _DAMAGED.add(path)
+        log.warning(
+            "%s is damaged (%s): its job counts as not finished and is computed again when "
+            "the suite runs; or restore the file (git checkout -- %s)",
+            path,
+            problem,
+            path,
+        )
+    return None
+
+
+_DAMAGED: set[Path] = set()
+"""The damaged result files already named in this process."""
+
+
+def _read_result(path: Path) -> tuple[Any, str | None]:
+    """A result file (a ``DONE`` marker, or ``eval.json``) and what is wrong with it: None
+    if it reads as a JSON object (a ``DONE`` also holding its job)."""
+    try:
+        value = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError is a ValueError
+        return None, f"not JSON: {exc}"
+    if not isinstance(value, dict) or (path.name == DONE and "job" not in value):
+        return None, "not a result of this suite"
+    return value, None
+
+
+def damaged_results(root: Path) -> list[str]:
+    """'PATH (problem)' for every damaged ``DONE`` or ``eval.json`` under ``root``."""
+    found = []
+    for name in (DONE, "eval.json"):
+        for path in sorted(root.rglob(name)):
+            problem = _read_result(path)[1]
+            if problem is not None:
+                found.append(f"{path} ({problem})")
+    return found
 
 
 def extends(job: Job, done_spec: dict[str, Any]) -> bool:
@@ -422,8 +467,11 @@ def is_done(root: Path, job: Job) -> bool:
 
 def append_event(root: Path, **event: Any) -> None:
     root.mkdir(parents=True, exist_ok=True)
-    with (root / EVENTS).open("a") as f:
-        f.write(json.dumps({"time": time.time(), **event}, default=_json_default) + "\n")
+    try:
+        with (root / EVENTS).open("a") as f:
+            f.write(json.dumps({"time": time.time(), **event}, default=_json_default) + "\n")
+    except OSError as exc:
+        raise WriteError(exc, root / EVENTS, "appending to") from exc
 
 
 def machine() -> dict[str, Any]:

@@ -20,7 +20,14 @@ import numpy as np
 from swarm_mj.outputs import check_writable
 from training.experiments import analysis, decisive
 from training.experiments.common import DONE as DONE_FILE
-from training.experiments.common import Budget, ExperimentError, Job, cpu_of, read_done
+from training.experiments.common import (
+    Budget,
+    ExperimentError,
+    Job,
+    cpu_of,
+    damaged_results,
+    read_done,
+)
 from training.experiments.decisive import CONDITIONS, DEPLOYMENTS, EXP4, EXP4_CLAIMED
 
 ALPHA, FAMILY_SIZE = 0.05, 11
@@ -1024,13 +1031,20 @@ def _made_from(root: Path) -> str:
 
 
 def check_outputs(root: Path, docs: Path, force: bool = False) -> None:
-    """Refuse, before anything is written, a report over no results, and a page or figures
-    folder that this report did not make from ``root`` (another results folder's page, a
-    page by hand) unless ``force``: the report replaces only its own page."""
+    """Refuse, before anything is written, a report over no results or damaged ones, and a
+    page or figures folder that this report did not make from ``root`` (another results
+    folder's page, a page by hand) unless ``force``: the report replaces only its own page."""
     if not root.is_dir() or next(root.rglob(DONE_FILE), None) is None:
         raise ExperimentError(
             f"no finished jobs under {root}: there is nothing to report, and {docs} is left "
             "as it is; give --out the folder that holds the suite's results (e.g. results)"
+        )
+    damaged = damaged_results(root)
+    if damaged:  # a page over them would report their jobs as not run
+        more = f" and {len(damaged) - 3} more" if len(damaged) > 3 else ""
+        raise ExperimentError(
+            f"damaged result files: {', '.join(damaged[:3])}{more}; compute their jobs again "
+            "(run the suite: it plans them again) or restore them from git, then report"
         )
     page, figdir = docs / "results.md", docs / "figures"
     check_writable(page, what="report page")
