@@ -17,6 +17,7 @@ import dataclasses
 import functools
 import hashlib
 import json
+import numbers
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -42,6 +43,15 @@ class ActionError(UserError):
 
 class ResetNeededError(UserError, RuntimeError):
     """``step`` before the first ``reset``."""
+
+
+def check_seed(seed: Any) -> int:
+    """``seed`` as an int, or a ``ConfigError`` naming it unless it is an integer >= 0."""
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise ConfigError(
+            f"seed = {seed!r} ({type(seed).__name__}) is invalid: must be None or an integer >= 0"
+        )
+    return int(seed)
 
 
 class StateMismatchError(UserError):
@@ -128,7 +138,9 @@ class SwarmEnv:
             config.n_agents,
             self.robot.radius,
         )
-        self.scene = build_scene(self.robot, config.n_agents, self.task.props(), config.physics_dt)
+        props = self.task.props()
+        self.task.check_placement(props)  # before the compile, which takes seconds at 1000
+        self.scene = build_scene(self.robot, config.n_agents, props, config.physics_dt)
         self.sim = BatchSim(self.scene, config.num_envs, config.nthread)
         self.task.bind(self.sim)
         if np.isfinite(self.top_speed) and self.top_speed > self.speed_limit / 2:
@@ -262,9 +274,9 @@ class SwarmEnv:
 
     # --- the API --------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict[str, Any]]:
-        """Reset every world; ``seed`` reseeds the env's generator."""
+        """Reset every world; ``seed`` (None or an integer >= 0) reseeds the env's generator."""
         if seed is not None:
-            self._rng = np.random.default_rng(seed)
+            self._rng = np.random.default_rng(check_seed(seed))
         everything = np.arange(self.num_envs)
         self._reset_worlds(everything)
         self._needs_reset = False
@@ -339,6 +351,7 @@ class SwarmEnv:
         thread count aside). A snapshot of an env whose robot, task or settings give the
         state another meaning is refused, naming what differs; snapshots from before the
         ``meaning`` entry are taken as they are."""
+        self._check_state_layout(state)
         if "meaning" in state:
             self._check_meaning(state["meaning"])
         if state["physics"].shape != self.sim.batch.state.shape:
@@ -354,6 +367,36 @@ class SwarmEnv:
         self.sim._warnings_seen[...] = state["warnings_seen"]
         self.task.set_state(state["task"])
         self._needs_reset = False
+
+    def _check_state_layout(self, state: Any) -> None:
+        """Refuse a snapshot that is not one of ``get_state``'s, naming the key, the value
+        and what is valid: a lower-precision physics copy would replay inexactly."""
+        keys = ("physics", "rng", "step", "return", "warnings_seen", "task")
+        if not isinstance(state, dict):
+            raise StateMismatchError(
+                f"set_state takes the dict of get_state(), not {type(state).__name__}"
+            )
+        missing = [k for k in keys if k not in state]
+        if missing:
+            raise StateMismatchError(
+                f"set_state: the state has no {', '.join(map(repr, missing))}; a get_state() "
+                f"snapshot holds {', '.join(map(repr, keys))} (and 'meaning')"
+            )
+        arrays = {"physics": self.sim.batch.state, "step": self._step, "return": self._return}
+        arrays["warnings_seen"] = self.sim._warnings_seen
+        for key, mine in arrays.items():
+            value = state[key]
+            if not isinstance(value, np.ndarray) or value.dtype != mine.dtype:
+                kind = value.dtype if isinstance(value, np.ndarray) else type(value).__name__
+                raise StateMismatchError(
+                    f"set_state: state[{key!r}] is {kind}; it must be a {mine.dtype} array "
+                    "as get_state() gives it (another precision would not replay exactly)"
+                )
+            if key != "physics" and value.shape != mine.shape:
+                raise StateMismatchError(
+                    f"set_state: state[{key!r}] has shape {value.shape}, this env "
+                    f"{mine.shape}: make the env with the recorded config"
+                )
 
     def agent_positions(self) -> np.ndarray:
         """[num_envs, n_agents, 2] robot positions (for communication neighbourhoods)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from swarm_mj.env import SwarmEnv, make_env
@@ -64,6 +65,8 @@ class SwarmParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise AgentActionError(f"no action for {missing}; give one action per live agent")
+        for agent in self.possible_agents:
+            self._check_action(agent, actions[agent])
         if self.env.config.discrete_actions:
             batch = np.array([[int(actions[a]) for a in self.possible_agents]])
         else:
@@ -82,6 +85,29 @@ class SwarmParallelEnv(ParallelEnv):
         if done:
             self.agents = []
         return out_obs, out_rew, out_term, out_trunc, out_info
+
+    def _check_action(self, agent: str, action: Any) -> None:
+        """Refuse an action its agent's space cannot take, naming the agent, what was given
+        and the valid shape (the batch would otherwise fail with numpy's words)."""
+        space = self._act_spaces[agent]
+        try:
+            value = np.asarray(action)
+        except Exception:  # a ragged list, an object numpy cannot hold
+            value = None
+        if isinstance(space, gym.spaces.Discrete):
+            integer = value is not None and value.shape == () and value.dtype.kind in "iu"
+            if not integer or not 0 <= int(value) < space.n:
+                raise AgentActionError(
+                    f"action of {agent} is {action!r}; its space takes one integer in "
+                    f"[0, {space.n - 1}]"
+                )
+            return
+        if value is None or value.shape != space.shape or value.dtype.kind not in "iuf":
+            given = "not an array" if value is None else f"shape {value.shape} ({value.dtype})"
+            raise AgentActionError(
+                f"action of {agent} has {given}; its space takes a float array of shape "
+                f"{space.shape}, in [{space.low.min():g}, {space.high.max():g}]"
+            )
 
     def _split(self, obs: np.ndarray) -> dict[str, np.ndarray]:
         return {a: obs[k].copy() for k, a in enumerate(self.possible_agents)}

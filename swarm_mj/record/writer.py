@@ -66,13 +66,14 @@ written: a second writer of the same file is refused.
 from __future__ import annotations
 
 import base64
+import contextlib
 import datetime
 import fcntl
 import json
 import os
 import platform
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -201,6 +202,37 @@ def check_output(path: str | Path, force: bool = False) -> Path:
             f"cannot write to the folder {path.parent}; choose a path in a folder you can write"
         )
     return path
+
+
+@contextlib.contextmanager
+def writing(path: Path, *, remove: bool = False) -> Iterator[None]:
+    """Turn a write the machine refuses (a full disk: an ``OSError``, or the MCAP SDK's
+    ``RuntimeError`` for an I/O error) into one ``RecordingError`` naming the file;
+    ``remove`` deletes the partial file. Any other exception is a bug and passes."""
+    try:
+        yield
+    except (OSError, RuntimeError) as err:
+        if isinstance(err, RecordingError) or (
+            isinstance(err, RuntimeError) and "I/O error" not in str(err)
+        ):
+            raise
+        cause = err.strerror if isinstance(err, OSError) and err.strerror else str(err)
+        if _disk_full(path):
+            cause = "the disk is full"
+        if remove:
+            Path(path).unlink(missing_ok=True)
+        left = "the partial file was removed" if remove else "it is cut off there"
+        raise RecordingError(
+            f"writing {path} failed ({cause}); {left}: free some space, or choose another "
+            "path, and record again"
+        ) from None
+
+
+def _disk_full(path: Path) -> bool:
+    try:
+        return os.statvfs(Path(path).parent).f_bavail == 0
+    except OSError:
+        return False
 
 
 def _holder(fd: int) -> str:
@@ -419,7 +451,10 @@ class EpisodeWriter:
             )
             self._start(metadata or {})
         except BaseException:
-            self._release()
+            try:
+                self._release()
+            except Exception:  # closing a file that failed fails again: report the first
+                pass
             raise
 
     # --- file layout ----------------------------------------------------------------------
@@ -791,6 +826,10 @@ class McapEpisodeSink(EpisodeSink):
     def on_reset(
         self, env: Any, obs: np.ndarray, info: dict, *, label: str, iteration: int, seed: int
     ) -> None:
+        with writing(self.path):
+            self._on_reset(env, obs, label=label, iteration=iteration, seed=seed)
+
+    def _on_reset(self, env: Any, obs: np.ndarray, *, label: str, iteration: int, seed: int):
         if self.writer is None:
             self.writer = EpisodeWriter(self.path, env, **self.writer_options)
         elif env is not self.writer.env:
@@ -818,24 +857,26 @@ class McapEpisodeSink(EpisodeSink):
         recon_error: Any = None,
         ood: Any = None,
     ) -> None:
-        self.writer.write_step(
-            actions,
-            obs,
-            rewards,
-            terminated,
-            truncated,
-            info,
-            latents=latents,
-            recon_error=recon_error,
-            ood=ood,
-        )
+        with writing(self.path):
+            self.writer.write_step(
+                actions,
+                obs,
+                rewards,
+                terminated,
+                truncated,
+                info,
+                latents=latents,
+                recon_error=recon_error,
+                ood=ood,
+            )
 
     def on_episode_end(self, world: int, episode_return: float, episode_length: int) -> None:
         """The writer sees episode ends in ``on_step`` itself."""
 
     def close(self) -> None:
         if self.writer is not None:
-            self.writer.close()
+            with writing(self.path):
+                self.writer.close()
 
 
 # --- a policy through the loop -------------------------------------------------------------
@@ -878,7 +919,8 @@ def record_episodes(
         raise UserError(f"episodes must be at least 1, not {episodes}")
     result = RecordResult(Path(path), 0)
     completed = np.zeros(env.num_envs, dtype=np.int64)
-    with EpisodeWriter(path, env, **writer_options) as writer:
+    # a file the disk cannot hold is removed: a partial file would only fill it further
+    with writing(result.path, remove=True), EpisodeWriter(path, env, **writer_options) as writer:
         obs, _ = env.reset(seed=seed)
         writer.write_reset(obs, seed=seed)
         while (completed < episodes).any():

@@ -124,11 +124,16 @@ class Task:
     def props(self) -> SceneProps:
         return SceneProps()
 
+    def check_placement(self, props: SceneProps) -> None:
+        """Refuse a config whose robots and props cannot all be placed: the env calls it
+        before it compiles the scene (seconds for a large team), ``bind`` once more."""
+        check_fits(np.concatenate([np.full(n, r) for _, n, r in self._spawn_kinds(props)]))
+
     def bind(self, sim: BatchSim) -> None:
         """Attach to the compiled batch; allocate per-world task state. A config whose
         robots and props cannot all be placed fails here, when the env is built."""
         self.sim = sim
-        check_fits(np.concatenate([np.full(n, r) for _, n, r in self._spawn_kinds()]))
+        self.check_placement(sim.scene.props)
 
     def reset(self, ids: np.ndarray, rng: np.random.Generator) -> None:
         self.place(ids, rng)
@@ -183,9 +188,9 @@ class Task:
             sim.qpos[rows, sim.evader_qpos] = placed["evader"][:, 0]
         return placed
 
-    def _spawn_kinds(self) -> list[tuple[str, int, float]]:
+    def _spawn_kinds(self, props: SceneProps | None = None) -> list[tuple[str, int, float]]:
         """(kind, count, radius) of everything ``place`` spawns, in spawn order."""
-        props = self.sim.scene.props
+        props = self.sim.scene.props if props is None else props
         return [
             ("agents", self.n_agents, self.robot_radius),
             ("obstacles", props.n_obstacles, props.obstacle_radius),
