@@ -138,10 +138,13 @@ def hold(path: str | Path, *, what: str = "output", folder: bool = False) -> Ite
     """Hold ``path`` for this process while the block runs; a second holder is refused."""
     path = Path(path)
     check_writable(path, what=what, folder=folder)
-    if folder:
-        path.mkdir(parents=True, exist_ok=True)
-    else:
-        path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        (path if folder else path.parent).mkdir(parents=True, exist_ok=True)
+    except OSError as err:  # a file system that refuses it (/proc, a full disk, ...)
+        raise UserError(
+            f"cannot create the folder of {what} {path} ({err.strerror or err}); choose a "
+            "path in a folder you can write"
+        ) from None
     lock = lock_path(path, folder)
     fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
     try:

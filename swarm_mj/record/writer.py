@@ -87,6 +87,7 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 import swarm_mj
 from swarm_mj.episodes import EpisodeSink
 from swarm_mj.errors import UserError
+from swarm_mj.outputs import check_name_lengths, check_not_held
 from swarm_mj.record.arrays import LAYOUT_KEY, Layout
 from swarm_mj.record.foxglove import SCHEMAS, SceneBuilder, SceneSpec, frame_transforms
 from swarm_mj.scene import ARENA_HALF
@@ -182,6 +183,11 @@ def check_output(path: str | Path, force: bool = False) -> Path:
     """Raise ``RecordingError`` unless a recording can be written to ``path`` (creating its
     folder): call it before the work that fills the file. Creates nothing but the folder."""
     path = Path(path)
+    try:  # a name too long, a folder another process holds: refused before the work
+        check_name_lengths(path, what="recording")
+        check_not_held(path, what="recording")
+    except UserError as err:
+        raise RecordingError(str(err)) from None
     if path.is_dir():
         raise RecordingError(
             f"--out {path} is a folder; give a file path such as {path / 'episodes.mcap'}"
