@@ -16,7 +16,12 @@ A task's config is any set of ``swarm_mj.make_env`` keywords (``n_agents``, ``ma
 ``robot``, ``lidar_rays``, task fields such as ``n_targets``); what is not given takes the
 defaults of ``SwarmMjTaskConfig`` and then of ``make_env``. BenchMARL itself sets the number
 of worlds, the seed and the action kind (``ExperimentConfig.prefer_continuous_actions``),
-so ``num_envs``, ``seed`` and ``discrete_actions`` are refused in the config. No yaml file
+so ``num_envs``, ``seed`` and ``discrete_actions`` are refused in the config.
+
+A mixed team (``config={"robots": {"disc": 2, "diffdrive": 2}}``, or ``"robot":
+"disc:2,diffdrive:2"``) is one BenchMARL group per robot kind (``group_map``: ``{"disc":
+["agent_0", "agent_1"], "diffdrive": ["agent_2", "agent_3"]}``), each with its own
+observation and action specs, so BenchMARL trains one policy per kind. No yaml file
 is needed: ``get_task()`` without a config and ``get_from_yaml()`` both give the defaults.
 
 Needs the ``benchmarl`` extra: ``pip install -e '.[benchmarl]'``.
@@ -41,8 +46,8 @@ except ImportError as err:  # pragma: no cover - exercised only without the extr
     ) from err
 
 from swarm_mj.env import ENV_KEYS
-from swarm_mj.robots import load_robot
 from swarm_mj.tasks import get_task
+from swarm_mj.team import canonical_team, load_team, team_spec
 from swarm_mj.torchrl import SwarmTorchRLEnv
 
 ENV_NAME = "swarm_mj"
@@ -75,13 +80,18 @@ def task_config(task: str, config: dict[str, Any] | None) -> dict[str, Any]:
             "seed, ExperimentConfig.prefer_continuous_actions); drop them from the config"
         )
     task_fields = {f.name for f in dataclasses.fields(get_task(task).Config)}
-    valid = ENV_KEYS | task_fields | {"n_agents", "robot"}
+    valid = ENV_KEYS | task_fields | {"n_agents", "robot", "robots"}
     unknown = sorted(set(config) - valid)
     if unknown:
         raise UnknownKeyError(
             f"unknown config key(s) {', '.join(map(repr, unknown))} for swarm-mj task "
             f"{task!r}; valid keys: {', '.join(sorted(valid - set(SET_BY_BENCHMARL)))}"
         )
+    if "robots" in config:  # a team: its string, and its agent count unless given
+        if "robot" in config:
+            raise UserError("a BenchMARL task config gives robot or robots, not both")
+        config["robot"], count = canonical_team(team_spec(config.pop("robots")))
+        config.setdefault("n_agents", count)
     return {**dataclasses.asdict(SwarmMjTaskConfig()), **config}
 
 
@@ -108,8 +118,9 @@ class SwarmMjClass(TaskClass):
         return True
 
     def supports_discrete_actions(self) -> bool:
-        robot = load_robot(str(self.config.get("robot", SwarmMjTaskConfig.robot)))
-        return robot.holonomic and robot.act_dim == 2
+        robot = str(self.config.get("robot", SwarmMjTaskConfig.robot))
+        team = load_team(robot, int(self.config.get("n_agents", SwarmMjTaskConfig.n_agents)))
+        return all(kind.holonomic and kind.act_dim == 2 for kind in team.kinds)
 
     def has_render(self, env) -> bool:
         return False

@@ -9,6 +9,10 @@ Reward          float32 scalar: the global reward every agent shares
 Discount        0 when a task terminates the episode, else 1 (a time limit truncates)
 ==============  ================================================================
 
+A mixed team (``robots={"disc": 2, "diffdrive": 2}``) has per-group specs: the observation
+and the action are dicts of group -> ``[n_in_group, ...]`` arrays, each kind its own size
+(dm_env's nested specs).
+
 The batched env starts a new episode inside the step that ends one; this view shows the
 last observation of the ended episode in the ``LAST`` time step, and the next ``step``
 returns that new episode's ``FIRST`` (ignoring its action, as dm_env asks) instead of
@@ -44,28 +48,49 @@ class SwarmDmEnv(dm_env.Environment):
         if kwargs.pop("num_envs", 1) != 1:
             raise UserError("a dm_env view is one world: drop num_envs (use make_env for more)")
         self.swarm: SwarmEnv = make_env(task, num_envs=1, **kwargs)
-        obs_space, act_space = self.swarm.single_observation_space, self.swarm.single_action_space
-        self._observation_spec = specs.BoundedArray(
-            obs_space.shape, np.float32, obs_space.low, obs_space.high, name="observation"
-        )
-        if self.swarm.config.discrete_actions:
-            n = int(self.swarm.action_space.n)
-            self._action_spec = specs.BoundedArray(
-                (self.swarm.n_agents,), np.int64, 0, n - 1, name="action"
-            )
+        if self.swarm.mixed:
+            self._observation_spec, self._action_spec = self._group_specs()
         else:
-            self._action_spec = specs.BoundedArray(
-                act_space.shape, np.float32, act_space.low, act_space.high, name="action"
+            self._observation_spec, self._action_spec = self._specs(
+                self.swarm.single_observation_space,
+                self.swarm.single_action_space,
+                self.swarm.n_agents,
+                "",
             )
         self._reward_spec = specs.Array((), np.float32, name="reward")
         self._discount_spec = specs.BoundedArray((), np.float32, 0.0, 1.0, name="discount")
         self._first: np.ndarray | None = None  # the next FIRST observation, once an episode ended
         self._started = False
 
+    def _specs(self, obs_space, act_space, n: int, suffix: str):
+        observation = specs.BoundedArray(
+            obs_space.shape, np.float32, obs_space.low, obs_space.high, name="observation" + suffix
+        )
+        if self.swarm.config.discrete_actions:
+            size = len(act_space.nvec) if hasattr(act_space, "nvec") else n
+            count = int(np.max(act_space.nvec))
+            action = specs.BoundedArray((size,), np.int64, 0, count - 1, name="action" + suffix)
+        else:
+            action = specs.BoundedArray(
+                act_space.shape, np.float32, act_space.low, act_space.high, name="action" + suffix
+            )
+        return observation, action
+
+    def _group_specs(self) -> tuple[dict, dict]:
+        """A mixed team's specs: group -> that group's observation and action spec."""
+        obs_spaces = self.swarm.single_observation_space.spaces
+        act_spaces = self.swarm.single_action_space.spaces
+        observation, action = {}, {}
+        for group, idx in self.swarm.groups.items():
+            observation[group], action[group] = self._specs(
+                obs_spaces[group], act_spaces[group], len(idx), f"/{group}"
+            )
+        return observation, action
+
     def reset(self) -> dm_env.TimeStep:
         obs, _ = self.swarm.reset()
         self._started, self._first = True, None
-        return dm_env.restart(obs[0].copy())
+        return dm_env.restart(_world(obs))
 
     def step(self, action) -> dm_env.TimeStep:
         if not self._started:
@@ -73,16 +98,20 @@ class SwarmDmEnv(dm_env.Environment):
         if self._first is not None:  # the previous step was LAST: the new episode is here
             first, self._first = self._first, None
             return dm_env.restart(first)
-        obs, rewards, terminated, truncated, info = self.swarm.step(np.asarray(action)[None])
+        if self.swarm.mixed:
+            batch = {g: np.asarray(action[g])[None] for g in self.swarm.groups}
+        else:
+            batch = np.asarray(action)[None]
+        obs, rewards, terminated, truncated, info = self.swarm.step(batch)
         reward = np.float32(rewards[0, 0])
         if terminated[0]:
-            self._first = obs[0].copy()
-            final = info["final_obs"][0].copy()
+            self._first = _world(obs)
+            final = _world(info["final_obs"])
             return dm_env.TimeStep(dm_env.StepType.LAST, reward, np.float32(0.0), final)
         if truncated[0]:
-            self._first = obs[0].copy()
-            return dm_env.truncation(reward, info["final_obs"][0].copy(), np.float32(1.0))
-        return dm_env.transition(reward, obs[0].copy(), np.float32(1.0))
+            self._first = _world(obs)
+            return dm_env.truncation(reward, _world(info["final_obs"]), np.float32(1.0))
+        return dm_env.transition(reward, _world(obs), np.float32(1.0))
 
     def observation_spec(self) -> specs.BoundedArray:
         return self._observation_spec
@@ -98,6 +127,13 @@ class SwarmDmEnv(dm_env.Environment):
 
     def close(self) -> None:
         self.swarm.close()
+
+
+def _world(obs):
+    """A copy of world 0 of a batched observation, or of each group's (a mixed team)."""
+    if isinstance(obs, dict):
+        return {g: o[0].copy() for g, o in obs.items()}
+    return obs[0].copy()
 
 
 def dm_env_view(task: str = "discovery", **kwargs: Any) -> SwarmDmEnv:

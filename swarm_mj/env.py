@@ -13,6 +13,7 @@ its new episode, and the last observation of the ended episode is in
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import hashlib
@@ -31,6 +32,7 @@ from swarm_mj.robots import load_robot
 from swarm_mj.scene import ARENA_HALF, WALL_HALF_THICKNESS, build_scene
 from swarm_mj.sim import BatchSim, lidar_directions
 from swarm_mj.tasks import get_task
+from swarm_mj.team import Team, TeamError, canonical_team, is_team, load_team, team_spec
 
 OUTSIDE_ARENA = ARENA_HALF + 2 * WALL_HALF_THICKNESS
 """A robot centre beyond the walls' outer faces has passed through a wall: its world
@@ -73,7 +75,8 @@ class EnvConfig:
     n_agents: int = 4
     """Robots per world (any number from 1; the observation size does not depend on it)."""
     robot: str = "disc"
-    """Built-in robot name or path to an MJCF robot file."""
+    """Built-in robot name or path to an MJCF robot file; or a mixed team, NAME:COUNT
+    entries in agent order (``disc:2,diffdrive:2``), counting n_agents robots."""
     seed: int | None = None
     """Seed of the env's random generator; None draws one from the OS."""
     max_steps: int = 200
@@ -107,6 +110,7 @@ class EnvConfig:
 
     def __post_init__(self):
         check_fields(self, self.field_ranges)
+        _normalise_team(self)
         ratio = self.control_dt / self.physics_dt
         if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
             raise ConfigError(
@@ -127,51 +131,48 @@ class SwarmEnv:
     def __init__(self, config: EnvConfig, task_config: dict[str, Any] | None = None):
         self.config = config
         task_cls = get_task(config.task)
-        self.robot = load_robot(config.robot)
-        if config.discrete_actions and not (self.robot.holonomic and self.robot.act_dim == 2):
-            raise ConfigError(
-                f"discrete_actions needs a holonomic robot with two force actuators; "
-                f"{self.robot.name} has {self.robot.actuators}: use continuous actions"
-            )
+        self.team: Team = self._load_team(config)
+        """The robot of every agent and the groups of its kinds (``env.groups``)."""
+        self.robot = self.team.kinds[0]
+        """The robot of a one-kind team; of a mixed team, its first kind (the evader's)."""
+        for kind in self.team.kinds:
+            if config.discrete_actions and not (kind.holonomic and kind.act_dim == 2):
+                raise ConfigError(
+                    f"discrete_actions needs a holonomic robot with two force actuators; "
+                    f"{kind.name} has {kind.actuators}: use continuous actions"
+                )
         self.task = task_cls(
             build_config(task_cls.Config, task_config or {}, f"{config.task} task config"),
             config.n_agents,
-            self.robot.radius,
+            self.team.radii if self.mixed else self.robot.radius,
         )
+        self.task.robots = tuple(self.team.members)  # before props: they may depend on them
+        self.task.robots = self.team.members  # the robot of every agent, before props
         props = self.task.props()
         self.task.check_placement(props)  # before the compile, which takes seconds at 1000
-        self.scene = build_scene(self.robot, config.n_agents, props, config.physics_dt)
+        members = self.team.members if self.mixed else None
+        self.scene = build_scene(self.robot, config.n_agents, props, config.physics_dt, members)
         self.sim = BatchSim(self.scene, config.num_envs, config.nthread)
         self.task.bind(self.sim)
-        if np.isfinite(self.top_speed) and self.top_speed > self.speed_limit / 2:
-            raise ConfigError(
-                f"robot {self.robot.name} reaches {self.top_speed:.3g} m/s, more than half of "
-                f"what physics_dt = {config.physics_dt} keeps inside the walls "
-                f"({self.speed_limit:.3g} m/s): lower physics_dt (and control_dt with it)"
-            )
+        for kind in self.team.kinds:
+            speed = self.kind_top_speed(kind.name)
+            if np.isfinite(speed) and speed > self.speed_limit / 2:
+                raise ConfigError(
+                    f"robot {kind.name} reaches {speed:.3g} m/s, more than half of "
+                    f"what physics_dt = {config.physics_dt} keeps inside the walls "
+                    f"({self.speed_limit:.3g} m/s): lower physics_dt (and control_dt with it)"
+                )
         self._rays = lidar_directions(config.lidar_rays)
         self._lidar_mask = self.task.lidar_mask
+        if self.mixed:
+            self._init_groups()
 
-        self.obs_fields = {
-            "pos": slice(0, 2),
-            "vel": slice(2, 4),
-            "slot": slice(4, 6),
-            "lidar": slice(6, 6 + config.lidar_rays),
-        }
-        self.obs_dim = 6 + config.lidar_rays
-        if self.robot.observe_heading:  # proprioception the robot's drive needs
-            self.obs_fields["heading"] = slice(self.obs_dim, self.obs_dim + 2)
-            self.obs_dim += 2
-        self.act_dim = 1 if config.discrete_actions else self.robot.act_dim
-        self.observation_space = gym.spaces.Box(*self._space_bounds(), dtype=np.float32)
-        if config.discrete_actions:
-            self.action_space = gym.spaces.Discrete(len(DISCRETE_FORCES))
         else:
-            self.action_space = gym.spaces.Box(
-                self.robot.ctrl_low.astype(np.float32),
-                self.robot.ctrl_high.astype(np.float32),
-                dtype=np.float32,
-            )
+            self.obs_fields = self._obs_layout(self.robot)[0]
+            self.obs_dim = self._obs_layout(self.robot)[1]
+            self.act_dim = 1 if config.discrete_actions else self.robot.act_dim
+            self.observation_space = gym.spaces.Box(*self._space_bounds(), dtype=np.float32)
+            self.action_space = self._kind_action_space(self.robot)
         self._rng = np.random.default_rng(config.seed)
         self._step = np.zeros(config.num_envs, dtype=np.int64)
         self._return = np.zeros(config.num_envs, dtype=np.float64)
@@ -189,7 +190,9 @@ class SwarmEnv:
     @functools.cached_property
     def single_observation_space(self) -> gym.spaces.Box:
         """One world's observation, ``[n_agents, obs_dim]`` (``observation_space`` is one
-        agent's, as documented)."""
+        agent's, as documented); of a mixed team, a Dict of group -> ``[n_in_group, obs_dim]``."""
+        if self.mixed:
+            return self._group_batch_spaces(self.group_observation_spaces)
         space = self.observation_space
         n = self.n_agents
         return gym.spaces.Box(
@@ -201,7 +204,10 @@ class SwarmEnv:
     @functools.cached_property
     def single_action_space(self) -> gym.spaces.Space:
         """One world's action: ``[n_agents, act_dim]`` forces, or ``n_agents`` discrete
-        choices (``action_space`` is one agent's, as documented)."""
+        choices (``action_space`` is one agent's, as documented); of a mixed team, a Dict of
+        group -> that group's."""
+        if self.mixed:
+            return self._group_batch_spaces(self.group_action_spaces)
         space, n = self.action_space, self.n_agents
         if isinstance(space, gym.spaces.Discrete):
             return gym.spaces.MultiDiscrete(np.full(n, space.n))
@@ -223,7 +229,9 @@ class SwarmEnv:
     def top_speed(self) -> float:
         """Speed per axis at full command: the robot file's declared top speed, or else the
         largest actuator force (gear times control bound) over the slide damping (exact for
-        force actuators on the slides)."""
+        force actuators on the slides). Of a mixed team, its fastest kind's."""
+        if self.mixed:
+            return max(self.kind_top_speed(k.name) for k in self.team.kinds)
         if self.robot.top_speed is not None:
             return self.robot.top_speed
         model = self.scene.model
@@ -238,15 +246,20 @@ class SwarmEnv:
         whole wall in one physics step, so contacts no longer hold it in the arena."""
         return 2 * WALL_HALF_THICKNESS / self.config.physics_dt
 
-    def _space_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        low = np.empty(self.obs_dim, np.float32)
-        high = np.empty(self.obs_dim, np.float32)
-        f = self.obs_fields
+    def _space_bounds(
+        self, fields: dict[str, slice] | None = None, dim: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        f = self.obs_fields if fields is None else fields
+        dim = self.obs_dim if dim is None else dim
+        low = np.empty(dim, np.float32)
+        high = np.empty(dim, np.float32)
         low[f["pos"]], high[f["pos"]] = -ARENA_HALF, ARENA_HALF
         # contacts can briefly push a robot past its terminal speed: no hard bound
         low[f["vel"]], high[f["vel"]] = -np.inf, np.inf
         low[f["slot"]], high[f["slot"]] = -self.task.slot_bound, self.task.slot_bound
         low[f["lidar"]], high[f["lidar"]] = 0.0, self.config.lidar_range
+        for name, bound in self.task.extra_bounds.items():
+            low[f[name]], high[f[name]] = -bound, bound
         if "heading" in f:
             low[f["heading"]], high[f["heading"]] = -1.0, 1.0
         return low, high
@@ -255,8 +268,11 @@ class SwarmEnv:
     def obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Real bounds of every observation component, for uniform reward-free sampling.
 
-        Like the observation space, but velocities are bounded by the top speed.
+        Like the observation space, but velocities are bounded by the top speed. Of a mixed
+        team, a dict group -> that group's bounds (each kind's own top speed).
         """
+        if self.mixed:
+            return self._group_obs_bounds()
         low, high = self._space_bounds()
         v = self.obs_fields["vel"]
         low[v], high[v] = -self.top_speed, self.top_speed
@@ -270,6 +286,7 @@ class SwarmEnv:
             "task_version": self.task.version,
             "robot_radius": self.robot.radius,
             "swarm_mj": swarm_mj.__version__,
+            **({"team": self.team_dict()} if self.mixed else {}),
         }
 
     # --- the API --------------------------------------------------------------------------
@@ -295,9 +312,13 @@ class SwarmEnv:
         """One control step of every world; see the module docstring for autoreset."""
         if self._needs_reset:
             raise ResetNeededError("call reset() before step()")
-        forces = self._forces(actions)
         sim = self.sim
-        sim.ctrl[:, sim.agent_ctrl.reshape(-1)] = forces.reshape(self.num_envs, -1)
+        if self.mixed:
+            columns, values = self._group_forces(actions)
+            sim.ctrl[:, columns] = values
+        else:
+            forces = self._forces(actions)
+            sim.ctrl[:, sim.agent_ctrl.reshape(-1)] = forces.reshape(self.num_envs, -1)
         self.task.control(self._step, self._rng)
         diverged = sim.step(self.config.substeps) | self._impossible()
 
@@ -320,16 +341,19 @@ class SwarmEnv:
             "diverged": diverged,
             "_final_obs": done,
             # a diverged world's last state may be non-finite: report zeros for it
-            "final_obs": np.where(done[:, None, None] & ~diverged[:, None, None], obs, 0.0).astype(
-                np.float32
-            ),
+            "final_obs": self._final_obs(obs, done & ~diverged),
             "episode_return": np.where(done, self._return, 0.0).astype(np.float32),
             "episode_length": np.where(done, self._step, 0),
         }
         if done.any():
             ids = np.nonzero(done)[0]
             self._reset_worlds(ids)
-            obs[ids] = self._observe()[ids]
+            fresh = self._observe()
+            if self.mixed:
+                for group in obs:
+                    obs[group][ids] = fresh[group][ids]
+            else:
+                obs[ids] = fresh[ids]
         rewards = np.repeat(reward[:, None], self.n_agents, axis=1)
         return obs, rewards, terminated, truncated, info
 
@@ -405,6 +429,261 @@ class SwarmEnv:
     def close(self) -> None:
         """Nothing to release: the batch frees itself; kept for API familiarity."""
 
+    # --- teams and groups -----------------------------------------------------------------
+    @property
+    def mixed(self) -> bool:
+        """The team has more than one robot kind: observations and actions are dicts of
+        group -> ``[num_envs, n_in_group, ...]``."""
+        return self.team.mixed
+
+    @property
+    def groups(self) -> dict[str, np.ndarray]:
+        """Group name (a robot kind's model name) -> its agent indices; one group for a
+        one-kind team."""
+        return self.team.groups
+
+    @functools.cached_property
+    def obs_dims(self) -> dict[str, int]:
+        """Observation size of each group's agents."""
+        if self.mixed:
+            return dict(self._group_obs_dims)
+        return {self.robot.name: self.obs_dim}
+
+    @functools.cached_property
+    def act_dims(self) -> dict[str, int]:
+        """Action size of each group's agents (1 for discrete actions)."""
+        if self.mixed:
+            return dict(self._group_act_dims)
+        return {self.robot.name: self.act_dim}
+
+    @functools.cached_property
+    def group_observation_spaces(self) -> dict[str, gym.spaces.Box]:
+        """One agent's observation space, by group."""
+        if self.mixed:
+            return dict(self.observation_space.spaces)
+        return {self.robot.name: self.observation_space}
+
+    @functools.cached_property
+    def group_action_spaces(self) -> dict[str, gym.spaces.Space]:
+        """One agent's action space, by group."""
+        if self.mixed:
+            return dict(self.action_space.spaces)
+        return {self.robot.name: self.action_space}
+
+    @functools.cached_property
+    def group_obs_fields(self) -> dict[str, dict[str, slice]]:
+        """The observation layout of each group (``heading`` only for kinds that ask)."""
+        if self.mixed:
+            return dict(self._group_fields)
+        return {self.robot.name: self.obs_fields}
+
+    def kind_top_speed(self, group: str) -> float:
+        """``top_speed`` of one kind: declared, or its largest force over its damping."""
+        kind = self.team.kind(group)
+        if kind.top_speed is not None:
+            return kind.top_speed
+        first = int(self.groups[group][0])
+        model, sim = self.scene.model, self.sim
+        damping = model.dof_damping[sim.agent_dof[first, 0]]
+        bound = np.maximum(np.abs(kind.ctrl_low), np.abs(kind.ctrl_high))
+        force = np.max(np.abs(model.actuator_gear[sim.agent_ctrl_of[first], 0]) * bound)
+        return float(force / damping) if damping > 0 else float("inf")
+
+    def team_dict(self) -> dict[str, Any]:
+        """Each group's agents, robot file, radius and sizes, for run folders and
+        recordings."""
+        return {
+            group: {
+                "agents": [int(k) for k in agents],
+                "robot": self.team.kind(group).name,
+                "file": str(self.team.kind(group).path),
+                "radius": self.team.kind(group).radius,
+                "obs_dim": self.obs_dims[group],
+                "act_dim": self.act_dims[group],
+            }
+            for group, agents in self.groups.items()
+        }
+
+    def split_groups(self, per_agent: np.ndarray) -> dict[str, np.ndarray]:
+        """``[..., n_agents, ...]`` (agents on axis 1) -> group -> ``[..., n_in_group, ...]``."""
+        return {g: np.asarray(per_agent)[:, idx] for g, idx in self.groups.items()}
+
+    def __getattr__(self, name: str) -> Any:
+        # only reached for attributes not set: a mixed team has no one obs_dim / act_dim
+        if name in ("obs_dim", "act_dim") and "team" in self.__dict__ and self.team.mixed:
+            raise TeamError(
+                f"env.{name}: the mixed team ({self.team.describe()}) has one size per group; "
+                f"use env.{name}s[group] (env.groups names the groups)"
+            )
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    @staticmethod
+    def _load_team(config: EnvConfig) -> Team:
+        if is_team(config.robot):
+            return load_team(config.robot, config.n_agents)
+        return Team((load_robot(config.robot),) * config.n_agents)
+
+    def _obs_layout(self, kind) -> tuple[dict[str, slice], int]:
+        """The observation fields and size of ``kind``: the shared layout, plus the heading
+        for robots that ask for it."""
+        rays = self.config.lidar_rays
+        fields = {
+            "pos": slice(0, 2),
+            "vel": slice(2, 4),
+            "slot": slice(4, 6),
+            "lidar": slice(6, 6 + rays),
+        }
+        dim = 6 + rays
+        for name, size in self.task.extra_fields.items():  # the task's own fields
+            fields[name] = slice(dim, dim + size)
+            dim += size
+        if kind.observe_heading:  # proprioception the robot's drive needs
+            fields["heading"] = slice(dim, dim + 2)
+            dim += 2
+        return fields, dim
+
+    def _kind_action_space(self, kind) -> gym.spaces.Space:
+        if self.config.discrete_actions:
+            return gym.spaces.Discrete(len(DISCRETE_FORCES))
+        return gym.spaces.Box(
+            kind.ctrl_low.astype(np.float32), kind.ctrl_high.astype(np.float32), dtype=np.float32
+        )
+
+    def _init_groups(self) -> None:
+        """Per-group layouts and spaces of a mixed team (a one-kind team keeps the plain
+        attributes ``obs_dim``, ``act_dim``, ``obs_fields`` and Box spaces)."""
+        self._group_fields, self._group_obs_dims, self._group_act_dims = {}, {}, {}
+        obs_spaces, act_spaces = {}, {}
+        for group in self.groups:
+            kind = self.team.kind(group)
+            fields, dim = self._obs_layout(kind)
+            self._group_fields[group], self._group_obs_dims[group] = fields, dim
+            self._group_act_dims[group] = 1 if self.config.discrete_actions else kind.act_dim
+            obs_spaces[group] = gym.spaces.Box(*self._space_bounds(fields, dim), dtype=np.float32)
+            act_spaces[group] = self._kind_action_space(kind)
+        self.obs_fields = {k: v for k, v in fields.items() if k != "heading"}
+        """The layout every kind shares (a kind's own: ``group_obs_fields``)."""
+        # an OrderedDict keeps the team's group order (Gymnasium sorts a plain dict's keys)
+        self.observation_space = gym.spaces.Dict(collections.OrderedDict(obs_spaces))
+        self.action_space = gym.spaces.Dict(collections.OrderedDict(act_spaces))
+        self._ctrl_columns = {
+            g: np.stack([self.sim.agent_ctrl_of[k] for k in idx]) for g, idx in self.groups.items()
+        }
+        self._heading_yaw = any(self.team.kind(g).observe_heading for g in self.groups)
+
+    def _group_batch_spaces(self, spaces: dict[str, gym.spaces.Space]) -> gym.spaces.Dict:
+        out = {}
+        for group, space in spaces.items():
+            n = len(self.groups[group])
+            if isinstance(space, gym.spaces.Discrete):
+                out[group] = gym.spaces.MultiDiscrete(np.full(n, space.n))
+            else:
+                out[group] = gym.spaces.Box(
+                    np.broadcast_to(space.low, (n, *space.shape)),
+                    np.broadcast_to(space.high, (n, *space.shape)),
+                    dtype=space.dtype,
+                )
+        return gym.spaces.Dict(collections.OrderedDict(out))
+
+    def _group_obs_bounds(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        out = {}
+        for group, fields in self._group_fields.items():
+            low, high = self._space_bounds(fields, self._group_obs_dims[group])
+            speed = self.kind_top_speed(group)
+            low[fields["vel"]], high[fields["vel"]] = -speed, speed
+            out[group] = (low, high)
+        return out
+
+    def _robot_digest(self) -> np.ndarray:
+        """sha256 of the robot file, or of every agent's robot file in order (a team)."""
+        if not self.mixed:
+            return _digest(self.robot.xml)
+        files = [hashlib.sha256(r.xml.encode()).hexdigest() for r in self.team.members]
+        return _digest(json.dumps(files))
+
+    def _group_forces(self, actions: Any) -> tuple[np.ndarray, np.ndarray]:
+        """A mixed team's action dict -> (ctrl columns, [num_envs, columns] values)."""
+        groups = self.groups
+        if not isinstance(actions, dict) or set(actions) != set(groups):
+            given = sorted(actions) if isinstance(actions, dict) else type(actions).__name__
+            raise ActionError(
+                f"a mixed team's actions are a dict of group -> [num_envs, n_in_group, "
+                f"act_dim] with the groups {list(groups)}, got {given}"
+            )
+        columns, values = [], []
+        for group, idx in groups.items():
+            kind, n = self.team.kind(group), len(idx)
+            a = np.asarray(actions[group])
+            if self.config.discrete_actions:
+                if a.shape[-1:] == (1,) and a.ndim == 3:
+                    a = a[..., 0]
+                if a.shape != (self.num_envs, n) or not np.issubdtype(a.dtype, np.integer):
+                    raise ActionError(
+                        f"discrete actions[{group!r}] must be integers shaped "
+                        f"{(self.num_envs, n)} (num_envs, agents of {group}), got {a.dtype} "
+                        f"{a.shape}"
+                    )
+                if a.min() < 0 or a.max() >= len(DISCRETE_FORCES):
+                    raise ActionError(
+                        f"discrete actions[{group!r}] must be in 0..{len(DISCRETE_FORCES) - 1}"
+                    )
+                forces = DISCRETE_FORCES[a]
+            else:
+                want = (self.num_envs, n, kind.act_dim)
+                if a.shape != want:
+                    raise ActionError(
+                        f"actions[{group!r}] must be shaped {want} (num_envs, agents of "
+                        f"{group}, act_dim), got {a.shape}"
+                    )
+                a = a.astype(np.float64)
+                if not np.isfinite(a).all():
+                    bad = np.unique(np.nonzero(~np.isfinite(a))[0])
+                    raise ActionError(
+                        f"actions[{group!r}] contain NaN or inf (worlds {bad[:5].tolist()}); "
+                        "check the policy's outputs"
+                    )
+                forces = np.clip(a, kind.ctrl_low, kind.ctrl_high)
+            columns.append(self._ctrl_columns[group].reshape(-1))
+            values.append(forces.reshape(self.num_envs, -1))
+        return np.concatenate(columns), np.concatenate(values, axis=1)
+
+    def _final_obs(self, obs: Any, shown: np.ndarray) -> Any:
+        """The observation of worlds ``shown``, zeros elsewhere (per group for a team)."""
+        if self.mixed:
+            return {g: self._final_obs_array(o, shown) for g, o in obs.items()}
+        return self._final_obs_array(obs, shown)
+
+    @staticmethod
+    def _final_obs_array(obs: np.ndarray, shown: np.ndarray) -> np.ndarray:
+        return np.where(shown[:, None, None], obs, 0.0).astype(np.float32)
+
+    def _observe_groups(self) -> dict[str, np.ndarray]:
+        """A mixed team's observation: each group's ``[num_envs, n_in_group, obs_dim]``, the
+        shared fields cast once for every robot."""
+        sim, f = self.sim, self.obs_fields
+        pos = sim.agent_pos()
+        dim = max(s.stop for s in f.values())  # the lidar's end, or the task's extra fields'
+        shared = np.empty((self.num_envs, self.n_agents, dim), dtype=np.float32)
+        shared[..., f["pos"]] = pos
+        shared[..., f["vel"]] = sim.agent_vel()
+        shared[..., f["slot"]] = self.task.slot()
+        shared[..., f["lidar"]] = sim.lidar(
+            pos, self._rays, self._lidar_mask, self.config.lidar_range
+        )
+        for name, value in self.task.extra_obs().items():
+            shared[..., f[name]] = value
+        yaw = sim.agent_yaw() if self._heading_yaw else None
+        out = {}
+        for group, idx in self.groups.items():
+            obs = np.empty((self.num_envs, len(idx), self._group_obs_dims[group]), np.float32)
+            obs[..., : shared.shape[-1]] = shared[:, idx]
+            fields = self._group_fields[group]
+            if "heading" in fields:
+                y = yaw[:, idx]
+                obs[..., fields["heading"]] = np.stack([np.cos(y), np.sin(y)], axis=-1)
+            out[group] = obs
+        return out
+
     # --- internals ------------------------------------------------------------------------
     @functools.cached_property
     def _meaning(self) -> dict[str, Any]:
@@ -422,7 +701,7 @@ class SwarmEnv:
             "discrete_actions": int(c.discrete_actions),
             "lidar_rays": c.lidar_rays,
             "lidar_range": c.lidar_range,
-            "robot_sha256": _digest(self.robot.xml),
+            "robot_sha256": self._robot_digest(),
             "task_sha256": _digest(task),
         }
 
@@ -432,8 +711,10 @@ class SwarmEnv:
             a, b = np.asarray(theirs.get(key)), np.asarray(ours.get(key))
             if a.shape == b.shape and a.dtype != object and b.dtype != object and (a == b).all():
                 continue
-            if key == "robot_sha256":
-                differ.append(f"robot file (this env: {self.robot.path})")
+            if key == "robot_sha256" and self.mixed:
+                differ.append(f"robot team (this env: {self.team.describe()})")
+            elif key == "robot_sha256":
+                differ.append(f"robot file or team (this env: {self.robot.path})")
             elif key == "task_sha256":
                 differ.append(f"task or task config (this env: {self.task.version})")
             else:
@@ -494,6 +775,8 @@ class SwarmEnv:
         self._return[ids] = 0.0
 
     def _observe(self) -> np.ndarray:
+        if self.mixed:
+            return self._observe_groups()
         sim = self.sim
         pos = sim.agent_pos()
         obs = np.empty((self.num_envs, self.n_agents, self.obs_dim), dtype=np.float32)
@@ -502,6 +785,8 @@ class SwarmEnv:
         obs[..., f["vel"]] = sim.agent_vel()
         obs[..., f["slot"]] = self.task.slot()
         obs[..., f["lidar"]] = sim.lidar(pos, self._rays, self._lidar_mask, self.config.lidar_range)
+        for name, value in self.task.extra_obs().items():
+            obs[..., f[name]] = value
         if "heading" in f:
             yaw = sim.agent_yaw()
             obs[..., f["heading"]] = np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)
@@ -521,14 +806,21 @@ def make_env(
     task: str,
     *,
     num_envs: int = 1,
-    n_agents: int = 4,
-    robot: str = "disc",
+    n_agents: int | None = None,
+    robot: str | None = None,
     seed: int | None = None,
+    robots: Any = None,
     **task_config: Any,
 ) -> SwarmEnv:
     """A batched env of ``task``. Keyword arguments are EnvConfig fields (``max_steps``,
-    ``discrete_actions``, ...) or the task's own config fields (``n_targets``, ...)."""
+    ``discrete_actions``, ...) or the task's own config fields (``n_targets``, ...).
+
+    ``robot`` is one robot (built-in name or MJCF path) for every agent (``n_agents``, 4 by
+    default), or a team string; ``robots`` builds a mixed team: a dict name or path ->
+    count (agent order, ``{"disc": 2, "diffdrive": 2}``) or a list, one per agent. A team
+    gives ``n_agents`` itself (``swarm_mj.team`` documents the forms)."""
     get_task(task)  # the unknown-task error comes first
+    robot, n_agents = _team_arguments(robot, robots, n_agents)
     env_keys = {k: task_config.pop(k) for k in list(task_config) if k in ENV_KEYS}
     task_cls = get_task(task)
     valid_task = {f.name for f in dataclasses.fields(task_cls.Config)}
@@ -542,6 +834,39 @@ def make_env(
         task=task, num_envs=num_envs, n_agents=n_agents, robot=str(robot), seed=seed, **env_keys
     )
     return SwarmEnv(config, task_config)
+
+
+def _team_arguments(robot: Any, robots: Any, n_agents: int | None) -> tuple[str, int]:
+    """``make_env``'s robot string and agent count from ``robot``, ``robots``, ``n_agents``."""
+    if robots is not None and robot is not None:
+        raise TeamError(
+            f"make_env got robot={robot!r} and robots={robots!r}: give one (robot= for one "
+            "kind, robots= for a team)"
+        )
+    spec = team_spec(robots) if robots is not None else str(robot or "disc")
+    if not is_team(spec) and robots is None:
+        return spec, 4 if n_agents is None else n_agents
+    spec, count = canonical_team(spec)
+    if n_agents is not None and n_agents != count:
+        raise TeamError(
+            f"the team {spec!r} has {count} robots but n_agents = {n_agents}: drop n_agents "
+            "(a team counts its agents) or change the counts"
+        )
+    return spec, count
+
+
+def _normalise_team(config: EnvConfig) -> None:
+    """A team string in ``config.robot`` in its canonical form (a one-kind team as the plain
+    robot name), its robot count checked against ``n_agents``."""
+    if not isinstance(config.robot, str) or not is_team(config.robot):
+        return
+    spec, count = canonical_team(config.robot)
+    if count != config.n_agents:
+        raise TeamError(
+            f"EnvConfig.robot = {config.robot!r} counts {count} robots but n_agents = "
+            f"{config.n_agents}: make them agree"
+        )
+    object.__setattr__(config, "robot", spec)
 
 
 def _digest(text: str) -> np.ndarray:

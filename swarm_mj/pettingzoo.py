@@ -27,7 +27,9 @@ class SwarmParallelEnv(ParallelEnv):
     """One world, agents ``agent_0 .. agent_{N-1}``; rewards are the shared global reward.
 
     When the episode ends, ``agents`` empties (PettingZoo's convention) and the next call
-    must be ``reset``; the batched env's own autoreset is hidden.
+    must be ``reset``; the batched env's own autoreset is hidden. In a mixed team each agent
+    has its own kind's spaces (PettingZoo's per-agent spaces: a disc 18 numbers, a
+    diffdrive 20, nothing padded); ``groups`` maps each kind to its agents' names.
     """
 
     metadata = {"name": "swarm_mj", "render_modes": []}
@@ -39,8 +41,14 @@ class SwarmParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self.render_mode = None
         # the same space objects on every call, as the API requires
-        self._obs_spaces = {a: self.env.observation_space for a in self.possible_agents}
-        self._act_spaces = {a: self.env.action_space for a in self.possible_agents}
+        kind = {int(k): g for g, idx in self.env.groups.items() for k in idx}
+        obs_spaces, act_spaces = self.env.group_observation_spaces, self.env.group_action_spaces
+        self._obs_spaces = {a: obs_spaces[kind[k]] for k, a in enumerate(self.possible_agents)}
+        self._act_spaces = {a: act_spaces[kind[k]] for k, a in enumerate(self.possible_agents)}
+        self.groups = {
+            g: [self.possible_agents[k] for k in idx] for g, idx in self.env.groups.items()
+        }
+        """Group (robot kind) -> its agents' names."""
 
     def observation_space(self, agent: str):
         return self._obs_spaces[agent]
@@ -51,7 +59,7 @@ class SwarmParallelEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None):
         obs, _ = self.env.reset(seed=seed)
         self.agents = list(self.possible_agents)
-        return self._split(obs[0]), {a: {} for a in self.agents}
+        return self._split(_first_world(obs)), {a: {} for a in self.agents}
 
     def step(self, actions: dict[str, Any]):
         if not self.agents:
@@ -67,7 +75,9 @@ class SwarmParallelEnv(ParallelEnv):
             raise AgentActionError(f"no action for {missing}; give one action per live agent")
         for agent in self.possible_agents:
             self._check_action(agent, actions[agent])
-        if self.env.config.discrete_actions:
+        if self.env.mixed:
+            batch = self._group_batch(actions)
+        elif self.env.config.discrete_actions:
             batch = np.array([[int(actions[a]) for a in self.possible_agents]])
         else:
             batch = np.stack([np.asarray(actions[a], np.float32) for a in self.possible_agents])
@@ -77,7 +87,7 @@ class SwarmParallelEnv(ParallelEnv):
         if done:
             obs = info["final_obs"]
         terms = {k: float(v[0]) for k, v in info["reward_terms"].items()}
-        out_obs = self._split(obs[0])
+        out_obs = self._split(_first_world(obs))
         out_rew = {a: float(rewards[0, k]) for k, a in enumerate(self.possible_agents)}
         out_term = {a: bool(terminated[0]) for a in self.possible_agents}
         out_trunc = {a: bool(truncated[0]) for a in self.possible_agents}
@@ -109,8 +119,23 @@ class SwarmParallelEnv(ParallelEnv):
                 f"{space.shape}, in [{space.low.min():g}, {space.high.max():g}]"
             )
 
-    def _split(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+    def _split(self, obs: np.ndarray | dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        if isinstance(obs, dict):  # a mixed team: one array per group
+            return {
+                a: obs[g][j].copy() for g, names in self.groups.items() for j, a in enumerate(names)
+            }
         return {a: obs[k].copy() for k, a in enumerate(self.possible_agents)}
+
+    def _group_batch(self, actions: dict[str, Any]) -> dict[str, np.ndarray]:
+        """A mixed team's per-agent actions -> the batched env's group -> [1, n, ...]."""
+        discrete = self.env.config.discrete_actions
+        out = {}
+        for group, names in self.groups.items():
+            if discrete:
+                out[group] = np.array([[int(actions[a]) for a in names]])
+            else:
+                out[group] = np.stack([np.asarray(actions[a], np.float32) for a in names])[None]
+        return out
 
     def close(self) -> None:
         self.env.close()
@@ -119,3 +144,10 @@ class SwarmParallelEnv(ParallelEnv):
 def parallel_env(task: str = "discovery", **kwargs: Any) -> SwarmParallelEnv:
     """A PettingZoo ParallelEnv of one world of ``task`` (kwargs as in ``make_env``)."""
     return SwarmParallelEnv(task, **kwargs)
+
+
+def _first_world(obs: np.ndarray | dict[str, np.ndarray]) -> np.ndarray | dict[str, np.ndarray]:
+    """World 0 of a batched observation, or of each group's (a mixed team)."""
+    if isinstance(obs, dict):
+        return {g: o[0] for g, o in obs.items()}
+    return obs[0]

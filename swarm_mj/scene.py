@@ -11,11 +11,12 @@ group and never sees the robots themselves.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
 
-from swarm_mj.robots import FLOOR_BIT, RobotModel
+from swarm_mj.robots import FLOOR_BIT, PLANAR_JOINTS, RobotModel
 
 ARENA_HALF = 1.0
 """The arena's inner faces are at x, y = +-ARENA_HALF."""
@@ -55,6 +56,33 @@ class SceneProps:
     flock_target: bool = False
     """A non-colliding scripted marker (mocap) that the flock follows."""
     flock_target_radius: float = 0.05
+    payload: Payload | None = None
+    """A box that rests on the floor under gravity and that the robots push (Transport)."""
+    goal_radius: float = 0.0
+    """Radius of a flat, non-colliding goal disc (a mocap marker) on the floor; 0: none."""
+
+
+@dataclass(frozen=True)
+class Payload:
+    """A pushable box: planar joints (x, y, yaw) and a vertical slide z, so that its weight
+    presses it onto the floor, where Coulomb friction holds it. Its geom has priority 1:
+    its friction, not the floor's (1), decides its contacts. A scene with a payload turns
+    gravity on (floating robots have no z joint: they feel none) and uses the contact
+    solver below, so that static friction holds; scenes without one are unchanged."""
+
+    half_size: float
+    """Half the side of its square footprint (m)."""
+    half_height: float
+    """Half its height (m); it rests with its centre at this height."""
+    mass: float
+    """kg."""
+    friction: float
+    """Sliding friction coefficient between it and the floor (a contact pair)."""
+    noslip_iterations: int = 10
+    """MuJoCo's noslip solver passes (``option/noslip_iterations``): soft contacts creep
+    under a push below the friction limit, and noslip cuts the creep."""
+    impratio: float = 10.0
+    """Frictional-to-normal impedance ratio (``option/impratio``), with elliptic cones."""
 
 
 @dataclass(frozen=True)
@@ -66,19 +94,39 @@ class Scene:
     """The compiled model as standalone MJCF, for recordings and replay."""
     n_agents: int
     robot: RobotModel
+    """The robot of a one-kind team; of a mixed team, its first kind (the evader's)."""
     props: SceneProps
+    members: tuple[RobotModel, ...] = ()
+    """The robot of every agent, for a mixed team; empty when every agent is ``robot``."""
+
+    @property
+    def agent_robots(self) -> tuple[RobotModel, ...]:
+        """The robot model of agent k, for every agent."""
+        return self.members or (self.robot,) * self.n_agents
 
 
 def build_scene(
-    robot: RobotModel, n_agents: int, props: SceneProps, physics_dt: float = 0.02
+    robot: RobotModel,
+    n_agents: int,
+    props: SceneProps,
+    physics_dt: float = 0.02,
+    members: Sequence[RobotModel] | None = None,
 ) -> Scene:
-    """Compile the arena with ``n_agents`` copies of ``robot`` and the task's props."""
+    """Compile the arena with ``n_agents`` copies of ``robot`` and the task's props; with
+    ``members`` (one model per agent, a mixed team) agent k is ``members[k]`` and ``robot``
+    builds the evader."""
+    members = tuple(members) if members is not None else ()
+    agents = members or (robot,) * n_agents
     spec = mujoco.MjSpec()
-    spec.modelname = f"swarm_{robot.name}_{n_agents}"
+    spec.modelname = f"swarm_{'mixed' if members else robot.name}_{n_agents}"
     spec.option.timestep = physics_dt
     # Floating robots need no gravity (ground friction is joint damping); a wheeled robot
-    # needs its weight to press its wheels onto the floor. Props are mocap: unaffected.
-    spec.option.gravity = [0.0, 0.0, -9.81 if robot.touches_floor else 0.0]
+    # needs its weight to press its wheels onto the floor. Props are mocap: unaffected, and
+    # a robot without a z slide cannot fall.
+    floor = robot.touches_floor or any(r.touches_floor for r in agents)
+    spec.option.gravity = [0.0, 0.0, -9.81 if floor else 0.0]
+    if props.payload is not None:
+        _payload_options(spec, props.payload)
     # implicit in the damping, so the damped slide joints stay stable at this coarse step
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     # The body-level BVH only pays off for bodies of many geoms; ours have one or a few, and
@@ -88,7 +136,7 @@ def build_scene(
     spec.visual.global_.offheight = 640
     _add_arena(spec)
     for k in range(n_agents):
-        _attach_robot(spec, robot, f"agent_{k}/", GROUP_ROBOT)
+        _attach_robot(spec, agents[k], f"agent_{k}/", GROUP_ROBOT)
     for k in range(props.n_obstacles):
         _add_mocap_sphere(
             spec,
@@ -118,8 +166,19 @@ def build_scene(
         )
     if props.evader:
         _attach_robot(spec, robot, "evader/", GROUP_SCRIPTED, recolour=EVADER_RGBA)
+    if props.payload is not None:
+        _add_payload(spec, props.payload)
+    if props.goal_radius > 0:
+        _add_goal(spec, props.goal_radius)
     model = spec.compile()
-    return Scene(model=model, xml=spec.to_xml(), n_agents=n_agents, robot=robot, props=props)
+    return Scene(
+        model=model,
+        xml=spec.to_xml(),
+        n_agents=n_agents,
+        robot=robot,
+        props=props,
+        members=members,
+    )
 
 
 def _add_arena(spec: mujoco.MjSpec) -> None:
@@ -192,4 +251,65 @@ def _add_mocap_sphere(
         group=group,
         contype=STATIC_CONTYPE if collide else 0,
         conaffinity=STATIC_CONAFFINITY if collide else 0,
+    )
+
+
+# --- the payload and goal of a pushing task (Transport) ---------------------------------------
+PAYLOAD_RGBA = (0.6, 0.4, 0.25, 1.0)
+GOAL_RGBA = (0.1, 0.75, 0.3, 0.35)
+
+
+def _payload_options(spec: mujoco.MjSpec, payload: Payload) -> None:
+    """Gravity for the payload's weight, and a contact solver under which static friction
+    holds: elliptic cones, ``impratio`` and noslip passes."""
+    spec.option.gravity = [0.0, 0.0, -9.81]
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.impratio = payload.impratio
+    spec.option.noslip_iterations = payload.noslip_iterations
+
+
+def _add_payload(spec: mujoco.MjSpec, payload: Payload) -> None:
+    body = spec.worldbody.add_body(name="payload", pos=[0, 0, payload.half_height])
+    for name, (kind, axis) in PLANAR_JOINTS.items():
+        body.add_joint(name=f"payload/{name}", type=kind, axis=list(axis))
+    body.add_joint(name="payload/z", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, 1])
+    h = payload.half_size
+    body.add_geom(
+        name="payload/hull",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[h, h, payload.half_height],
+        mass=payload.mass,
+        # frictionless against robots and walls (condim 1, and its priority decides): a
+        # push is a normal force, and friction on its faces cannot lift it or press a
+        # wheeled robot down for traction
+        condim=1,
+        priority=1,
+        rgba=list(PAYLOAD_RGBA),
+        group=GROUP_OBSTACLE,  # the lidar sees it as it sees obstacles
+        # robots and walls push it; its floor contact is the pair below
+        contype=STATIC_CONTYPE,
+        conaffinity=ROBOT_CONTYPE | STATIC_CONTYPE,
+    )
+    # an explicit pair: MuJoCo would otherwise take the larger of the two geoms' frictions
+    # (the floor's is 1)
+    f = payload.friction
+    spec.add_pair(
+        name="payload/floor",
+        geomname1="arena/floor",
+        geomname2="payload/hull",
+        condim=3,
+        friction=[f, f, 0.005, 0.0001, 0.0001],
+    )
+
+
+def _add_goal(spec: mujoco.MjSpec, radius: float) -> None:
+    body = spec.worldbody.add_body(name="goal", pos=[0, 0, 0.001], mocap=True)
+    body.add_geom(
+        name="goal/disc",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[radius, 0.001, 0],
+        rgba=list(GOAL_RGBA),
+        group=GROUP_DECOR,
+        contype=0,
+        conaffinity=0,
     )

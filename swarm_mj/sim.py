@@ -44,10 +44,17 @@ class BatchSim:
         self.agent_yaw_qpos = np.array(
             [self._qpos_adr(f"agent_{k}/yaw") for k in range(n)], dtype=np.intp
         )
-        self.agent_ctrl = np.array(
-            [[self.model.actuator(f"agent_{k}/{a}").id for a in robot.actuators] for k in range(n)],
-            dtype=np.intp,
-        )  # [N, act_dim]
+        members = scene.agent_robots
+        ctrl = [
+            [self.model.actuator(f"agent_{k}/{a}").id for a in members[k].actuators]
+            for k in range(n)
+        ]
+        # [N, act_dim]; None for a mixed team whose kinds have different actuator counts
+        self.agent_ctrl = (
+            np.array(ctrl, dtype=np.intp) if len({len(c) for c in ctrl}) == 1 else None
+        )
+        self.agent_ctrl_of = [np.array(c, dtype=np.intp) for c in ctrl]
+        """The actuator ids of agent k, for every agent (any team)."""
         if scene.props.evader:
             self.evader_qpos = np.array([self._qpos_adr(f"evader/{j}") for j in ("x", "y")])
             self.evader_dof = np.array([self._dof_adr(f"evader/{j}") for j in ("x", "y")])

@@ -10,6 +10,15 @@ One agent group, ``"agents"``; batch size ``[num_envs]``::
     "done", "terminated",          bool    [num_envs, 1]  one flag per world, shared by its
     "truncated"                                           agents, at the root as VMAS has it
 
+A mixed team (``robots={"disc": 2, "diffdrive": 2}``) has one group per robot kind,
+keyed by the kind's name, each with its own sizes (nothing padded)::
+
+    ("disc", "observation")        float32 [num_envs, 2, 18]
+    ("diffdrive", "observation")   float32 [num_envs, 2, 20]
+    ("disc", "action"), ("diffdrive", "action"), ("disc", "reward"), ...
+
+and ``group_map`` (BenchMARL's word) maps each group to its agents' names.
+
 Autoreset the TorchRL way: ``SwarmEnv`` starts a new episode inside the ``step`` that ends
 one (Gymnasium's SAME_STEP). Here ``step`` returns the episode's *last* observation (the
 env's ``info["final_obs"]``) with ``done`` set, and keeps the new episode's first
@@ -59,18 +68,29 @@ class SwarmTorchRLEnv(EnvBase):
         task: str = "discovery",
         *,
         num_envs: int = 1,
-        n_agents: int = 4,
-        robot: str = "disc",
+        n_agents: int | None = None,
+        robot: str | None = None,
         seed: int | None = None,
         device: Any = "cpu",
+        robots: Any = None,
         **cfg: Any,
     ):
         self.swarm: SwarmEnv = make_env(
-            task, num_envs=num_envs, n_agents=n_agents, robot=robot, seed=seed, **cfg
+            task,
+            num_envs=num_envs,
+            n_agents=n_agents,
+            robot=robot,
+            seed=seed,
+            robots=robots,
+            **cfg,
         )
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
-        self.group_map = {GROUP: [f"agent_{k}" for k in range(n_agents)]}
-        self.agent_names = self.group_map[GROUP]
+        # group key -> agent indices: "agents" for one kind, each kind's name for a team
+        self._groups = dict(self.swarm.groups) if self.swarm.mixed else {GROUP: None}
+        self.agent_names = [f"agent_{k}" for k in range(self.swarm.n_agents)]
+        self.group_map = {
+            key: [self.agent_names[k] for k in self._agents(key)] for key in self._groups
+        }
         self.term_names = self._reward_term_names()
         self._make_specs()
         self._seed: int | None = None
@@ -100,32 +120,47 @@ class SwarmTorchRLEnv(EnvBase):
         self.swarm.set_state(state)
         return sorted(terms)
 
+    def _agents(self, key: str) -> np.ndarray:
+        """The agent indices of group ``key``."""
+        idx = self._groups[key]
+        return np.arange(self.swarm.n_agents) if idx is None else idx
+
+    def _kind(self, key: str) -> str:
+        """The batched env's group (robot kind) behind group ``key``."""
+        return key if self.swarm.mixed else self.swarm.robot.name
+
     def _make_specs(self) -> None:
-        n, dev = self.n_agents, self.device
-        space = self.swarm.action_space
-        if self.swarm.config.discrete_actions:
-            action = Categorical(int(space.n), shape=(n,), dtype=torch.int64, device=dev)
-        else:
-            low = torch.as_tensor(np.broadcast_to(space.low, (n, *space.shape)).copy())
-            high = torch.as_tensor(np.broadcast_to(space.high, (n, *space.shape)).copy())
-            action = Bounded(low, high, shape=(n, *space.shape), dtype=torch.float32, device=dev)
-        obs = Unbounded(shape=(n, self.swarm.obs_dim), dtype=torch.float32, device=dev)
-        info = Composite(
-            {t: Unbounded(shape=(n, 1), dtype=torch.float32, device=dev) for t in self.term_names},
-            shape=(n,),
-        )
-        observation = {"observation": obs}
-        if self.term_names:
-            observation["info"] = info
-        self.full_observation_spec_unbatched = Composite(
-            {GROUP: Composite(observation, shape=(n,))}
-        )
-        self.full_action_spec_unbatched = Composite(
-            {GROUP: Composite({"action": action}, shape=(n,))}
-        )
-        self.full_reward_spec_unbatched = Composite(
-            {GROUP: Composite({"reward": Unbounded(shape=(n, 1), device=dev)}, shape=(n,))}
-        )
+        dev = self.device
+        observations, actions, rewards = {}, {}, {}
+        for key in self._groups:
+            n, kind = len(self._agents(key)), self._kind(key)
+            space = self.swarm.group_action_spaces[kind]
+            if self.swarm.config.discrete_actions:
+                action = Categorical(int(space.n), shape=(n,), dtype=torch.int64, device=dev)
+            else:
+                low = torch.as_tensor(np.broadcast_to(space.low, (n, *space.shape)).copy())
+                high = torch.as_tensor(np.broadcast_to(space.high, (n, *space.shape)).copy())
+                action = Bounded(
+                    low, high, shape=(n, *space.shape), dtype=torch.float32, device=dev
+                )
+            dim = self.swarm.obs_dims[kind]
+            obs = Unbounded(shape=(n, dim), dtype=torch.float32, device=dev)
+            info = Composite(
+                {
+                    t: Unbounded(shape=(n, 1), dtype=torch.float32, device=dev)
+                    for t in self.term_names
+                },
+                shape=(n,),
+            )
+            observation = {"observation": obs}
+            if self.term_names:
+                observation["info"] = info
+            observations[key] = Composite(observation, shape=(n,))
+            actions[key] = Composite({"action": action}, shape=(n,))
+            rewards[key] = Composite({"reward": Unbounded(shape=(n, 1), device=dev)}, shape=(n,))
+        self.full_observation_spec_unbatched = Composite(observations)
+        self.full_action_spec_unbatched = Composite(actions)
+        self.full_reward_spec_unbatched = Composite(rewards)
         flag = Categorical(2, shape=(1,), dtype=torch.bool, device=dev)
         self.full_done_spec_unbatched = Composite(
             {"done": flag.clone(), "terminated": flag.clone(), "truncated": flag.clone()}
@@ -154,12 +189,21 @@ class SwarmTorchRLEnv(EnvBase):
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get((GROUP, "action")).detach().cpu().numpy()
+        if self.swarm.mixed:
+            action = {
+                key: tensordict.get((key, "action")).detach().cpu().numpy() for key in self._groups
+            }
+        else:
+            action = tensordict.get((GROUP, "action")).detach().cpu().numpy()
         obs, rewards, terminated, truncated, info = self.swarm.step(action)
         done = terminated | truncated
         self._obs = obs
         self._restarted = done.copy()
-        shown = np.where(done[:, None, None], info["final_obs"], obs) if done.any() else obs
+        if self.swarm.mixed:
+            final = info["final_obs"]
+            shown = {g: np.where(done[:, None, None], final[g], o) for g, o in obs.items()}
+        else:
+            shown = np.where(done[:, None, None], info["final_obs"], obs) if done.any() else obs
         out = self._group_td(shown, info["reward_terms"], reward=rewards)
         flags = {
             "terminated": terminated,
@@ -171,23 +215,28 @@ class SwarmTorchRLEnv(EnvBase):
         return out
 
     def _group_td(self, obs, terms, reward) -> TensorDict:
-        b, n, dev = self.num_envs, self.n_agents, self.device
+        b, dev = self.num_envs, self.device
+        groups = {}
+        for key in self._groups:
+            idx = self._agents(key)
+            n = len(idx)
 
-        def per_agent(world_values):  # [B] -> [B, N, 1]: one value shared by a world's agents
-            col = np.asarray(world_values, np.float32).reshape(b, 1, 1)
-            return torch.as_tensor(np.repeat(col, n, axis=1), device=dev)
+            def per_agent(world_values, n=n):  # [B] -> [B, n, 1]: one value per world
+                col = np.asarray(world_values, np.float32).reshape(b, 1, 1)
+                return torch.as_tensor(np.repeat(col, n, axis=1), device=dev)
 
-        group = {"observation": torch.as_tensor(np.array(obs, np.float32), device=dev)}
-        if reward is not None:
-            group["reward"] = torch.as_tensor(
-                np.asarray(reward, np.float32).reshape(b, n, 1), device=dev
-            )
-        if self.term_names:
-            info = {t: per_agent(terms[t]) for t in self.term_names}
-            group["info"] = TensorDict(info, batch_size=(b, n), device=dev)
-        return TensorDict(
-            {GROUP: TensorDict(group, batch_size=(b, n), device=dev)}, batch_size=(b,), device=dev
-        )
+            values = obs[key] if self.swarm.mixed else obs
+            group = {"observation": torch.as_tensor(np.array(values, np.float32), device=dev)}
+            if reward is not None:
+                r = np.asarray(reward, np.float32)[:, idx] if self.swarm.mixed else reward
+                group["reward"] = torch.as_tensor(
+                    np.asarray(r, np.float32).reshape(b, n, 1), device=dev
+                )
+            if self.term_names:
+                info = {t: per_agent(terms[t]) for t in self.term_names}
+                group["info"] = TensorDict(info, batch_size=(b, n), device=dev)
+            groups[key] = TensorDict(group, batch_size=(b, n), device=dev)
+        return TensorDict(groups, batch_size=(b,), device=dev)
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         self.swarm.close()

@@ -21,6 +21,7 @@ import numpy as np
 
 from swarm_mj.config import Range, check_fields
 from swarm_mj.errors import ConfigError
+from swarm_mj.robots import RobotModel
 from swarm_mj.scene import (
     GROUP_OBSTACLE,
     GROUP_SCRIPTED,
@@ -36,6 +37,7 @@ LIDAR_GROUPS = {
     "obstacles": GROUP_OBSTACLE,
     "targets": GROUP_TARGET,
     "evader": GROUP_SCRIPTED,
+    "payload": GROUP_OBSTACLE,  # Transport's box: a movable obstacle
 }
 """What a task's lidar may see, by name. Robots (own and teammates) are never seen."""
 
@@ -109,11 +111,19 @@ class Task:
     state_attrs: ClassVar[tuple[str, ...]] = ()
     """Per-world arrays a task keeps between steps (shaping memory, headings): what
     ``get_state`` / ``set_state`` save and restore, so that replays are exact."""
+    extra_fields: ClassVar[dict[str, int]] = {}
+    """Observation fields the task adds after the shared layout, name -> size; the env
+    appends them in this order, filled from ``extra_obs``, bounded by ``extra_bounds``."""
+    robots: tuple[RobotModel, ...] = ()
+    """The robot model of every agent, set by the env before ``props``: for a task whose
+    props depend on the robots (Transport's payload mass)."""
 
-    def __init__(self, config: TaskConfig, n_agents: int, robot_radius: float):
+    def __init__(self, config: TaskConfig, n_agents: int, robot_radius: float | np.ndarray):
         self.config = config
         self.n_agents = n_agents
-        self.robot_radius = robot_radius
+        self.agent_radii, self.robot_radius = _team_radii(robot_radius, n_agents)
+        """Each robot's footprint radius [N]; ``robot_radius`` is one kind's (of a mixed
+        team, its first kind: the evader's)."""
         self.sim: BatchSim | None = None
 
     @property
@@ -149,6 +159,15 @@ class Task:
 
     def slot(self) -> np.ndarray:
         return np.zeros((self.sim.num_worlds, self.n_agents, 2))
+
+    def extra_obs(self) -> dict[str, np.ndarray]:
+        """Pure: each of ``extra_fields``, [W, N, size]."""
+        return {}
+
+    @property
+    def extra_bounds(self) -> dict[str, float]:
+        """Bound on each component of each extra field, for the observation space."""
+        return dict.fromkeys(self.extra_fields, np.inf)
 
     def terminated(self) -> np.ndarray:
         """No task ends early by default: episodes end at the time limit."""
@@ -192,7 +211,7 @@ class Task:
         """(kind, count, radius) of everything ``place`` spawns, in spawn order."""
         props = self.sim.scene.props if props is None else props
         return [
-            ("agents", self.n_agents, self.robot_radius),
+            ("agents", self.n_agents, self.agent_radii),
             ("obstacles", props.n_obstacles, props.obstacle_radius),
             ("targets", props.n_targets, props.target_radius),
             ("evader", int(props.evader), self.robot_radius),
@@ -200,7 +219,19 @@ class Task:
 
     # --- helpers the tasks share ----------------------------------------------------------
     def agent_collisions(self, pos: np.ndarray) -> np.ndarray:
-        """[W, N] number of teammates each robot touches (centres within two radii)."""
+        """[W, N] number of teammates each robot touches (centres within their two radii)."""
         gap = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)
-        touching = gap < 2 * self.robot_radius + 1e-3
+        r = self.agent_radii
+        touching = gap < (r[:, None] + r[None, :]) + 1e-3  # r + r == 2 r exactly
         return touching.sum(axis=2) - 1  # minus itself
+
+
+def _team_radii(robot_radius: float | np.ndarray, n_agents: int) -> tuple[np.ndarray, float]:
+    """[N] radii and the one radius of ``robot_radius``: a float (one kind, kept as it is)
+    or each agent's radius (a mixed team; the first is the evader's kind)."""
+    radii = np.asarray(robot_radius, dtype=np.float64)
+    if radii.ndim == 0:
+        return np.full(n_agents, radii), robot_radius
+    if radii.shape != (n_agents,):
+        raise ValueError(f"robot_radius: {radii.shape} radii for {n_agents} agents")
+    return radii.copy(), float(radii[0])

@@ -228,7 +228,7 @@ class Pursuit(ObstacleTask):
         others = np.concatenate([sim.agent_pos()[worlds], sim.obstacle_xy()[worlds]], axis=1)
         clearance = np.concatenate(
             [
-                np.full(self.n_agents, 2 * r + MARGIN),
+                self.agent_radii + r + MARGIN,  # each pursuer's radius and the evader's
                 np.full(c.n_obstacles, r + c.obstacle_radius + MARGIN),
             ]
         )
