@@ -1,4 +1,5 @@
-"""BenchMARL tasks over swarm-mj physics: ``SwarmMjTask.DISCOVERY / FLOCKING / PURSUIT``.
+"""BenchMARL tasks over swarm-mj physics: ``SwarmMjTask.DISCOVERY / FLOCKING / PURSUIT /
+TRANSPORT``, and ``benchmarl_task(name)`` for any registered task (a plugin's included).
 
 BenchMARL's own ``Experiment`` runs its algorithms (IPPO, MAPPO, MASAC, QMIX, ...) on the
 TorchRL env of ``swarm_mj.torchrl``::
@@ -168,6 +169,7 @@ class SwarmMjTask(Task):
     DISCOVERY = None
     FLOCKING = None
     PURSUIT = None
+    TRANSPORT = None
 
     @staticmethod
     def associated_class():
@@ -182,3 +184,10 @@ class SwarmMjTask(Task):
         """The task from a yaml file of ``make_env`` keywords, or the defaults without one
         (BenchMARL's install holds no swarm-mj files)."""
         return self.get_task(config=None if path is None else _read_yaml_config(path))
+
+
+def benchmarl_task(task: str, config: dict[str, Any] | None = None) -> SwarmMjClass:
+    """Any registered task as a BenchMARL task, a plugin's included (an enum cannot grow
+    members for them): ``benchmarl_task("mytask", {"n_agents": 4})``."""
+    get_task(task)  # the unknown-task error names the registered tasks
+    return SwarmMjClass(name=task.upper(), config=task_config(task, config))

@@ -20,7 +20,7 @@ EXTRA_OBS = {"diffdrive": 2}  # robots that append proprioception (heading)
 def test_shapes_dtypes_spaces_and_finite(task, robot):
     env = swarm_mj.make_env(task, num_envs=3, seed=0, max_steps=20, robot=robot)
     obs, info = env.reset()
-    d = 18 + EXTRA_OBS.get(robot, 0)
+    d = 18 + EXTRA_OBS.get(robot, 0) + sum(TASKS[task].extra_fields.values())
     assert obs.shape == (3, 4, d) and obs.dtype == np.float32
     assert env.obs_dim == d and env.act_dim == 2
     rng = np.random.default_rng(0)

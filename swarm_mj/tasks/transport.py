@@ -1,0 +1,351 @@
+"""Transport (``transport-v1``): push a heavy box into a goal region together.
+
+A contact-rich task that the physics makes cooperative: the payload rests on the floor
+under gravity and Coulomb friction holds it, so that one robot at full force cannot move it
+from rest and two or three pushing together can. Every rule of this version:
+
+=================  ============================================================
+Payload            a box of 0.32 x 0.32 x 0.1 m (``payload_half_size`` 0.16,
+                   ``payload_half_height`` 0.05) on planar joints (x, y, yaw) and a
+                   vertical slide, so its weight presses it onto the floor. Floor
+                   friction 0.5 (``floor_friction``, a contact pair: MuJoCo would
+                   take the floor's 1 otherwise); its contacts with robots and
+                   walls are frictionless (a push is a normal force). Its mass
+                   makes the friction limit ``strength`` 1.7 times one robot's
+                   full push F: mass = 1.7 F / (0.5 g). F is the largest
+                   actuator force (gear times control bound: disc 1 N, square
+                   2 N, so 0.347 kg and 0.693 kg) of a holonomic robot, and the
+                   traction bound of a wheeled one (its weight times the largest
+                   friction of its floor contacts: diffdrive 1.0 kg x 9.81 x 1.2
+                   = 11.8 N, so 4.08 kg). Of a mixed team, the strongest kind's F
+Solver             elliptic friction cones, ``impratio`` 10, 10 noslip iterations,
+                   in Transport's scenes only (the other tasks keep MuJoCo's
+                   defaults), so that static friction holds; gravity on (the
+                   floating robots have no vertical joint: it does not act on them)
+Goal               a flat disc of radius 0.15 (``goal_radius``), non-colliding,
+                   unseen by the lidar, its centre 0.6 (``goal_distance``) from the
+                   payload's start in a random direction (the first of 16 evenly
+                   spread from a random angle whose centre lies within 0.7 of the
+                   arena centre on each axis)
+Spawn              robots and the payload (footprint radius 0.16 sqrt 2) without
+                   overlap (``spawn.grid_spawn``), the payload's heading uniform
+Observation slot   payload centre minus own position (world frame)
+Extra field        ``goal``: goal centre minus own position, after the shared layout
+Lidar sees         walls and the payload
+Reward (global)    ``progress``: 1 (``progress_weight``) times the previous minus the
+                   current distance from the payload's centre to the goal's
+                   ``success``: +1 (``success_reward``) on the step the payload's
+                   centre comes within the goal radius
+Termination        success; otherwise the time limit
+=================  ============================================================
+
+The claim, measured (``python -m training.experiments.transport_scripted physics``, the
+physics tests in
+``tests/test_transport.py``): pushing along x at full force for 5 s from rest, one robot
+at the middle of the payload's face creeps it 0.8 mm (disc), 11 mm (square), 7 mm
+(diffdrive): MuJoCo's soft contacts let a payload creep under a push below the friction
+limit. Three robots side by side move it 0.80-0.84 m (the diffdrive's to the wall), two
+0.29-0.84 m. One robot pushing diagonally (both force components at full) near a corner
+creeps it further (up to 30 mm for the square in 5 s): its push then also turns the box,
+and turning about a corner takes less force than sliding it.
+
+Starting point: VMAS ``transport`` (agents push a package of 50 times their mass to a
+goal); VMAS has drag but no static friction, so one agent alone can creep its package.
+
+Version history: v1, the first.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import mujoco
+import numpy as np
+
+from swarm_mj.config import Range, at_least, between, non_negative, positive
+from swarm_mj.robots import FLOOR_BIT, RobotModel
+from swarm_mj.scene import ARENA_HALF, Payload, SceneProps
+from swarm_mj.tasks.base import Task, TaskConfig, register_task
+
+PAYLOAD_HALF_SIZE = 0.16
+PAYLOAD_HALF_HEIGHT = 0.05
+FLOOR_FRICTION = 0.5
+STRENGTH = 1.7
+NOSLIP_ITERATIONS = 10
+IMPRATIO = 10.0
+GOAL_RADIUS = 0.15
+GOAL_DISTANCE = 0.6
+GOAL_BOUND = 0.7
+GOAL_CANDIDATES = 16
+PROGRESS_WEIGHT = 1.0
+SUCCESS_REWARD = 1.0
+GRAVITY = 9.81
+SETTLE_SECONDS = 0.5
+"""``push_test`` lets the payload settle onto the floor this long before it pushes."""
+FLOOR_DEFAULT_FRICTION = 1.0
+"""The floor geom's friction (MuJoCo's default): a wheel's contact takes the larger."""
+
+
+@dataclass(frozen=True)
+class TransportConfig(TaskConfig):
+    """Transport's constants; every field can be overridden in ``make_env``."""
+
+    lidar_sees: tuple[str, ...] = ("walls", "payload")
+    """What the lidar rays hit."""
+    payload_half_size: float = PAYLOAD_HALF_SIZE
+    """Half the side of the payload's square footprint (m)."""
+    payload_half_height: float = PAYLOAD_HALF_HEIGHT
+    """Half the payload's height (m)."""
+    floor_friction: float = FLOOR_FRICTION
+    """Sliding friction between the payload and the floor."""
+    strength: float = STRENGTH
+    """The payload's friction limit over one robot's full push: above 1, one robot cannot
+    move it from rest (above 1.41 not even pushing diagonally); below 2, two can."""
+    noslip_iterations: int = NOSLIP_ITERATIONS
+    """MuJoCo's noslip passes in Transport's scenes."""
+    impratio: float = IMPRATIO
+    """MuJoCo's frictional-to-normal impedance ratio in Transport's scenes (elliptic cones)."""
+    goal_radius: float = GOAL_RADIUS
+    """The payload's centre within this distance of the goal's centre is a success."""
+    goal_distance: float = GOAL_DISTANCE
+    """Distance from the payload's start to the goal's centre."""
+    progress_weight: float = PROGRESS_WEIGHT
+    """Weight of the ``progress`` term (metres of approach to the goal)."""
+    success_reward: float = SUCCESS_REWARD
+    """The ``success`` term on the step of a success."""
+
+    field_ranges: ClassVar[dict[str, Range]] = {
+        "payload_half_size": between(0.02, 0.5),
+        "payload_half_height": between(0.01, 0.2),
+        "floor_friction": positive,
+        "strength": positive,
+        "noslip_iterations": at_least(0),
+        "impratio": Range(1.0, float("inf")),
+        "goal_radius": positive,
+        "goal_distance": between(0.0, 2 * GOAL_BOUND),
+        "progress_weight": non_negative,
+        "success_reward": non_negative,
+    }
+
+
+def push_force(robot: RobotModel) -> float:
+    """One robot's full push (N): the largest actuator force of a holonomic robot (gear
+    times control bound), the traction bound of a wheeled one (weight times the largest
+    sliding friction of its floor contacts, the floor's 1 included)."""
+    model = robot.spec().compile()
+    if robot.holonomic:
+        bound = np.maximum(np.abs(robot.ctrl_low), np.abs(robot.ctrl_high))
+        return float(np.max(np.abs(model.actuator_gear[:, 0]) * bound))
+    floor = (model.geom_contype & FLOOR_BIT).astype(bool) & (model.geom_condim > 1)
+    friction = max(FLOOR_DEFAULT_FRICTION, float(model.geom_friction[floor, 0].max(initial=0)))
+    mass = float(model.body_subtreemass[model.body("base").id])
+    return friction * mass * GRAVITY
+
+
+@register_task
+class Transport(Task):
+    name = "transport"
+    version = "transport-v1"
+    Config = TransportConfig
+    config: TransportConfig
+    state_attrs = ("_prev_dist",)
+    extra_fields = {"goal": 2}
+
+    @property
+    def slot_bound(self) -> float:
+        return 2 * ARENA_HALF
+
+    @property
+    def extra_bounds(self) -> dict[str, float]:
+        return {"goal": 2 * ARENA_HALF}
+
+    @property
+    def payload_mass(self) -> float:
+        """kg: the friction limit is ``strength`` times the strongest robot's push."""
+        c = self.config
+        force = max(push_force(r) for r in self.robots)
+        return c.strength * force / (c.floor_friction * GRAVITY)
+
+    def props(self) -> SceneProps:
+        c = self.config
+        payload = Payload(
+            half_size=c.payload_half_size,
+            half_height=c.payload_half_height,
+            mass=self.payload_mass,
+            friction=c.floor_friction,
+            noslip_iterations=c.noslip_iterations,
+            impratio=c.impratio,
+        )
+        return SceneProps(payload=payload, goal_radius=c.goal_radius)
+
+    def _spawn_kinds(self, props=None):
+        footprint = self.config.payload_half_size * np.sqrt(2)
+        return [*super()._spawn_kinds(props), ("payload", 1, footprint)]
+
+    def bind(self, sim):
+        super().bind(sim)
+        m = sim.model
+        self._payload_qpos = np.array(
+            [m.joint(f"payload/{j}").qposadr[0] for j in ("x", "y", "yaw")], dtype=np.intp
+        )
+        self._payload_dof = np.array(
+            [m.joint(f"payload/{j}").dofadr[0] for j in ("x", "y", "yaw", "z")], dtype=np.intp
+        )
+        self._goal_mocap = int(m.body("goal").mocapid[0])
+        self._prev_dist = np.zeros(sim.num_worlds)
+
+    # --- state views ----------------------------------------------------------------------
+    def payload_xy(self) -> np.ndarray:
+        """[W, 2] the payload's centre."""
+        return self.sim.qpos[:, self._payload_qpos[:2]]
+
+    def payload_yaw(self) -> np.ndarray:
+        """[W] the payload's heading."""
+        return self.sim.qpos[:, self._payload_qpos[2]].copy()
+
+    def goal_xy(self) -> np.ndarray:
+        """[W, 2] the goal's centre."""
+        return self.sim.mocap_pos[:, self._goal_mocap, :2].copy()
+
+    def _distance(self) -> np.ndarray:
+        return np.linalg.norm(self.payload_xy() - self.goal_xy(), axis=-1)
+
+    # --- hooks ----------------------------------------------------------------------------
+    def reset(self, ids, rng):
+        placed = self.place(ids, rng)
+        sim, start = self.sim, placed["payload"][:, 0]
+        rows = ids[:, None]
+        sim.qpos[rows, self._payload_qpos[:2]] = start
+        sim.qpos[ids, self._payload_qpos[2]] = rng.uniform(-np.pi, np.pi, len(ids))
+        sim.qvel[rows, self._payload_dof] = 0.0
+        first = rng.uniform(0.0, 2 * np.pi, len(ids))
+        angles = first[:, None] + np.arange(GOAL_CANDIDATES) * (2 * np.pi / GOAL_CANDIDATES)
+        step = self.config.goal_distance * np.stack([np.cos(angles), np.sin(angles)], -1)
+        candidates = start[:, None] + step  # [M, K, 2]
+        inside = (np.abs(candidates) <= GOAL_BOUND).all(axis=-1)
+        pick = inside.argmax(axis=1)  # the first inside (the centre is always reachable)
+        goal = np.clip(candidates[np.arange(len(ids)), pick], -GOAL_BOUND, GOAL_BOUND)
+        sim.mocap_pos[ids, self._goal_mocap, :2] = goal
+        self._prev_dist[ids] = self._distance()[ids]
+
+    def reward(self):
+        c, dist = self.config, self._distance()
+        success = dist <= c.goal_radius
+        terms = {
+            "progress": (c.progress_weight * (self._prev_dist - dist)).astype(np.float32),
+            "success": (c.success_reward * success).astype(np.float32),
+        }
+        return terms, {"successes": success.astype(np.int64), "_dist": dist}
+
+    def update(self, events, rng):
+        self._prev_dist = events["_dist"]
+
+    def terminated(self):
+        return self._distance() <= self.config.goal_radius
+
+    def slot(self):
+        return self.payload_xy()[:, None] - self.sim.agent_pos()
+
+    def extra_obs(self) -> dict[str, np.ndarray]:
+        return {"goal": self.goal_xy()[:, None] - self.sim.agent_pos()}
+
+
+# --- the physics claim, measured ---------------------------------------------------------------
+@dataclass(frozen=True)
+class PushResult:
+    """What ``push_test`` measured."""
+
+    moved: float
+    """How far the payload's centre moved (m)."""
+    penetration: dict[str, float]
+    """Deepest penetration (m) of the payload into the floor, a robot and a wall."""
+    gap_to_wall: float
+    """Distance from the payload's east face to the east wall's inner face at the end (m):
+    negative if it went into the wall."""
+
+
+def push_test(
+    robot: str = "disc",
+    n_agents: int = 1,
+    seconds: float = 5.0,
+    *,
+    start_x: float = 0.0,
+) -> PushResult:
+    """Push the payload along +x at full force for ``seconds`` from rest: ``n_agents``
+    robots side by side behind its west face (the middle of the face for one robot), the
+    payload's centre at (``start_x``, 0), square to the axes, the goal out of its way,
+    after 0.5 s at rest to settle onto the floor. Plain ``mj_step`` on Transport's compiled
+    scene, at the env's physics step."""
+    from swarm_mj.env import make_env
+
+    env = make_env("transport", n_agents=n_agents, robot=robot, seed=0, nthread=1)
+    env.reset()
+    model, half = env.scene.model, env.task.config.payload_half_size
+    data = mujoco.MjData(model)
+    data.qpos[:] = env.sim.qpos[0]
+    data.qvel[:] = 0.0
+    data.mocap_pos[:] = env.sim.mocap_pos[0]
+    sim, task = env.sim, env.task
+    data.qpos[task._payload_qpos] = [start_x, 0.0, 0.0]
+    data.mocap_pos[task._goal_mocap, :2] = [-0.7, 0.7]
+    r = env.robot.radius
+    spacing = max(2 * r + 0.004, min(2 * half / 3, 2 * r + 0.05))
+    for k in range(n_agents):
+        data.qpos[sim.agent_qpos[k]] = [
+            start_x - half - r - 0.002,
+            (k - (n_agents - 1) / 2) * spacing,
+        ]
+        data.qpos[sim.agent_yaw_qpos[k]] = 0.0
+    push = [1.0, 0.0] if env.robot.holonomic else [1.0, 1.0]  # along x, wheels forward
+    geoms = {
+        "floor": {model.geom("arena/floor").id},
+        "robot": {g for g in range(model.ngeom) if model.geom(g).name.startswith("agent_")},
+        "wall": {model.geom(f"arena/wall_{s}").id for s in ("north", "south", "east", "west")},
+    }
+    hull = model.geom("payload/hull").id
+    deepest = dict.fromkeys(geoms, 0.0)
+    for _ in range(round(SETTLE_SECONDS / model.opt.timestep)):
+        mujoco.mj_step(model, data)
+    x0 = data.qpos[task._payload_qpos[:2]].copy()
+    for _ in range(round(seconds / model.opt.timestep)):
+        data.ctrl[sim.agent_ctrl.reshape(-1)] = np.tile(push, n_agents)
+        mujoco.mj_step(model, data)
+        for c in data.contact[: data.ncon]:
+            if hull not in (c.geom1, c.geom2):
+                continue
+            other = c.geom2 if c.geom1 == hull else c.geom1
+            for kind, ids in geoms.items():
+                if other in ids:
+                    deepest[kind] = max(deepest[kind], -float(c.dist))
+    xy = data.qpos[task._payload_qpos[:2]]
+    return PushResult(
+        moved=float(np.linalg.norm(xy - x0)),
+        penetration=deepest,
+        gap_to_wall=float(ARENA_HALF - (xy[0] + half)),
+    )
+
+
+def push_table(seconds: float = 5.0) -> list[str]:
+    """The one-robot-cannot figures (the README's table): the payload's displacement after
+    ``seconds`` of full-force pushing from rest, by robot and team size."""
+    lines = [
+        f"Payload moved by {seconds:g} s of full-force pushing from rest (transport-v1, "
+        f"mujoco {mujoco.__version__})",
+        "",
+        "| robot | payload mass | 1 robot | 2 robots | 3 robots | 1 / 3 |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for robot in ("disc", "square", "diffdrive"):
+        moved = [push_test(robot, n, seconds).moved for n in (1, 2, 3)]
+        mass = payload_mass(robot)
+        cells = " | ".join(f"{1000 * m:.1f} mm" for m in moved)
+        lines.append(f"| {robot} | {mass:.3g} kg | {cells} | {100 * moved[0] / moved[2]:.1f}% |")
+    return lines
+
+
+def payload_mass(robot: str) -> float:
+    """The payload's mass (kg) for a team of ``robot`` under the default config."""
+    from swarm_mj.robots import load_robot
+
+    return STRENGTH * push_force(load_robot(robot)) / (FLOOR_FRICTION * GRAVITY)
