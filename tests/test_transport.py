@@ -1,0 +1,129 @@
+"""Transport: the physics claim (one robot cannot move the payload, three can), no
+penetration beyond soft contacts' depth, no way through a wall, and the task's rules."""
+
+import numpy as np
+import pytest
+
+import swarm_mj
+from swarm_mj.robots import builtin_robots, load_robot
+from swarm_mj.tasks.transport import (
+    FLOOR_FRICTION,
+    GRAVITY,
+    STRENGTH,
+    push_force,
+    push_test,
+)
+
+ROBOTS = builtin_robots()
+SOFT_CONTACT_DEPTH = 0.01
+"""How deep MuJoCo's soft contacts let two geoms overlap here: its contact time constant is
+at least 2 physics steps (0.04 s), so a resting load sinks a fraction of a millimetre and an
+impact at the robots' top speed a few millimetres; a payload through a robot, the floor or a
+wall would overlap by its size (centimetres)."""
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_one_robot_cannot_move_the_payload_three_side_by_side_can(robot):
+    one, three = push_test(robot, 1), push_test(robot, 3)
+    assert three.moved >= 0.10
+    assert one.moved <= 0.05 * three.moved
+    assert one.moved < 0.015  # the creep the task's docstring states, with a margin
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_two_robots_together_move_it(robot):
+    assert push_test(robot, 2).moved >= 0.10
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_no_penetration_beyond_soft_contact_depth(robot):
+    for result in (push_test(robot, 1), push_test(robot, 3), push_test(robot, 3, start_x=0.6)):
+        assert max(result.penetration.values()) < SOFT_CONTACT_DEPTH, result.penetration
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_the_payload_cannot_be_pushed_through_a_wall(robot):
+    result = push_test(robot, 3, seconds=8.0, start_x=0.6)  # reaches the wall within 2 s
+    assert -SOFT_CONTACT_DEPTH < result.gap_to_wall < 0.005  # pressed against it, not through
+
+
+def test_the_payload_mass_makes_the_friction_limit_strength_times_one_push():
+    for robot, force in (("disc", 1.0), ("square", 2.0)):
+        assert push_force(load_robot(robot)) == force
+    diffdrive = push_force(load_robot("diffdrive"))  # weight 1 kg x 9.81 x wheel friction 1.2
+    assert diffdrive == pytest.approx(1.2 * 1.0 * GRAVITY)
+    env = swarm_mj.make_env("transport", robot="diffdrive")
+    limit = env.task.payload_mass * FLOOR_FRICTION * GRAVITY
+    assert limit == pytest.approx(STRENGTH * diffdrive)
+    # the floor contact is the pair's friction, not the larger of the two geoms' (1)
+    model = env.scene.model
+    assert model.npair == 1 and model.pair_friction[0, 0] == FLOOR_FRICTION
+
+
+def test_the_other_tasks_keep_the_default_solver():
+    import mujoco
+
+    plain = swarm_mj.make_env("discovery").scene.model.opt
+    assert plain.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL and plain.noslip_iterations == 0
+    assert plain.gravity[2] == 0.0  # floating discs: no gravity
+    ours = swarm_mj.make_env("transport").scene.model.opt
+    assert ours.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and ours.noslip_iterations == 10
+    assert ours.impratio == 10.0 and ours.gravity[2] == -GRAVITY
+
+
+def test_observation_names_payload_and_goal_relative_to_the_robot_and_lidar_sees_it():
+    env = swarm_mj.make_env("transport", num_envs=3, seed=2)
+    obs, _ = env.reset()
+    f, pos = env.obs_fields, env.agent_positions()
+    assert list(f) == ["pos", "vel", "slot", "lidar", "goal"]
+    np.testing.assert_allclose(obs[..., f["slot"]], env.task.payload_xy()[:, None] - pos, 1e-6)
+    np.testing.assert_allclose(obs[..., f["goal"]], env.task.goal_xy()[:, None] - pos, 1e-6)
+    # a robot 0.1 m west of the payload's west face sees it along +x (ray 0)
+    sim = env.sim
+    sim.qpos[0, env.task._payload_qpos] = [0.0, 0.0, 0.0]
+    sim.qpos[0, sim.agent_qpos[0]] = [-0.16 - 0.1, 0.0]
+    for k in range(1, env.n_agents):
+        sim.qpos[0, sim.agent_qpos[k]] = [-0.8, -0.8 + 0.2 * k]
+    env.sim.batch.forward()
+    lidar = env._observe()[0, 0, f["lidar"]]
+    assert lidar[0] == pytest.approx(0.1, abs=1e-4)
+
+
+def test_goal_starts_at_the_goal_distance_inside_the_bound():
+    env = swarm_mj.make_env("transport", num_envs=64, seed=3)
+    env.reset()
+    gap = np.linalg.norm(env.task.goal_xy() - env.task.payload_xy(), axis=-1)
+    np.testing.assert_allclose(gap, env.task.config.goal_distance, atol=1e-9)
+    assert (np.abs(env.task.goal_xy()) <= 0.7 + 1e-12).all()
+
+
+def test_progress_and_success_terms_and_termination():
+    env = swarm_mj.make_env("transport", num_envs=1, seed=4)
+    env.reset()
+    task, sim = env.task, env.sim
+    still = np.zeros((1, env.n_agents, env.act_dim), np.float32)
+    _, rew, term, _, info = env.step(still)
+    assert set(info["reward_terms"]) == {"progress", "success"}
+    assert abs(rew[0, 0]) < 1e-3 and not term[0]
+    # the goal moved onto the payload: the payload is in the goal, a success ends the episode
+    before = np.linalg.norm(task.payload_xy() - task.goal_xy(), axis=-1)[0]
+    sim.mocap_pos[0, task._goal_mocap, :2] = task.payload_xy()[0]
+    _, rew, term, _, info = env.step(still)
+    assert term[0] and info["events"]["successes"][0] == 1
+    assert info["reward_terms"]["success"][0] == 1.0
+    assert info["reward_terms"]["progress"][0] == pytest.approx(before, abs=1e-3)
+
+
+def test_state_round_trip_replays_exactly():
+    env = swarm_mj.make_env("transport", num_envs=2, seed=5, max_steps=30)
+    env.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        env.step(rng.uniform(-1, 1, (2, env.n_agents, env.act_dim)).astype(np.float32))
+    state = env.get_state()
+    actions = rng.uniform(-1, 1, (10, 2, env.n_agents, env.act_dim)).astype(np.float32)
+    first = [env.step(a)[0] for a in actions]
+    env.set_state(state)
+    second = [env.step(a)[0] for a in actions]
+    for a, b in zip(first, second, strict=True):
+        np.testing.assert_array_equal(a, b)
