@@ -15,6 +15,7 @@ from swarm_mj.tasks.transport import (
 )
 
 ROBOTS = builtin_robots()
+SCENE = "foxglove.SceneUpdate"
 SOFT_CONTACT_DEPTH = 0.01
 """How deep MuJoCo's soft contacts let two geoms overlap here: its contact time constant is
 at least 2 physics steps (0.04 s), so a resting load sinks a fraction of a millimetre and an
@@ -127,3 +128,36 @@ def test_state_round_trip_replays_exactly():
     second = [env.step(a)[0] for a in actions]
     for a, b in zip(first, second, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_recorded_scene_draws_payload_and_goal_and_replay_verifies_exactly(tmp_path):
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+    from mcap.reader import make_reader
+
+    from swarm_mj.record import read_recording, record_episodes
+    from swarm_mj.record.replay import verify
+
+    path = tmp_path / "transport.mcap"
+    env = swarm_mj.make_env("transport", num_envs=2, seed=6, max_steps=12, robot="diffdrive")
+    rng = np.random.default_rng(1)
+    act = lambda obs, pos: rng.uniform(-1, 1, (2, env.n_agents, env.act_dim))  # noqa: E731
+    record_episodes(env, act, 2, path, 6)
+    rec = read_recording(path)
+    pose = rec.steps[3]["pose"]
+    assert {"payload_pos", "payload_yaw", "goal"} <= set(pose)
+    with open(path, "rb") as f:
+        messages = list(make_reader(f).iter_messages(topics=["/foxglove/scene"]))
+    pool = descriptor_pool.DescriptorPool()
+    for file in descriptor_pb2.FileDescriptorSet.FromString(messages[0][0].data).file:
+        pool.Add(file)
+    scene_update = message_factory.GetMessageClass(pool.FindMessageTypeByName(SCENE))
+    scenes = [scene_update.FromString(m.data) for _, _, m in messages]
+    entities = {e.id: e for e in scenes[4].entities}  # drawn before step 4: after step 3
+    box = entities["world_1/payload"].cubes[0]
+    assert box.size.x == pytest.approx(0.32)
+    assert (box.pose.position.x, box.pose.position.y) == tuple(pose["payload_pos"][1])
+    goal = entities["world_1/goal"].cylinders[0]
+    assert (goal.pose.position.x, goal.pose.position.y) == tuple(pose["goal"][1])
+    report = verify(rec)
+    assert report.exact, {k: v for k, v in report.deviations.items() if v}
+    assert "pose/payload_pos" in report.deviations

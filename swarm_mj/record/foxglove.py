@@ -29,7 +29,9 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import Any
 
+import mujoco
 import numpy as np
 from foxglove.messages import (
     Color,
@@ -191,6 +193,15 @@ class SceneSpec:
     evader: bool = False
     flock_target: bool = False
     flock_target_radius: float = 0.0
+    payload_half_size: float = 0.0
+    """Half the side of Transport's payload box; 0: no payload."""
+    payload_half_height: float = 0.0
+    goal_radius: float = 0.0
+    """Radius of the goal disc; 0: no goal."""
+    agent_shapes: tuple[tuple, ...] = ()
+    """Of a mixed team, each agent's own geometry: ``(primitive, sx, sy, sz, rgba)`` with
+    primitive ``"cylinder"`` or ``"cube"`` (``agent_shapes``); empty: every robot a cylinder
+    of diameter ``2 robot_radius``."""
 
     @property
     def pose_names(self) -> list[str]:
@@ -198,10 +209,12 @@ class SceneSpec:
         names = [f"agent_{k}" for k in range(self.n_agents)]
         names += ["evader"] * self.evader + [f"obstacle_{k}" for k in range(self.n_obstacles)]
         names += [f"target_{k}" for k in range(self.n_targets)]
-        return names + ["flock_target"] * self.flock_target
+        names += ["flock_target"] * self.flock_target
+        names += ["payload"] * (self.payload_half_size > 0)
+        return names + ["goal"] * (self.goal_radius > 0)
 
 
-PROP_KINDS = ("evader", "obstacles", "targets", "flock_target")
+PROP_KINDS = ("evader", "obstacles", "targets", "flock_target", "payload", "goal")
 """The props, in the order of ``/world_W/poses`` (after the robots)."""
 
 
@@ -286,6 +299,8 @@ class SceneBuilder:
             "obstacles": s.n_obstacles,
             "targets": s.n_targets,
             "flock_target": int(s.flock_target),
+            "payload": int(s.payload_half_size > 0),
+            "goal": int(s.goal_radius > 0),
         }[kind]
 
     # --- prototypes ---------------------------------------------------------------------
@@ -295,6 +310,10 @@ class SceneBuilder:
         s, frame = self.spec, world_frame(world)
         d = 2 * s.robot_radius
         parts: dict = {}
+        if kind == "agents" and s.agent_shapes:
+            return _entity(frame, kind, **self._team_primitives(slot))
+        if kind in ("payload", "goal"):
+            return _entity(frame, kind, **_transport_primitives(s, kind, slot))
         if kind in ("agents", "evader"):
             colours = (
                 [(*AGENT_COLOURS[k % len(AGENT_COLOURS)], 1.0) for k in range(s.n_agents)]
@@ -340,10 +359,26 @@ class SceneBuilder:
             ]
         return _entity(frame, kind, **parts)
 
+    def _team_primitives(self, slot: _Slots) -> dict[str, list]:
+        """A mixed team's robots, each its kind's primitive and size, in agent order (the
+        placeholders are found by value, so cylinders and cubes may interleave)."""
+        parts: dict[str, list] = {"cylinders": [], "cubes": []}
+        for primitive, sx, sy, sz, rgba in self.spec.agent_shapes:
+            pose, size = _pose(slot(), slot(), HEIGHT, slot(), slot()), Vector3(x=sx, y=sy, z=sz)
+            if primitive == "cube":
+                parts["cubes"].append(CubePrimitive(pose=pose, size=size, color=_rgba(rgba)))
+            else:
+                parts["cylinders"].append(
+                    CylinderPrimitive(
+                        pose=pose, size=size, bottom_scale=1.0, top_scale=1.0, color=_rgba(rgba)
+                    )
+                )
+        return {k: v for k, v in parts.items() if v}
+
     def _poses_body(self, world: int, slot: _Slots) -> bytes:
         poses = []
         for kind in self.kinds:
-            heading = kind in ("agents", "evader")
+            heading = kind in ("agents", "evader", "payload")
             for _ in range(self._count(kind)):
                 if heading:
                     poses.append(_pose(slot(), slot(), HEIGHT, slot(), slot()))
@@ -382,6 +417,9 @@ class SceneBuilder:
             if kind == "evader":
                 e = view["evader"].reshape(w, 1, 4)
                 _planar(e, pose["evader_pos"][:w, None], pose["evader_yaw"][:w, None])
+            elif kind == "payload":
+                p = view["payload"].reshape(w, 1, 4)
+                _planar(p, pose["payload_pos"][:w, None], pose["payload_yaw"][:w, None])
             else:
                 view[kind][:] = pose[kind][:w].reshape(w, -1)
         bodies = self._template.fill(self._values)
@@ -466,9 +504,51 @@ def _arena_cubes() -> list[CubePrimitive]:
     return cubes
 
 
+PAYLOAD_COLOUR = (0.6, 0.4, 0.25, 1.0)
+GOAL_COLOUR = (0.1, 0.75, 0.3, 0.35)
+
+
+def _transport_primitives(s: SceneSpec, kind: str, slot: _Slots) -> dict[str, list]:
+    """Transport's payload (a box with a heading: x, y, qz, qw) or goal (a flat disc: x, y)."""
+    if kind == "payload":
+        side, height = 2 * s.payload_half_size, 2 * s.payload_half_height
+        pose = _pose(slot(), slot(), s.payload_half_height, slot(), slot())
+        size = Vector3(x=side, y=side, z=height)
+        return {"cubes": [CubePrimitive(pose=pose, size=size, color=_rgba(PAYLOAD_COLOUR))]}
+    d = 2 * s.goal_radius
+    goal = CylinderPrimitive(
+        pose=_pose(slot(), slot(), 0.001),
+        size=Vector3(x=d, y=d, z=0.002),
+        bottom_scale=1.0,
+        top_scale=1.0,
+        color=_rgba(GOAL_COLOUR),
+    )
+    return {"cylinders": [goal]}
+
+
 def _planar(out: np.ndarray, xy: np.ndarray, yaw: np.ndarray) -> None:
     """``out`` [W, K, 4] := x, y and the quaternion's z, w of headings about the vertical."""
     half = 0.5 * yaw
     out[..., :2] = xy
     np.sin(half, out=out[..., 2])
     np.cos(half, out=out[..., 3])
+
+
+def agent_shapes(model: Any, n_agents: int, radii: np.ndarray) -> tuple[tuple, ...]:
+    """Each agent's own geometry for the scene: its base body's largest geom, a box drawn
+    as a cube of its size, anything else as a cylinder of the robot's footprint radius, in
+    the geom's colour."""
+    shapes = []
+    for k in range(n_agents):
+        body = model.body(f"agent_{k}/base").id
+        first, count = model.body_geomadr[body], model.body_geomnum[body]
+        geoms = range(first, first + count)
+        g = max(geoms, key=lambda i: model.geom_rbound[i]) if count else -1
+        rgba = tuple(float(c) for c in model.geom_rgba[g]) if g >= 0 else (0.2, 0.45, 0.9, 1.0)
+        if g >= 0 and model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+            sx, sy, sz = (2 * float(v) for v in model.geom_size[g])
+            shapes.append(("cube", sx, sy, sz, rgba))
+        else:
+            d = 2 * float(radii[k])
+            shapes.append(("cylinder", d, d, d, rgba))
+    return tuple(shapes)

@@ -29,6 +29,7 @@ import numpy as np
 
 from swarm_mj.record.reader import Recording, RecordingError
 from swarm_mj.record.writer import contacts, read_poses
+from swarm_mj.team import COUNT_SEPARATOR, ENTRY_SEPARATOR, is_team
 
 STEP_FIELDS = (
     "obs",
@@ -71,6 +72,8 @@ def rebuild_env(rec: Recording) -> tuple[Any, list[str]]:
     options = {k: v for k, v in env_cfg.items() if k in ENV_KEYS}
     with tempfile.TemporaryDirectory(prefix="swarm-mj-replay-") as folder:
         robot = env_cfg["robot"]
+        if is_team(robot):  # a mixed team: each kind's file checked and substituted alone
+            robot, same = _team_robot(rec, robot, Path(folder), notes), True
         if not same:  # the env reads the file once, when it is built
             robot = str(Path(folder) / name)
             Path(robot).write_text(text)
@@ -97,6 +100,37 @@ def rebuild_env(rec: Recording) -> tuple[Any, list[str]]:
     return env, notes
 
 
+def _team_robot(rec: Recording, team: str, folder: Path, notes: list[str]) -> str:
+    """The team string of a recording, each member that is missing or changed here replaced
+    by its attached copy (written under ``folder``, the same file name: the same group)."""
+    from swarm_mj.robots import RobotContractError, resolve_robot_path
+
+    attached = rec.robot_files
+    entries = []
+    for entry in team.split(ENTRY_SEPARATOR):
+        name, sep, count = entry.rpartition(COUNT_SEPARATOR)
+        if not sep:
+            name, count = entry, ""
+        try:
+            path = resolve_robot_path(name)
+            same = attached.get(path.name) == path.read_text()
+        except (RobotContractError, OSError):
+            path, same = Path(name), False
+        if not same:
+            if path.name not in attached:
+                raise RecordingError(
+                    f"{rec.path}: robot {name!r} of the team is missing here and not attached"
+                )
+            copy = folder / path.name
+            copy.write_text(attached[path.name])
+            notes.append(
+                f"robot {name!r} is missing or changed here: using the attached {copy.name}"
+            )
+            name = str(copy)
+        entries.append(f"{name}{COUNT_SEPARATOR}{count}" if count else name)
+    return ENTRY_SEPARATOR.join(entries)
+
+
 # --- verify -------------------------------------------------------------------------------
 @dataclass
 class VerifyReport:
@@ -113,7 +147,12 @@ class VerifyReport:
 
 
 def deviation(logged: Any, now: Any) -> float:
-    """max |logged - now| as a float; a shape mismatch is an infinite deviation."""
+    """max |logged - now| as a float; a shape mismatch is an infinite deviation. A mixed
+    team's per-group dicts compare group by group (other groups: infinite)."""
+    if isinstance(logged, dict) or isinstance(now, dict):
+        if not (isinstance(logged, dict) and isinstance(now, dict)) or logged.keys() != now.keys():
+            return float("inf")
+        return max((deviation(logged[g], now[g]) for g in logged), default=0.0)
     a = np.asarray(logged)
     b = np.asarray(now)
     if a.shape != b.shape:
@@ -168,12 +207,11 @@ def _step_deviations(env: Any, logged: dict[str, Any], result: tuple) -> dict[st
     }
     out = {k: deviation(logged[k], now[k]) for k in STEP_FIELDS}
     done = np.asarray(terminated) | np.asarray(truncated)
-    if done.any() or logged["final_obs"] is not None:
-        out["final_obs"] = (
-            float("inf")
-            if logged["final_obs"] is None
-            else deviation(logged["final_obs"], info["final_obs"])
-        )
+    final = logged["final_obs"]
+    if isinstance(final, dict) and all(v is None for v in final.values()):
+        final = None  # a mixed team's groups, left out at a step that ended nothing
+    if done.any() or final is not None:
+        out["final_obs"] = float("inf") if final is None else deviation(final, info["final_obs"])
     pose = read_poses(env)
     groups = {
         "reward_terms": info["reward_terms"],
@@ -287,6 +325,7 @@ class PoseRenderer:
         self.flock_mocap = (
             int(m.body("flock_target").mocapid[0]) if _has(m.body, "flock_target") else None
         )
+        self.goal_mocap = int(m.body("goal").mocapid[0]) if _has(m.body, "goal") else None
 
     def _mocap_ids(self, stem: str) -> np.ndarray:
         ids, k = [], 0
@@ -304,6 +343,8 @@ class PoseRenderer:
                 d.mocap_pos[self.mocap[kind], :2] = pose[key][world]
         if self.flock_mocap is not None and "flock_target" in pose:
             d.mocap_pos[self.flock_mocap, :2] = pose["flock_target"][world]
+        if self.goal_mocap is not None and "goal" in pose:  # the payload is in qpos
+            d.mocap_pos[self.goal_mocap, :2] = pose["goal"][world]
         self.mujoco.mj_kinematics(self.model, d)
         self.mujoco.mj_camlight(self.model, d)  # cameras follow the bodies
 

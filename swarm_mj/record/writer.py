@@ -89,7 +89,13 @@ from swarm_mj.episodes import EpisodeSink
 from swarm_mj.errors import UserError
 from swarm_mj.outputs import check_name_lengths, check_not_held
 from swarm_mj.record.arrays import LAYOUT_KEY, Layout
-from swarm_mj.record.foxglove import SCHEMAS, SceneBuilder, SceneSpec, frame_transforms
+from swarm_mj.record.foxglove import (
+    SCHEMAS,
+    SceneBuilder,
+    SceneSpec,
+    agent_shapes,
+    frame_transforms,
+)
 from swarm_mj.scene import ARENA_HALF
 from swarm_mj.sim import lidar_directions
 
@@ -331,22 +337,50 @@ def read_poses(env: Any) -> dict[str, np.ndarray]:
         pose["targets"] = sim.target_xy()
     if props.flock_target:
         pose["flock_target"] = sim.flock_target_xy()
+    if props.payload is not None or props.goal_radius > 0:
+        pose.update(_transport_poses(env))
     return pose
+
+
+def _transport_poses(env: Any) -> dict[str, np.ndarray]:
+    """Transport's payload (centre, heading) and goal (centre), found by name."""
+    sim, model, props, out = env.sim, env.scene.model, env.scene.props, {}
+    if props.payload is not None:
+        x, y, yaw = (int(model.joint(f"payload/{j}").qposadr[0]) for j in ("x", "y", "yaw"))
+        out["payload_pos"] = sim.qpos[:, [x, y]]
+        out["payload_yaw"] = sim.qpos[:, yaw].copy()
+    if props.goal_radius > 0:
+        out["goal"] = sim.mocap_pos[:, int(model.body("goal").mocapid[0]), :2].copy()
+    return out
 
 
 def contacts(env: Any, pose: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """[W] contact counts: robot pairs touching (the task's own ``agent_collisions``), robots
     touching a wall or an obstacle. The env reports only what its task rewards; these hold
     for every task."""
-    pos, radius, props = pose["agent_pos"], env.robot.radius, env.scene.props
+    pos, props = pose["agent_pos"], env.scene.props
+    radius = env.task.agent_radii  # [N]: each robot's own (one value for a one-kind team)
     pairs = env.task.agent_collisions(pos).sum(axis=1) // 2
     wall = (np.abs(pos).max(axis=2) >= ARENA_HALF - radius - TOUCH_TOLERANCE).sum(axis=1)
     out = {"robot_robot": pairs, "robot_wall": wall}  # int64: sums of bools
     if "obstacles" in pose:
         gap = pos[:, :, None] - pose["obstacles"][:, None]
-        reach = radius + props.obstacle_radius + TOUCH_TOLERANCE
+        reach = (radius + props.obstacle_radius + TOUCH_TOLERANCE)[None, :, None]
         hit = np.einsum("wnok,wnok->wno", gap, gap) < reach * reach
         out["robot_obstacle"] = hit.sum(axis=(1, 2))
+    return out
+
+
+def _team_metadata(env: Any) -> dict[str, str]:
+    """Each robot's kind and file (``agents``), and of a mixed team its groups (``team``)."""
+    kind = {int(k): g for g, idx in env.groups.items() for k in idx}
+    robots = env.team.members
+    agents = [
+        {"agent": k, "kind": kind[k], "file": robots[k].path.name} for k in range(env.n_agents)
+    ]
+    out = {"agents": json.dumps(agents)}
+    if env.mixed:
+        out["team"] = json.dumps(env.team_dict())
     return out
 
 
@@ -436,6 +470,12 @@ class EpisodeWriter:
                     evader=bool(props.evader),
                     flock_target=bool(props.flock_target),
                     flock_target_radius=props.flock_target_radius,
+                    payload_half_size=props.payload.half_size if props.payload else 0.0,
+                    payload_half_height=props.payload.half_height if props.payload else 0.0,
+                    goal_radius=props.goal_radius,
+                    agent_shapes=agent_shapes(env.scene.model, env.n_agents, env.task.agent_radii)
+                    if env.mixed
+                    else (),
                 ),
                 worlds=min(num, scene_worlds or num),
                 lidar_directions=lidar_directions(env.config.lidar_rays) if lidar else None,
@@ -498,15 +538,20 @@ class EpisodeWriter:
                 "config": json.dumps(config),
                 "versions": json.dumps(package_versions()),
                 "obs_fields": json.dumps({k: [s.start, s.stop] for k, s in env.obs_fields.items()}),
+                **_team_metadata(env),
                 "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
                 "start_time_ns": str(self._start_ns),
             },
         )
         if extra:
             w.write_metadata(f"{METADATA_NAME}.extra", {str(k): str(v) for k, v in extra.items()})
+        robot_files = [
+            (ROBOT_ATTACHMENT_PREFIX + kind.path.name, "application/xml", kind.xml.encode())
+            for kind in env.team.kinds  # one file per kind; the first is env.robot's
+        ]
         for name, media, data in (
             (SCENE_ATTACHMENT, "application/xml", env.scene.xml.encode()),
-            (ROBOT_ATTACHMENT_PREFIX + robot.path.name, "application/xml", robot.xml.encode()),
+            *robot_files,
         ):
             w.attach(
                 log_time=self._start_ns,
@@ -595,7 +640,7 @@ class EpisodeWriter:
                 "seed": seed,
                 "label": label,
                 "iteration": iteration,
-                "obs": exact(obs),
+                "obs": _exact_all(obs) if isinstance(obs, dict) else exact(obs),
                 "pose": _exact_all(pose),
                 "contacts": _exact_all(contacts(env, pose)),
             },
@@ -608,7 +653,7 @@ class EpisodeWriter:
         self._episode[:] = -1
         self._unannounced = True
         self._episode_t[:] = 0
-        self._pending_scene = (pose, np.asarray(obs)[..., self._lidar_slice])
+        self._pending_scene = (pose, self._lidar(obs))
         self._has_reset = True
 
     def write_step(
@@ -695,7 +740,7 @@ class EpisodeWriter:
             self._write_channel_table()
         self._episode_t += 1
         self._k += 1
-        self._pending_scene = (pose, np.asarray(obs)[..., self._lidar_slice])
+        self._pending_scene = (pose, self._lidar(obs))
         if not any_done:
             return
         for world in np.flatnonzero(done):
@@ -746,7 +791,8 @@ class EpisodeWriter:
         """The step channel, laid out by the first step (final observations as the
         observations; the communication fields as given)."""
         first = dict(message)
-        first["final_obs"] = np.asarray(message["obs"])
+        obs = message["obs"]
+        first["final_obs"] = dict(obs) if isinstance(obs, dict) else np.asarray(obs)
         self._missing = [key for key in _OPTIONAL if message[key] is None]
         self._step_layout = Layout.of(STEP_SCHEMA, first)
         self._step_channel = self._channel(
@@ -756,6 +802,17 @@ class EpisodeWriter:
             self._step_layout.schema(),
             **{LAYOUT_KEY: self._step_layout.to_json()},
         )
+
+    def _lidar(self, obs: Any) -> np.ndarray:
+        """[W, N, R] lidar readings of ``obs``, in agent order (a mixed team's groups
+        gathered back: the lidar is a shared field of every kind)."""
+        if not isinstance(obs, dict):
+            return np.asarray(obs)[..., self._lidar_slice]
+        first = next(iter(obs.values()))
+        out = np.empty((first.shape[0], self.env.n_agents, self.env.config.lidar_rays), first.dtype)
+        for group, agents in self.env.groups.items():
+            out[:, agents] = obs[group][..., self._lidar_slice]
+        return out
 
     def _snapshot(self, k: int, reason: str) -> None:
         # the standard library's JSON: the generator state holds 128-bit integers
@@ -896,12 +953,28 @@ def random_policy(env: Any, seed: int | None) -> Policy:
     shape = (env.num_envs, env.n_agents)
 
     def act(obs: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        if env.mixed:
+            return _random_group_actions(env, rng)
         if env.config.discrete_actions:
             return rng.integers(0, env.action_space.n, size=shape)
         low, high = env.action_space.low, env.action_space.high
         return rng.uniform(low, high, size=(*shape, env.act_dim)).astype(np.float32)
 
     return act
+
+
+def _random_group_actions(env: Any, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """A mixed team's uniform random actions: group -> [num_envs, n_in_group, ...]."""
+    out = {}
+    for group, space in env.group_action_spaces.items():
+        shape = (env.num_envs, len(env.groups[group]))
+        if env.config.discrete_actions:
+            out[group] = rng.integers(0, space.n, size=shape)
+        else:
+            out[group] = rng.uniform(space.low, space.high, size=(*shape, *space.shape)).astype(
+                np.float32
+            )
+    return out
 
 
 @dataclass
