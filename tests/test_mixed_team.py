@@ -3,6 +3,7 @@ own spaces without padding, determinism and exact replay, and one-kind teams unc
 for bit against the code before teams existed."""
 
 import hashlib
+import json
 import unittest
 
 import gymnasium as gym
@@ -345,3 +346,64 @@ if _dm_test_utils is not None:
             assert env.observation_spec()["disc"].shape == (2, 18)
             assert env.observation_spec()["diffdrive"].shape == (2, 20)
             assert env.action_spec()["diffdrive"].shape == (2, 2)
+
+
+# --- recordings ---------------------------------------------------------------------------------
+def test_a_mixed_recording_names_kinds_and_files_draws_each_kind_and_replays_exactly(tmp_path):
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+    from mcap.reader import make_reader
+
+    from swarm_mj.record import read_recording
+    from swarm_mj.record.replay import verify
+    from swarm_mj.record.writer import random_policy, record_episodes
+
+    path = tmp_path / "mixed.mcap"
+    env = swarm_mj.make_env(
+        "pursuit", num_envs=2, robots={"square": 1, "disc": 1, "diffdrive": 2}, seed=0, max_steps=6
+    )
+    record_episodes(env, random_policy(env, 0), 2, path, seed=0)
+    rec = read_recording(path)
+    agents = json.loads(rec.metadata["agents"])
+    assert [(a["kind"], a["file"]) for a in agents] == [
+        ("square", "square.xml"),
+        ("disc", "disc.xml"),
+        ("diffdrive", "diffdrive.xml"),
+        ("diffdrive", "diffdrive.xml"),
+    ]
+    assert json.loads(rec.metadata["team"])["diffdrive"]["agents"] == [2, 3]
+    assert set(rec.robot_files) == {"square.xml", "disc.xml", "diffdrive.xml"}
+    assert rec.steps[0]["obs"]["diffdrive"].shape == (2, 2, 20)
+    report = verify(rec)
+    assert report.exact and report.steps == 12 and report.deviations["obs"] == 0
+    with open(path, "rb") as f:
+        for schema, _channel, message in make_reader(f).iter_messages(topics=["/foxglove/scene"]):
+            pool = descriptor_pool.DescriptorPool()
+            for file in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+                pool.Add(file)
+            cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+            scene = cls.FromString(message.data)
+            break
+    robots = {e.id: e for e in scene.entities}["world_0/agents"]
+    assert len(robots.cubes) == 1 and robots.cubes[0].size.x == pytest.approx(0.08)  # square
+    sizes = sorted(round(c.size.x, 4) for c in robots.cylinders)
+    assert sizes == [0.1, 0.12, 0.12]  # the disc's and the diffdrives' own footprints
+    pos = rec.resets[0]["pose"]["agent_pos"][0]
+    assert robots.cubes[0].pose.position.x == pytest.approx(pos[0, 0])  # agent 0: the square
+
+
+def test_a_recording_replays_with_a_changed_team_member_from_its_attachment(tmp_path):
+    from swarm_mj.record import read_recording
+    from swarm_mj.record.replay import verify
+    from swarm_mj.record.writer import random_policy, record_episodes
+
+    bot = tmp_path / "bots" / "my_bot.xml"
+    bot.parent.mkdir()
+    bot.write_text(USER_BOT)
+    env = swarm_mj.make_env(
+        "discovery", num_envs=1, robots={str(bot): 2, "disc": 1}, seed=1, max_steps=5
+    )
+    path = tmp_path / "user.mcap"
+    record_episodes(env, random_policy(env, 1), 1, path, seed=1)
+    bot.unlink()  # the user's file is gone: the attached copy replays the team
+    report = verify(read_recording(path))
+    assert report.exact and any("my_bot" in note for note in report.notes)

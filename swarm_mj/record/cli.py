@@ -45,8 +45,14 @@ def record_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="seed of the env and the policy")
     parser.add_argument("--out", required=True, metavar="FILE.mcap", help="the file to write")
     parser.add_argument("--num-envs", type=int, default=1, help="worlds recorded at once")
-    parser.add_argument("--n-agents", type=int, default=4)
-    parser.add_argument("--robot", default="disc", help="built-in robot name or MJCF path")
+    parser.add_argument(
+        "--n-agents", type=int, default=None, help="robots per world (default 4, or the team's)"
+    )
+    parser.add_argument(
+        "--robot",
+        default="disc",
+        help="built-in robot name or MJCF path, or a mixed team: disc:2,diffdrive:2",
+    )
     parser.add_argument("--max-steps", type=int, default=None, help="episode length")
     parser.add_argument(
         "--set",

@@ -210,6 +210,15 @@ class Recording:
         return self.attachments[SCENE_ATTACHMENT].decode()
 
     @property
+    def robot_files(self) -> dict[str, str]:
+        """File name -> text of every attached robot file (one per kind of a mixed team)."""
+        return {
+            name[len(ROBOT_ATTACHMENT_PREFIX) :]: data.decode()
+            for name, data in self.attachments.items()
+            if name.startswith(ROBOT_ATTACHMENT_PREFIX)
+        }
+
+    @property
     def robot_file(self) -> tuple[str, str]:
         """(file name, text) of the attached robot file."""
         for name, data in self.attachments.items():
@@ -274,6 +283,8 @@ def _arrays(message: dict[str, Any]) -> dict[str, Any]:
     for key, value in message.items():
         if key in NESTED_FIELDS and isinstance(value, dict):
             out[key] = {k: np.asarray(v) for k, v in value.items()}
+        elif key in FLOAT32_FIELDS and isinstance(value, dict):  # a mixed team's groups
+            out[key] = {k: np.asarray(v, dtype=np.float32) for k, v in value.items()}
         elif isinstance(value, list):
             out[key] = np.asarray(value, dtype=np.float32 if key in FLOAT32_FIELDS else None)
         else:
