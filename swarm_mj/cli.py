@@ -46,15 +46,19 @@ def cmd_info(args: argparse.Namespace) -> int:
 
     import swarm_mj
     from swarm_mj.robots import builtin_robots
-    from swarm_mj.tasks import TASKS
+    from swarm_mj.tasks import BUILTIN_TASKS, PLUGIN_ERRORS, TASKS
 
     print(f"swarm-mj {swarm_mj.__version__}")
     print(f"mujoco   {mujoco.__version__}")
     print(f"torch    {torch.__version__}")
     print("tasks:")
     for name, cls in sorted(TASKS.items()):
-        summary = (sys.modules[cls.__module__].__doc__ or "").strip().splitlines()[0]
-        print(f"  {name:<10} {summary}")
+        doc = (sys.modules[cls.__module__].__doc__ or cls.__doc__ or "").strip()
+        summary = doc.splitlines()[0] if doc else cls.version
+        plugin = "" if name in BUILTIN_TASKS else f" (plugin: {cls.__module__})"
+        print(f"  {name:<10} {summary}{plugin}")
+    for _name, error in sorted(PLUGIN_ERRORS.items()):
+        print(f"  broken plugin: {error}")
     print(f"robots:  {', '.join(builtin_robots())}")
     return 0
 
@@ -122,6 +126,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         args.seconds,
         args.json,
         memory=not args.no_memory,
+        teams=[t for t in args.teams.split(";") if t],
     )
     return 0
 
@@ -157,6 +162,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--robots",
         default="disc,square,diffdrive",
         help="per-robot-model series at num_envs 256 ('' to skip)",
+    )
+    bench.add_argument(
+        "--teams",
+        default="disc:2,diffdrive:2",
+        help="mixed teams at num_envs 256, ';'-separated, each against its kinds alone "
+        "('' to skip)",
     )
     bench.add_argument(
         "--seconds",
