@@ -19,8 +19,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-VMAS_PEERS = {"discovery": "discovery", "flocking": "flocking"}
-"""swarm-mj task -> VMAS scenario; Pursuit-Evasion has no VMAS scenario."""
+VMAS_PEERS = {"discovery": "discovery", "flocking": "flocking", "transport": "transport"}
+"""swarm-mj task -> VMAS scenario; Pursuit-Evasion has no VMAS scenario. VMAS's
+``transport`` (one package, drag but no static friction) is Transport's peer."""
 
 
 @dataclass
@@ -112,6 +113,8 @@ def env_steppers(
     rng = np.random.default_rng(0)
     env = make_env(task, num_envs=num_envs, n_agents=n_agents, robot=robot, seed=0)
     env.reset()
+    if env.mixed:
+        return _team_steppers(task, num_envs, env, rng)
     # pre-drawn actions, so the figure is the env's cost, not the random generator's
     pool = rng.uniform(-1, 1, size=(16, num_envs, n_agents, env.act_dim)).astype(np.float32)
     env_counter = iter(range(10**12))
@@ -131,6 +134,61 @@ def env_steppers(
         sim.batch.step(nstep=substeps)
 
     return {"env": (num_envs, env_step), "physics": (num_envs, physics_step)}
+
+
+def _team_steppers(task: str, num_envs: int, env, rng) -> dict[str, tuple[int, object]]:
+    """``env_steppers`` of a mixed team: per-group action dicts, drawn beforehand."""
+    from swarm_mj import make_env
+
+    pool = [
+        {
+            g: rng.uniform(-1, 1, (num_envs, len(idx), env.act_dims[g])).astype(np.float32)
+            for g, idx in env.groups.items()
+        }
+        for _ in range(16)
+    ]
+    env_counter = iter(range(10**12))
+
+    def env_step():
+        env.step(pool[next(env_counter) % len(pool)])
+
+    ceiling = make_env(task, num_envs=num_envs, robot=env.config.robot, seed=0)
+    ceiling.reset()
+    sim, substeps = ceiling.sim, ceiling.config.substeps
+    cols = np.concatenate([sim.agent_ctrl_of[k] for idx in env.groups.values() for k in idx])
+    flat = [np.concatenate([a[g].reshape(num_envs, -1) for g in env.groups], 1) for a in pool]
+    physics_counter = iter(range(10**12))
+
+    def physics_step():
+        sim.ctrl[:, cols] = flat[next(physics_counter) % len(flat)]
+        sim.batch.step(nstep=substeps)
+
+    return {"env": (num_envs, env_step), "physics": (num_envs, physics_step)}
+
+
+def team_summary(team: Row, alone: dict[str, Row], counts: dict[str, int]) -> str:
+    """A mixed team's cost per agent-step against each kind alone (a team of one kind of
+    the same size) and against the kinds' weighted mean (each kind's share of the agents)."""
+    cost = 1.0 / (team.steps_per_s * team.n_agents)
+    kind_cost = {k: 1.0 / (r.steps_per_s * r.n_agents) for k, r in alone.items()}
+    mean = sum(counts[k] * kind_cost[k] for k in counts) / sum(counts.values())
+    each = ", ".join(f"x{cost / kind_cost[k]:.2f} of {k} alone" for k in counts)
+    return (
+        f"{team.task} {team.robot}: cost per agent-step {each}; x{cost / mean:.2f} of the "
+        "kinds' weighted mean"
+    )
+
+
+def team_counts(team: str) -> dict[str, int]:
+    """Robot kind (model name) -> agents of it, of a team string."""
+    from swarm_mj.robots import resolve_robot_path
+    from swarm_mj.team import team_members
+
+    counts: dict[str, int] = {}
+    for member in team_members(team):
+        name = resolve_robot_path(member).stem
+        counts[name] = counts.get(name, 0) + 1
+    return counts
 
 
 def vmas_available() -> bool:
@@ -246,6 +304,44 @@ def scaling_summary(rows: list[Row]) -> str:
     return "\n".join(out)
 
 
+def _mixed_rows(
+    tasks: list[str],
+    teams: list[str],
+    num_envs: int,
+    per_robot: list[Row],
+    min_seconds: float,
+    out,
+) -> list[dict]:
+    """Mixed-team rows at ``num_envs``, each beside its kinds alone (from the per-robot
+    rows when they were measured at the same size, else measured here)."""
+    results, rows = [], []
+    for task in tasks if teams else []:
+        for team in teams:
+            counts = team_counts(team)
+            n = sum(counts.values())
+            row = measure_row(task, num_envs, n, team, False, min_seconds)
+            alone = {}
+            for kind in counts:
+                known = [r for r in per_robot if (r.task, r.robot, r.n_agents) == (task, kind, n)]
+                alone[kind] = (
+                    known[0] if known else measure_row(task, num_envs, n, kind, False, min_seconds)
+                )
+            rows.append(row)
+            summary = team_summary(row, alone, counts)
+            results.append(
+                {
+                    **row.to_dict(),
+                    "alone": {k: r.to_dict() for k, r in alone.items()},
+                    "summary": summary,
+                }
+            )
+    if rows:
+        out(f"\nmixed teams at num_envs {num_envs}:\n" + format_rows(rows))
+        for r in results:
+            out(r["summary"])
+    return results
+
+
 def run(
     tasks: list[str],
     num_envs: list[int],
@@ -257,6 +353,7 @@ def run(
     json_path: str | None,
     memory: bool,
     out=print,
+    teams: list[str] = (),
 ) -> dict:
     """Measure everything asked for, print it, and return the JSON-ready result."""
     if vs_vmas and not vmas_available():
@@ -292,6 +389,7 @@ def run(
                     for r in rows
                 )
             )
+    mixed = _mixed_rows(tasks, teams, robot_envs, per_robot, min_seconds, out)
     result = {
         "machine": machine(),
         "robot": robot,
@@ -299,6 +397,8 @@ def run(
         "scaling": [r.to_dict() for r in scaling],
         "per_robot": [r.to_dict() for r in per_robot],
     }
+    if mixed:
+        result["mixed_teams"] = mixed
     if memory:
         biggest = max(num_envs)
         mem = {t: peak_memory_mib(t, biggest, 4, robot) for t in tasks}

@@ -407,3 +407,30 @@ def test_a_recording_replays_with_a_changed_team_member_from_its_attachment(tmp_
     bot.unlink()  # the user's file is gone: the attached copy replays the team
     report = verify(read_recording(path))
     assert report.exact and any("my_bot" in note for note in report.notes)
+
+
+# --- bench ------------------------------------------------------------------------------------
+def test_team_summary_is_cost_per_agent_step_against_each_kind():
+    from swarm_mj.bench import Row, team_summary
+
+    team = Row("discovery", "disc:2,diffdrive:2", 256, 4, 1000.0)
+    alone = {
+        "disc": Row("discovery", "disc", 256, 4, 2000.0),
+        "diffdrive": Row("discovery", "diffdrive", 256, 4, 500.0),
+    }
+    text = team_summary(team, alone, {"disc": 2, "diffdrive": 2})
+    # cost 1/4000; alone 1/8000 and 1/2000; weighted mean (1/8000 + 1/2000) / 2 = 1/3200
+    assert "x2.00 of disc alone" in text and "x0.50 of diffdrive alone" in text
+    assert "x0.80 of the kinds' weighted mean" in text
+
+
+def test_bench_cli_measures_mixed_team_rows(tmp_path):
+    from swarm_mj.cli import main
+
+    path = tmp_path / "bench.json"
+    argv = ["bench", "--tasks", "pursuit", "--num-envs", "2", "--agents", "2", "--seconds", "0.02"]
+    argv += ["--json", str(path), "--no-memory", "--robots", "", "--teams", "disc:1,square:2"]
+    assert main(argv) == 0
+    (row,) = json.loads(path.read_text())["mixed_teams"]
+    assert row["robot"] == "disc:1,square:2" and row["n_agents"] == 3 and row["steps_per_s"] > 0
+    assert set(row["alone"]) == {"disc", "square"} and "weighted mean" in row["summary"]
