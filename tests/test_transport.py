@@ -161,3 +161,12 @@ def test_recorded_scene_draws_payload_and_goal_and_replay_verifies_exactly(tmp_p
     report = verify(rec)
     assert report.exact, {k: v for k, v in report.deviations.items() if v}
     assert "pose/payload_pos" in report.deviations
+
+
+def test_the_bench_measures_transport_against_vmas_transport():
+    pytest.importorskip("vmas")
+    from swarm_mj import bench
+
+    assert bench.VMAS_PEERS["transport"] == "transport"
+    row = bench.measure_row("transport", 2, 4, "disc", True, min_seconds=0.0)
+    assert row.task == "transport" and row.vmas_steps_per_s > 0 and row.steps_per_s > 0
