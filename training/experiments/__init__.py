@@ -18,6 +18,7 @@ from training.experiments import (
     ood_detection,
     precision,
     pursuit_pilot,
+    transport_pilot,
 )
 
 EXPERIMENTS = {
@@ -25,7 +26,7 @@ EXPERIMENTS = {
 }
 """The paper's experiments (and limited links): name -> module with ``jobs(budget, seeds)``;
 in the order ``all`` runs them."""
-CHECKS = {module.NAME: module for module in (precision, pursuit_pilot)}
+CHECKS = {module.NAME: module for module in (precision, pursuit_pilot, transport_pilot)}
 """Checks of the testbed itself and pilots, run by name only (not by ``all``)."""
 
 SUITES = {decisive_plan.NAME: decisive_plan}

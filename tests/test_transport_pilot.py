@@ -1,0 +1,39 @@
+"""Transport's references and pilot command: the scripted pusher succeeds where random
+forces do not, the committed references rebuild their table, the pilot runs at smoke size."""
+
+import json
+
+import numpy as np
+
+from training.experiments import CHECKS, transport_pilot, transport_scripted
+from training.experiments.__main__ import main
+
+
+def test_the_scripted_pusher_succeeds_far_more_often_than_random():
+    push, random = transport_scripted.successes("push"), transport_scripted.successes("random")
+    assert push.shape == random.shape == (transport_scripted.EPISODES,)
+    assert push.mean() >= random.mean() + 0.3
+    committed = json.loads(transport_scripted.REFERENCES.read_text())["successes"]
+    np.testing.assert_array_equal(push, committed["push"])  # the committed results are these
+    np.testing.assert_array_equal(random, committed["random"])
+
+
+def test_the_references_table_is_rebuilt_from_the_committed_file():
+    lines = transport_scripted.table()
+    assert lines[2] == "| policy | success rate [95% interval] |"
+    assert any(line.startswith("| push | 0.60 ") for line in lines)
+
+
+def test_the_pilot_runs_at_smoke_size_and_tables_its_verdict(tmp_path, capsys):
+    assert CHECKS["transport-pilot"] is transport_pilot
+    out = ["transport-pilot", "--budget", "smoke", "--out", str(tmp_path)]
+    assert main(out) == 0
+    assert main([*out, "--table"]) == 0
+    text = capsys.readouterr().out
+    assert "| 0 | 0.00 | 0.00 |" in text and "margin +0.25" in text
+
+
+def test_the_pass_rule_needs_the_margin_and_an_interval_above_zero():
+    random = np.zeros(100)
+    assert transport_pilot.verdict(np.r_[np.ones(30), np.zeros(70)], random)[0]
+    assert not transport_pilot.verdict(np.r_[np.ones(20), np.zeros(80)], random)[0]

@@ -1,0 +1,123 @@
+"""The Transport learnability pilot: does today's IPPO learn transport-v1 with no comms?
+
+Pursuit's pilot design (``pursuit_pilot``): no comms, seeds 0 and 1, the ``pilot`` budget
+(2M env steps), the 100 final evaluation episodes (``eval_seed`` 12345, 4 disc robots).
+The margin, fixed on 2026-12-20 before any pilot run: seed s passes when its success rate
+p (the share of evaluation episodes whose ``success`` term fired) and the uniform-random
+policy's rate q on the same episodes (a job of the pilot, ``evals/random-transport-n4``)
+satisfy p >= q + 0.25 (``MARGIN``) and the 95% t interval of the mean per-episode
+difference (policy - random) lies above 0. The pilot passes when both seeds pass. The
+scripted pusher (``transport_scripted``, 0.60 on these episodes) is a second reference,
+not part of the rule.
+
+``python -m training.experiments transport-pilot --budget pilot --out
+results/pilot/transport-v1`` runs it (resumable); ``--table`` prints each seed's figures
+and the verdict from the stored results alone.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from training.experiments.common import (
+    DONE,
+    Budget,
+    ExperimentError,
+    Job,
+    execute,
+    random_job,
+    read_done,
+    train_job,
+)
+
+NAME = "transport-pilot"
+TITLE = "Transport learnability pilot"
+TASK = "transport"
+MARGIN = 0.25
+"""Success rate over the random policy's that a seed must reach (fixed before running)."""
+SEED_MAJOR = False
+"""Run the jobs in list order: the random reference, then each seed's run."""
+
+
+def run(budget: Budget, seed: int) -> Job:
+    return train_job(budget, TASK, seed, "none")
+
+
+def random_reference(budget: Budget) -> Job:
+    """The uniform-random policy on the runs' final evaluation episodes."""
+    return random_job(budget, TASK)
+
+
+def jobs(budget: Budget, seeds: tuple[int, ...]) -> list[Job]:
+    return [random_reference(budget), *(run(budget, seed) for seed in seeds)]
+
+
+def check(root: Path, budget: Budget) -> None:
+    """The pilot's folder names the task version its runs compute."""
+    from swarm_mj.tasks.transport import Transport
+
+    if budget.name == "pilot" and root.parent.name != Transport.version:
+        raise ExperimentError(
+            f"this code is {Transport.version}, but --out names {root.parent.name}: run the "
+            f"pilot with --out results/pilot/{Transport.version}"
+        )
+
+
+def episode_successes(evaluation: dict) -> np.ndarray:
+    """1 for each evaluation episode that ended in a success, else 0."""
+    return (np.asarray(evaluation["term_returns"]["success"]) > 0).astype(float)
+
+
+def random_successes(root: Path, budget: Budget) -> np.ndarray:
+    job = random_reference(budget)
+    if read_done(root, job.name) is None:
+        execute(job, root, threads=1)
+    return episode_successes(json.loads((root / job.name / "eval.json").read_text()))
+
+
+def verdict(policy: np.ndarray, random: np.ndarray) -> tuple[bool, dict[str, float]]:
+    """The pass rule for one seed."""
+    from training.evaluate import mean_interval
+
+    p, q = float(np.mean(policy)), float(np.mean(random))
+    diff, low, high = mean_interval(np.asarray(policy) - np.asarray(random))
+    figures = {"policy": p, "random": q, "diff": diff, "low": low, "high": high}
+    return bool(p >= q + MARGIN and low > 0), figures
+
+
+def seed_verdicts(root: Path, budget: Budget) -> dict[int, tuple[bool, dict] | None]:
+    out: dict[int, tuple[bool, dict] | None] = {}
+    for seed in budget.seeds:
+        folder = root / run(budget, seed).name
+        if not (folder / DONE).is_file():
+            out[seed] = None
+            continue
+        rows = (folder / "eval.jsonl").read_text().splitlines()
+        policy = episode_successes(json.loads(rows[-1]))
+        out[seed] = verdict(policy, random_successes(root, budget))
+    return out
+
+
+def table(root: Path, budget: Budget) -> list[str]:
+    lines = [
+        "| seed | no-comms success rate | random | difference [95% interval] | passes |",
+        "|---:|---:|---:|---|---|",
+    ]
+    passes = []
+    for seed, outcome in seed_verdicts(root, budget).items():
+        if outcome is None:
+            lines.append(f"| {seed} | - | - | not yet measured | - |")
+            passes.append(None)
+            continue
+        ok, f = outcome
+        passes.append(ok)
+        lines.append(
+            f"| {seed} | {f['policy']:.2f} | {f['random']:.2f} | {f['diff']:+.2f} "
+            f"[{f['low']:.2f}, {f['high']:.2f}] | {'yes' if ok else 'no'} |"
+        )
+    verdict_line = "not finished" if None in passes else ("passes" if all(passes) else "fails")
+    lines.append(f"\nPilot: {verdict_line} (both seeds must pass; margin +{MARGIN:.2f}).")
+    return lines

@@ -1,0 +1,146 @@
+"""Transport's references without learning: a scripted pusher, the random policy, and the
+physics figure behind the task.
+
+``python -m training.experiments.transport_scripted references`` plays the pilot's 100
+evaluation episodes (``eval_seed`` 12345, 4 disc robots, one world each, transport-v1's
+rules) with two policies and writes each episode's success (the payload's centre reached
+the goal) to ``results/pilot/transport-v1/references.json``; ``table`` rebuilds the
+README's table from that file alone:
+
+- ``random``: uniform-random forces, the pilot's random reference;
+- ``push``: every robot drives round the payload to a point behind it (as seen from the
+  goal), its own lateral place along the back face by its agent index, then pushes towards
+  the goal. It reads only its own observation (position, the payload and the goal relative
+  to it), so a learnt no-comms policy can do as well.
+
+``physics`` prints the one-robot-cannot table (``swarm_mj.tasks.transport.push_table``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from training.config import TrainConfig
+
+EVAL_SEED = TrainConfig.eval_seed
+EPISODES = 100
+POLICIES = ("random", "push")
+RESULTS = Path(__file__).resolve().parents[2] / "results" / "pilot" / "transport-v1"
+REFERENCES = RESULTS / "references.json"
+
+
+def push_actions(env, obs: np.ndarray) -> np.ndarray:
+    """The scripted pusher's actions [W, N, act_dim] from the observation alone."""
+    from swarm_mj.tasks.pursuit import _differential
+
+    f, c = env.obs_fields, env.task.config
+    pos = obs[..., f["pos"]].astype(np.float64)
+    payload = pos + obs[..., f["slot"]]
+    goal = pos + obs[..., f["goal"]]
+    ahead = goal - payload
+    ahead /= np.maximum(np.linalg.norm(ahead, axis=-1, keepdims=True), 1e-9)
+    across = np.stack([-ahead[..., 1], ahead[..., 0]], -1)
+    rel = pos - payload
+    along, side = (rel * ahead).sum(-1), (rel * across).sum(-1)
+    n, r = env.n_agents, env.robot.radius
+    place = (np.arange(n) - (n - 1) / 2) * (2 * c.payload_half_size / max(n, 1))
+    clear = c.payload_half_size * np.sqrt(2) + r + 0.05
+    behind = along < -(c.payload_half_size + 0.5 * r)
+    # behind the payload: push along the goal direction, holding its place on the face
+    push = ahead + 2.0 * (place - side)[..., None] * across
+    # elsewhere: round the payload on the nearer side, to a point behind it
+    sign = np.where(side >= 0, 1.0, -1.0)[..., None]
+    waypoint = np.where(
+        (along < -0.5 * c.payload_half_size)[..., None],
+        payload - clear * ahead + place[None, :, None] * across,
+        payload + clear * (sign * across - 0.5 * ahead),
+    )
+    direction = np.where(behind[..., None], push, waypoint - pos)
+    if env.robot.holonomic:
+        return direction / np.maximum(np.abs(direction).max(-1, keepdims=True), 1e-9)
+    yaw = np.arctan2(obs[..., f["heading"]][..., 1], obs[..., f["heading"]][..., 0])
+    w, k = yaw.shape
+    return _differential(direction.reshape(-1, 2), yaw.reshape(-1)).reshape(w, k, 2)
+
+
+def successes(policy: str, seed: int = EVAL_SEED, robot: str = "disc") -> np.ndarray:
+    """Whether each of the ``EPISODES`` first episodes (one per world) played by the
+    scripted ``policy`` ended in a success (1) or at the time limit (0)."""
+    import swarm_mj
+
+    if policy not in POLICIES:
+        raise ValueError(f"unknown policy {policy!r}: choose one of {', '.join(POLICIES)}")
+    env = swarm_mj.make_env("transport", num_envs=EPISODES, n_agents=4, robot=robot)
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    success = np.zeros(EPISODES)
+    open_ = np.ones(EPISODES, dtype=bool)
+    for _ in range(env.config.max_steps):
+        if policy == "random":
+            action = rng.uniform(-1.0, 1.0, (EPISODES, env.n_agents, env.act_dim))
+        else:
+            action = push_actions(env, obs)
+        obs, _, terminated, truncated, info = env.step(action.astype(np.float32))
+        success += open_ * info["events"]["successes"]
+        open_ &= ~(terminated | truncated)
+    return success
+
+
+def references() -> dict:
+    """Both policies' per-episode successes, as ``references.json`` holds them."""
+    import mujoco
+
+    from swarm_mj.tasks.transport import Transport
+
+    return {
+        "task": Transport.version,
+        "episodes": EPISODES,
+        "eval_seed": EVAL_SEED,
+        "n_agents": 4,
+        "robot": "disc",
+        "mujoco": mujoco.__version__,
+        "successes": {p: successes(p).astype(int).tolist() for p in POLICIES},
+    }
+
+
+def table(path: Path = REFERENCES) -> list[str]:
+    """The references' table, from ``path`` alone."""
+    from training.evaluate import mean_interval
+
+    data = json.loads(Path(path).read_text())
+    lines = [
+        f"Scripted references on {data['task']}, {data['episodes']} episodes of eval_seed "
+        f"{data['eval_seed']}, {data['n_agents']} {data['robot']} robots",
+        "",
+        "| policy | success rate [95% interval] |",
+        "|---|---|",
+    ]
+    for policy, values in data["successes"].items():
+        mean, low, high = mean_interval(np.asarray(values, dtype=float))
+        lines.append(f"| {policy} | {mean:.2f} [{max(low, 0):.2f}, {min(high, 1):.2f}] |")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("command", choices=["references", "table", "physics"])
+    parser.add_argument("--out", type=Path, default=REFERENCES, help="references.json")
+    args = parser.parse_args(argv)
+    if args.command == "physics":
+        from swarm_mj.tasks.transport import push_table
+
+        print("\n".join(push_table()))
+        return 0
+    if args.command == "references":
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(references(), indent=1) + "\n")
+    print("\n".join(table(args.out)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
