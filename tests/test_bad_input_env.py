@@ -305,6 +305,14 @@ def _valid_config(draw) -> tuple[str, dict]:
             covering_range=draw(st.floats(0.01, 1.0)),
             agents_to_cover=draw(st.integers(1, 3)),
         )
+    elif task == "transport":
+        kwargs |= dict(
+            payload_half_size=draw(st.floats(0.05, 0.2)),
+            floor_friction=draw(st.floats(0.1, 1.0)),
+            strength=draw(st.floats(0.5, 3.0)),
+            goal_radius=draw(st.floats(0.05, 0.3)),
+            goal_distance=draw(st.floats(0.0, 1.0)),
+        )
     else:
         kwargs |= dict(n_obstacles=draw(st.integers(0, 6)), obstacle_radius=draw(radius))
     if task == "flocking":
