@@ -508,6 +508,72 @@ class SwarmEnv:
         """``[..., n_agents, ...]`` (agents on axis 1) -> group -> ``[..., n_in_group, ...]``."""
         return {g: np.asarray(per_agent)[:, idx] for g, idx in self.groups.items()}
 
+    # --- what a robot sends its teammates: one element layout for every kind -------------
+    KIND_FEATURES = ("holonomic", "observe_heading", "radius", "top_speed")
+    """What tells the kinds apart in a message, after the shared fields."""
+    KIND_UNITS = np.array([10.0, 10.0, 100.0, 10.0], np.float32)
+    """Units of the kind features: flags as 0 or 10, the radius in cm, the top speed in
+    dm/s. A codec that saw one kind sees each feature constant and keeps its raw unit (std
+    1), so a new kind must differ by many units to stand out of its reconstruction error."""
+
+    @functools.cached_property
+    def message_fields(self) -> dict[str, slice]:
+        """The layout of a message (``messages``): the fields every kind shares, then the
+        sender's kind features. A kind's own extras (the heading) stay in its own
+        observation."""
+        shared = {k: v for k, v in self._obs_layout(self.robot)[0].items() if k != "heading"}
+        start = shared["lidar"].stop
+        return {**shared, "kind": slice(start, start + len(self.KIND_FEATURES))}
+
+    @functools.cached_property
+    def kind_features(self) -> np.ndarray:
+        """[n_agents, 4] float32: each agent's kind as numbers (``KIND_FEATURES`` in
+        ``KIND_UNITS``): 10 for a holonomic drive, 10 if it observes its heading, its radius
+        (cm) and its top speed (dm/s)."""
+        rows = {}
+        for group in self.groups:
+            kind = self.team.kind(group)
+            rows[group] = [
+                float(kind.holonomic),
+                float(kind.observe_heading),
+                kind.radius,
+                self.kind_top_speed(group),
+            ]
+        out = np.empty((self.n_agents, len(self.KIND_FEATURES)), np.float32)
+        for group, idx in self.groups.items():
+            out[idx] = np.asarray(rows[group], np.float32) * self.KIND_UNITS
+        return out
+
+    def messages(self, obs: Any) -> np.ndarray:
+        """``[num_envs, n_agents, message_dim]`` float32: every robot's message, in agent
+        order, from ``obs`` (a mixed team's group dict, or one kind's array): its shared
+        fields and its kind features, the same layout for every kind."""
+        f = self.message_fields
+        width = f["kind"].stop
+        groups = obs if isinstance(obs, dict) else {self.robot.name: obs}
+        first = next(iter(groups.values()))
+        out = np.empty((first.shape[0], self.n_agents, width), np.float32)
+        for group, idx in self.groups.items():
+            out[:, idx, : f["lidar"].stop] = groups[group][..., : f["lidar"].stop]
+        out[..., f["kind"]] = self.kind_features
+        return out
+
+    @property
+    def message_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of every message component, for uniform reward-free sampling: the shared
+        fields' (speeds within the fastest kind's), each kind feature within the team's."""
+        f = self.message_fields
+        shared = self._obs_layout(self.robot)[0]
+        shared.pop("heading", None)
+        low, high = self._space_bounds(shared, f["lidar"].stop)
+        speed = self.top_speed
+        low[f["vel"]], high[f["vel"]] = -speed, speed
+        kinds = self.kind_features
+        return (
+            np.concatenate([low, kinds.min(axis=0)]).astype(np.float32),
+            np.concatenate([high, kinds.max(axis=0)]).astype(np.float32),
+        )
+
     def __getattr__(self, name: str) -> Any:
         # only reached for attributes not set: a mixed team has no one obs_dim / act_dim
         if name in ("obs_dim", "act_dim") and "team" in self.__dict__ and self.team.mixed:

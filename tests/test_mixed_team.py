@@ -434,3 +434,57 @@ def test_bench_cli_measures_mixed_team_rows(tmp_path):
     (row,) = json.loads(path.read_text())["mixed_teams"]
     assert row["robot"] == "disc:1,square:2" and row["n_agents"] == 3 and row["steps_per_s"] > 0
     assert set(row["alone"]) == {"disc", "square"} and "weighted mean" in row["summary"]
+
+
+# --- communication across kinds --------------------------------------------------------------
+def test_messages_are_one_element_layout_for_every_kind():
+    env = swarm_mj.make_env("flocking", num_envs=2, robots={"diffdrive": 1, "disc": 2}, seed=0)
+    obs, _ = env.reset()
+    msg = env.messages(obs)
+    f = env.message_fields
+    assert msg.shape == (2, 3, 22) and list(f) == ["pos", "vel", "slot", "lidar", "kind"]
+    np.testing.assert_array_equal(msg[:, 0, :18], obs["diffdrive"][:, 0, :18])  # no heading
+    np.testing.assert_array_equal(msg[:, 1:, :18], obs["disc"][..., :18])
+    kinds = msg[0, :, f["kind"]]
+    assert kinds[0].tolist() == pytest.approx([0, 10, 6, 4]) and kinds[1].tolist() == (
+        pytest.approx([10, 0, 5, 4])
+    )
+    low, high = env.message_bounds
+    assert ((msg >= low) & (msg <= high)).all()
+
+
+def test_codec_pretrains_on_mixed_rollouts_and_a_team_codec_is_refused_by_training(tmp_path):
+    from swarm_mj.comms import SetAutoencoder
+    from swarm_mj.errors import UserError
+    from training.envs import check_one_kind
+    from training.pretrain import PretrainConfig, pretrain
+
+    config = PretrainConfig(
+        task="discovery",
+        robot="disc:2,diffdrive:2",
+        data="rollout",
+        iters=5,
+        rollout_envs=4,
+        rollout_steps=5,
+        heldout_sets=16,
+        out=str(tmp_path / "codec.pt"),
+    )
+    model, metrics = pretrain(config, progress=False)
+    codec = SetAutoencoder.load(tmp_path / "codec.pt")
+    assert codec.obs_dim == 22 and codec.metadata["messages"] == "team"
+    assert set(codec.metadata["kinds"]) == {"disc", "diffdrive"}
+    assert "kind" in metrics["heldout"]["r2"]
+    env = swarm_mj.make_env("discovery", robots=MIXED)
+    with pytest.raises(UserError, match="mixed team .*train each kind alone"):
+        check_one_kind(env)
+
+
+def test_the_cross_kind_ood_command_runs_small(tmp_path):
+    from training.experiments import team_ood
+
+    out = tmp_path / "ood.json"
+    argv = ["--iters", "20", "--rollout-steps", "10", "--heldout-sets", "32", "--steps", "5"]
+    assert team_ood.main([*argv, "--worlds", "2", "--out", str(out), "--no-progress"]) == 0
+    result = json.loads(out.read_text())
+    assert set(result["flag_rate"]) == {"in_distribution", "with_joiner"}
+    assert result["team_with_joiner"] == "disc:3,diffdrive" and result["threshold"] > 0

@@ -47,6 +47,7 @@ from swarm_mj.errors import EXIT_USER_ERROR, UserError
 from swarm_mj.outputs import atomic_write, check_new, check_writable, hold
 
 DATA_SOURCES = ("uniform", "rollout")
+MESSAGE_LAYOUTS = ("auto", "team")
 EnvFactory = Callable[..., Any]
 """``factory(task, num_envs=, n_agents=, seed=) -> env``; defaults to ``swarm_mj.make_env``."""
 
@@ -96,11 +97,17 @@ class PretrainConfig:
     """Sets in each held-out split (calibration, evaluation, each OOD probe)."""
     eval_every: int = 500
     """Steps between held-out loss updates on the progress bar."""
+    messages: str = "auto"
+    """Set elements: 'auto' (a mixed team's messages, one element layout for every kind:
+    shared fields and kind features; a one-kind team's observations) or 'team' (messages
+    even for one kind: a codec that a mixed team's sets can be checked against)."""
 
     def __post_init__(self):
         check_fields(self)  # the types of the scalar fields; the ranges follow
         if self.data not in DATA_SOURCES:
             raise PretrainError(f"data must be one of {DATA_SOURCES}, got {self.data!r}")
+        if self.messages not in MESSAGE_LAYOUTS:
+            raise PretrainError(f"messages must be one of {MESSAGE_LAYOUTS}, got {self.messages!r}")
         sizes = self.resolved_set_sizes
         if min(sizes) < 1:
             raise PretrainError(f"set sizes must be positive ints, got {list(self.set_sizes)}")
@@ -187,8 +194,11 @@ def _size_mask(sizes: torch.Tensor, num_sets: int, n_slots: int, generator) -> t
     return torch.arange(n_slots).unsqueeze(0) < size.unsqueeze(1)
 
 
-def collect_rollouts(env, steps: int, seed: int) -> np.ndarray:
-    """Observations ``[num_envs, steps + 1, n_agents, D]`` of a uniform random policy."""
+def collect_rollouts(env, steps: int, seed: int, messages: bool = False) -> np.ndarray:
+    """Observations ``[num_envs, steps + 1, n_agents, D]`` of a uniform random policy, or
+    with ``messages`` the robots' messages (``env.messages``: any team, mixed or not)."""
+    if messages or getattr(env, "mixed", False):
+        return _team_rollouts(env, steps, seed)
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
     obs = np.asarray(obs, dtype=np.float32)
@@ -199,6 +209,25 @@ def collect_rollouts(env, steps: int, seed: int) -> np.ndarray:
         actions = rng.uniform(low, high, size=obs.shape[:2] + low.shape).astype(np.float32)
         obs, *_ = env.step(actions)
         frames.append(np.array(obs, dtype=np.float32, copy=True))
+    return np.stack(frames, axis=1)
+
+
+def _team_rollouts(env, steps: int, seed: int) -> np.ndarray:
+    """``collect_rollouts`` in the message layout: per-group random actions (each kind its
+    own action space), every frame as ``env.messages``."""
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    frames = [env.messages(obs)]
+    spaces = env.group_action_spaces
+    for _ in range(steps):
+        actions = {
+            g: rng.uniform(
+                spaces[g].low, spaces[g].high, size=(env.num_envs, len(idx), *spaces[g].shape)
+            ).astype(np.float32)
+            for g, idx in env.groups.items()
+        }
+        obs, *_ = env.step(actions if env.mixed else actions[env.robot.name])
+        frames.append(env.messages(obs))
     return np.stack(frames, axis=1)
 
 
@@ -357,11 +386,16 @@ def _pretrain(
 
     # Rollout pool: collected whatever the training source, so both can be reported.
     env = _make_env(factory, config.task, config.rollout_envs, n_agents, seeds["rollout"])
-    low, high = (np.asarray(b, dtype=np.float32) for b in env.obs_bounds)
-    obs_fields = dict(env.obs_fields)
+    # a mixed team's sets hold messages, one layout for every kind (or any team's: 'team')
+    team_layout = getattr(env, "mixed", False) or config.messages == "team"
+    bounds = env.message_bounds if team_layout else env.obs_bounds
+    low, high = (np.asarray(b, dtype=np.float32) for b in bounds)
+    obs_fields = dict(env.message_fields if team_layout else env.obs_fields)
     robot = getattr(getattr(env, "config", None), "robot", None)
     t0 = time.perf_counter()
-    worlds = torch.from_numpy(collect_rollouts(env, config.rollout_steps, seeds["rollout"]))
+    worlds = torch.from_numpy(
+        collect_rollouts(env, config.rollout_steps, seeds["rollout"], messages=team_layout)
+    )
     rollout_s = time.perf_counter() - t0
     _close(env)
     obs_dim = worlds.shape[-1]
@@ -371,11 +405,14 @@ def _pretrain(
     train_frames = worlds[:-n_held].reshape(-1, n_agents, obs_dim)
     held_frames = worlds[-n_held:].reshape(-1, n_agents, obs_dim)
 
-    big_sizes = [k for k in config.probe_sizes if k > n_agents]
+    # larger probe teams: more copies of one robot (a mixed team has its own count)
+    big_sizes = [k for k in config.probe_sizes if k > n_agents and not getattr(env, "mixed", 0)]
     probe_frames = None
     if big_sizes:
         probe_env = _make_env(factory, config.task, n_held, max(big_sizes), seeds["probe_env"])
-        probe = collect_rollouts(probe_env, config.rollout_steps, seeds["probe_env"])
+        probe = collect_rollouts(
+            probe_env, config.rollout_steps, seeds["probe_env"], messages=team_layout
+        )
         _close(probe_env)
         probe_frames = torch.from_numpy(probe).reshape(-1, max(big_sizes), obs_dim)
 
@@ -416,7 +453,8 @@ def _pretrain(
 
     ood = {}
     for i, source in enumerate(DATA_SOURCES):
-        samplers = {k: source_sampler(source, [k], held=True) for k in sizes + config.probe_sizes}
+        probes = [k for k in config.probe_sizes if k <= n_agents or probe_frames is not None]
+        samplers = {k: source_sampler(source, [k], held=True) for k in sizes + tuple(probes)}
         rates = flag_rates(model, samplers, max(sizes), config.heldout_sets, seeds["eval"] + i)
         in_dist = source_sampler(source, sizes, held=True)(config.heldout_sets, eval_gen)
         rates["in_distribution"] = float(model.is_ood(*in_dist).float().mean())
@@ -464,6 +502,8 @@ def _pretrain(
         "n_agents": n_agents,
         "data": config.data,
         "robot": None if robot is None else str(robot),
+        "messages": "team" if team_layout else "obs",
+        "kinds": _kinds(env) if team_layout else None,
         "seed": config.seed,
         "config": asdict(config),
     }
@@ -472,6 +512,11 @@ def _pretrain(
     text = json.dumps({"checkpoint": str(out), **metrics}, indent=2) + "\n"
     atomic_write(out.with_suffix(".json"), lambda tmp: tmp.write_text(text))
     return model, metrics
+
+
+def _kinds(env) -> dict[str, list[float]]:
+    """The kinds a team-layout codec saw: group -> its kind features."""
+    return {g: env.kind_features[idx[0]].tolist() for g, idx in env.groups.items()}
 
 
 # ----------------------------------------------------------------------------------- CLI
