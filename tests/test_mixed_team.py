@@ -488,3 +488,37 @@ def test_the_cross_kind_ood_command_runs_small(tmp_path):
     result = json.loads(out.read_text())
     assert set(result["flag_rate"]) == {"in_distribution", "with_joiner"}
     assert result["team_with_joiner"] == "disc:3,diffdrive" and result["threshold"] > 0
+
+
+@pytest.mark.slow
+def test_benchmarl_trains_a_mixed_team_one_policy_per_kind(tmp_path):
+    pytest.importorskip("benchmarl")
+    from benchmarl.algorithms import IppoConfig
+    from benchmarl.experiment import Experiment, ExperimentConfig
+    from benchmarl.models import MlpConfig
+
+    from swarm_mj.benchmarl import SwarmMjTask
+
+    cfg = ExperimentConfig.get_from_yaml()
+    cfg.max_n_iters, cfg.max_n_frames = 2, None
+    cfg.on_policy_collected_frames_per_batch = 40
+    cfg.on_policy_n_envs_per_worker = 2
+    cfg.on_policy_n_minibatch_iters = 1
+    cfg.on_policy_minibatch_size = 20
+    cfg.evaluation_interval, cfg.evaluation_episodes = 40, 2
+    cfg.loggers, cfg.create_json, cfg.render, cfg.checkpoint_at_end = [], False, False, False
+    cfg.save_folder = str(tmp_path)
+    task = SwarmMjTask.DISCOVERY.get_task(
+        config={"robots": {"disc": 1, "diffdrive": 2}, "max_steps": 10}
+    )
+    experiment = Experiment(
+        task=task,
+        algorithm_config=IppoConfig.get_from_yaml(),
+        model_config=MlpConfig.get_from_yaml(),
+        critic_model_config=MlpConfig.get_from_yaml(),
+        seed=0,
+        config=cfg,
+    )
+    experiment.run()
+    assert experiment.n_iters_performed == 2
+    assert experiment.group_map == {"disc": ["agent_0"], "diffdrive": ["agent_1", "agent_2"]}
