@@ -116,9 +116,13 @@ def test_autoreset_same_step(task):
 @pytest.mark.parametrize("n_agents", [1, 2, 5, 10, 32])
 def test_any_agent_count_same_obs_dim(n_agents):
     for task in TASK_NAMES:
+        if task == "transport" and n_agents > 15:  # its payload's spawn cell: 16 cells in all
+            with pytest.raises(swarm_mj.env.ConfigError, match="cannot place"):
+                swarm_mj.make_env(task, num_envs=2, n_agents=n_agents, seed=0)
+            continue
         env = swarm_mj.make_env(task, num_envs=2, n_agents=n_agents, seed=0)
         obs, _ = env.reset()
-        assert obs.shape == (2, n_agents, 18)
+        assert obs.shape == (2, n_agents, 18 + sum(TASKS[task].extra_fields.values()))
         obs, *_ = env.step(np.zeros((2, n_agents, 2), np.float32))
         assert np.isfinite(obs).all()
 

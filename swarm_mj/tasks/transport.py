@@ -28,7 +28,8 @@ Goal               a flat disc of radius 0.15 (``goal_radius``), non-colliding,
                    spread from a random angle whose centre lies within 0.7 of the
                    arena centre on each axis)
 Spawn              robots and the payload (footprint radius 0.16 sqrt 2) without
-                   overlap (``spawn.grid_spawn``), the payload's heading uniform
+                   overlap (``spawn.grid_spawn``), the payload's heading uniform;
+                   its cells fit the payload, so at most 15 robots
 Observation slot   payload centre minus own position (world frame)
 Extra field        ``goal``: goal centre minus own position, after the shared layout
 Lidar sees         walls and the payload
