@@ -291,6 +291,7 @@ surrogate does the work, and the penalty only re-engages (x1.5 per iteration) on
 update moves the policy by more than 2 x kl_target."""
 
 DECISIVE: dict[str, Any] = {
+    "threads": 2,
     "num_envs": 64,
     "rollout_steps": 200,
     "max_steps": 200,

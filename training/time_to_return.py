@@ -45,34 +45,40 @@ THRESHOLDS = {"none": 6.0, "agnostic": 8.0}
 WINDOW = 8
 EVAL_EPISODES = 100
 REFERENCE = "reference"
-CAP_S = 600.0
-"""A sweep job that has not reached its threshold after this many seconds stops there."""
 REFERENCE_STEPS = 2_000_000
+"""The reference's budget, and where a job that has not reached its threshold stops."""
 CODEC = "results/decisive/codecs/discovery-uniform1234-s{seed}/codec.pt"  # under the repo
 """The frozen agnostic codec of each training seed (the suite's claim-1b codec)."""
 T0_VARIABLE = "SWARM_MJ_T0"
 """The job's spawn time (``time.time()`` in the parent), read by the child process."""
+
+ONE_THREAD = {"preset": "decisive", "threads": 1, "precision": "fp32"}
+"""The reference's settings with one torch thread (the physics keeps every core) in fp32:
+torch's second OpenMP thread spins on the core the physics threads need (a rollout took 8x
+longer beside other work with 2 torch threads than with 1, AMD EPYC f25 m17)."""
 
 CONFIGS: dict[str, dict[str, Any]] = {
     # the settings of commit 0ac2d38, today's default until this sweep
     REFERENCE: {"preset": "decisive"},
     # the trainer's default preset as it is in this checkout
     "default": {"preset": "default"},
-    # candidates, each over the reference's settings
-    "w64-mb12800": {"preset": "decisive", "width": 64, "minibatch_size": 12800},
-    "w64-mb12800-lr3e-3": {
+    # candidates: the reference with one torch thread, fp32, and the changes named
+    "t1": dict(ONE_THREAD),
+    "t1-w64": {**ONE_THREAD, "width": 64},
+    "t1-w64-lr2e-3": {**ONE_THREAD, "width": 64, "lr": 2e-3},
+    "t1-w64-mb3200": {**ONE_THREAD, "width": 64, "minibatch_size": 3200},
+    "t1-w64-mb3200-lr2e-3": {**ONE_THREAD, "width": 64, "minibatch_size": 3200, "lr": 2e-3},
+    "t1-w128": {**ONE_THREAD, "width": 128},
+    "t1-w64-envs32": {**ONE_THREAD, "width": 64, "num_envs": 32},
+    # seconds long, for the tests: checks the plumbing, learns nothing
+    "smoke": {
         "preset": "decisive",
-        "width": 64,
-        "minibatch_size": 12800,
-        "lr": 3e-3,
-    },
-    "w64-mb6400": {"preset": "decisive", "width": 64, "minibatch_size": 6400},
-    "w128-mb12800": {"preset": "decisive", "width": 128, "minibatch_size": 12800},
-    "w64-mb12800-envs32": {
-        "preset": "decisive",
-        "width": 64,
-        "minibatch_size": 12800,
-        "num_envs": 32,
+        "num_envs": 4,
+        "max_steps": 10,
+        "rollout_steps": 10,
+        "width": 16,
+        "minibatch_size": 40,
+        "steps": 80,
     },
 }
 """Named configurations: a TrainConfig preset and the fields over it. A name, once
@@ -98,8 +104,9 @@ class SpeedJob:
 
 
 # ---------------------------------------------------------------------- the child process
-def train_config(job: SpeedJob, threads: int):
-    """The TrainConfig of ``job``: its named configuration on the bench's task."""
+def train_config(job: SpeedJob, parallel: int = 1):
+    """The TrainConfig of ``job``: its named configuration on the bench's task (one torch
+    thread when ``parallel`` jobs share the machine)."""
     from training.config import TrainConfig
 
     fields = dict(CONFIGS[job.config])
@@ -114,21 +121,27 @@ def train_config(job: SpeedJob, threads: int):
         "comms": job.comms,
         "codec": codec,
         "seed": job.seed,
-        "threads": threads,
-        # a threshold or budget job stops by its own rule; 2M is the reference's budget
-        "steps": REFERENCE_STEPS if job.until == "2M" else steps or 100 * REFERENCE_STEPS,
+        # a threshold job stops there or at 2M steps, a budget job at its budget
+        "steps": steps or (100 * REFERENCE_STEPS if job.until == "budget" else REFERENCE_STEPS),
         "eval_every": 10**9,  # the final evaluation only
         "eval_episodes": EVAL_EPISODES,
     }
+    if parallel > 1:
+        values["threads"] = 1
     return TrainConfig.from_dict(values, preset=preset)
 
 
-def run_child(job: SpeedJob, threads: int, t0: float) -> dict[str, Any]:
-    """Train ``job`` in this process (spawned at ``t0``); returns its result record."""
-    from training.experiments.common import machine
+def run_child(job: SpeedJob, t0: float, parallel: int = 1) -> dict[str, Any]:
+    """Train ``job`` in this process (spawned at ``t0``); returns its result record.
+
+    With ``parallel`` > 1 jobs at once, each has one torch and one physics thread: their
+    seconds do not compare with a lone job's, their env steps do (the physics threads do
+    not change the numbers, and one torch thread is what the candidates run with)."""
+    from training.experiments.common import env_factory, machine
     from training.train import train
 
-    cfg = train_config(job, threads)
+    cfg = train_config(job, parallel)
+    make_env = env_factory(1) if parallel > 1 else None
     threshold = THRESHOLDS[job.comms]
     timeline: list[list[float]] = []
     returns: list[float] = []
@@ -146,17 +159,20 @@ def run_child(job: SpeedJob, threads: int, t0: float) -> dict[str, Any]:
         if reached is None and len(window) == WINDOW and sum(window) / WINDOW >= threshold:
             reached = {"seconds": round(t, 3), "steps": row["step"], "iteration": row["iteration"]}
         if job.until == "threshold":
-            return reached is not None or t >= CAP_S
+            return reached is not None
         if job.until == "budget":
             return t >= job.budget_s
         return False
 
     with tempfile.TemporaryDirectory(prefix="ttr-") as run:
-        last = train(cfg, Path(run) / "run", progress=False, stop_after=stop_after)
+        last = train(
+            cfg, Path(run) / "run", make_env=make_env, progress=False, stop_after=stop_after
+        )
         evaluation = [json.loads(line) for line in (Path(run) / "run/eval.jsonl").open()][-1]
     return {
         "job": job.to_dict(),
         "machine": machine(),
+        "parallel_jobs": parallel,
         "threshold": threshold,
         "window": WINDOW,
         "reached": reached,
@@ -164,6 +180,8 @@ def run_child(job: SpeedJob, threads: int, t0: float) -> dict[str, Any]:
         "env_steps": last["step"],
         "sps": round(last["step"] / sum(busy), 1),  # of the iterations, start-up excluded
         "startup_s": round(timeline[0][2] - busy[0], 3),
+        # the job itself loads about `threads`; more means it shared the cores
+        "load_average_at_end": [round(x, 2) for x in os.getloadavg()],
         "final_eval": {k: evaluation[k] for k in ("mean", "ci_low", "ci_high", "n")},
         "timeline": timeline,
         "config": cfg.to_dict(),
@@ -184,12 +202,12 @@ def result_path(root: Path, cpu: str, job: SpeedJob) -> Path:
     return root / cpu / f"{job.name}.json"
 
 
-def spawn(job: SpeedJob, threads: int) -> dict[str, Any]:
+def spawn(job: SpeedJob, parallel: int = 1) -> dict[str, Any]:
     """Run ``job`` in a fresh Python process, so its seconds include the start-up."""
     env = {**os.environ, T0_VARIABLE: repr(time.time())}
     argv = [sys.executable, "-m", "training.time_to_return", json.dumps(job.to_dict())]
     done = subprocess.run(
-        [*argv, "--threads", str(threads)], env=env, capture_output=True, text=True, check=False
+        [*argv, "--parallel", str(parallel)], env=env, capture_output=True, text=True, check=False
     )
     if done.returncode != 0:
         raise RuntimeError(f"{job.name} failed:\n{done.stderr[-2000:]}")
@@ -219,50 +237,56 @@ def measure(
     comms_list: list[str],
     seeds: list[int],
     until: str,
-    threads: int,
-    commit: bool,
+    parallel: int = 1,
+    commit: bool = False,
 ) -> int:
+    """Run every job not stored yet, ``parallel`` at once, each stored when it ends."""
+    from concurrent.futures import ThreadPoolExecutor
+    from threading import Lock
+
     from training.experiments.common import machine
 
-    cpu = cpu_key(machine())
-    jobs = []
-    for comms in comms_list:
-        for seed in seeds:
-            for config in configs:
-                kind = "2M" if config == REFERENCE and until == "budget" else until
-                budget = 0.0
-                if kind == "budget":
-                    budget = reference_budget(read_results(root), cpu, comms) or 0.0
-                jobs.append((SpeedJob(config, comms, seed, kind, budget), comms))
-    for job, comms in jobs:
-        if job.until == "budget" and not job.budget_s:
-            # the reference's 2M jobs come first in each seed's list, so look again now
-            budget = reference_budget(read_results(root), cpu, comms)
+    cpu, lock = cpu_key(machine()), Lock()
+
+    def one(job: SpeedJob) -> None:
+        if job.until == "budget":
+            # the reference's 2M job of each seed comes first in its list
+            budget = reference_budget(read_results(root), cpu, job.comms)
             if budget is None:
                 print(f"{job.name}: skipped, no reference 2M job on {cpu} yet", flush=True)
-                continue
+                return
             job = SpeedJob(job.config, job.comms, job.seed, job.until, round(budget, 1))
         path = result_path(root, cpu, job)
         if path.is_file():
             print(f"{job.name}: done before ({path})", flush=True)
-            continue
-        result = spawn(job, threads)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(result, indent=1) + "\n")
+            return
+        result = spawn(job, parallel)
         reached = result["reached"]
-        print(
-            f"{job.name}: "
-            + (f"{reached['seconds']:.0f} s, {reached['steps']:,} steps" if reached else "none")
-            + f"; {result['sps']:,.0f} env-steps/s; final eval {result['final_eval']['mean']:.2f}",
-            flush=True,
-        )
-        if commit:
-            subprocess.run(["git", "add", "--", str(path)], check=False, cwd=root)
-            subprocess.run(
-                ["git", "commit", "-q", "-m", f"results: speed {cpu}/{job.name}", "--", str(path)],
-                check=False,
-                cwd=root,
+        with lock:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(result, indent=1) + "\n")
+            print(
+                f"{job.name}: "
+                + (f"{reached['seconds']:.0f} s, {reached['steps']:,} steps" if reached else "none")
+                + f"; {result['sps']:,.0f} env-steps/s; eval {result['final_eval']['mean']:.2f}",
+                flush=True,
             )
+            if commit:
+                message = f"results: speed {cpu}/{job.name}"
+                for argv in (
+                    ["add", "--", str(path)],
+                    ["commit", "-q", "-m", message, "--", str(path)],
+                ):
+                    subprocess.run(["git", *argv], check=False, cwd=root)
+
+    jobs = [
+        SpeedJob(config, comms, seed, "2M" if config == REFERENCE and until == "budget" else until)
+        for comms in comms_list
+        for seed in seeds
+        for config in configs
+    ]
+    with ThreadPoolExecutor(max_workers=parallel) as pool:
+        list(pool.map(one, jobs))
     return 0
 
 
@@ -282,12 +306,14 @@ def table(root: Path) -> str:
         groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
         for r in mine:
             j = r["job"]
-            until = "2M" if j["until"] == "2M" else j["until"]
+            until = j["until"]
+            if r.get("parallel_jobs", 1) > 1:  # a screen: its steps count, its seconds do not
+                until += f", {r['parallel_jobs']} at once"
             groups.setdefault((j["comms"], j["config"], until), []).append(r)
         ref_median: dict[str, float] = {}
         for (comms, config, _), rs in sorted(groups.items()):
-            if config == REFERENCE:
-                secs = [r["reached"]["seconds"] if r["reached"] else CAP_S for r in rs]
+            if config == REFERENCE and "at once" not in until:
+                secs = [r["reached"]["seconds"] if r["reached"] else float("inf") for r in rs]
                 ref_median[comms] = min(ref_median.get(comms, 1e9), statistics.median(secs))
         for (comms, config, until), rs in sorted(groups.items()):
             rs = sorted(rs, key=lambda r: r["job"]["seed"])
@@ -299,12 +325,13 @@ def table(root: Path) -> str:
                 [r["reached"]["steps"] if r["reached"] else float("inf") for r in rs]
             )
             sps = statistics.median([r["sps"] for r in rs])
-            ratio = median / ref_median[comms] if comms in ref_median else float("nan")
+            comparable = comms in ref_median and "at once" not in until
+            ratio = f"{median / ref_median[comms]:.2f}" if comparable else "n/c"
             evals = statistics.mean([r["final_eval"]["mean"] for r in rs])
             budget = f" ({rs[0]['job']['budget_s']:.0f} s)" if until == "budget" else ""
             lines.append(
                 f"| {config} | {comms} | {until}{budget} | {len(rs)} | {shown} | {median:.0f} | "
-                f"{steps:,.0f} | {sps:,.0f} | {ratio:.2f} | {evals:.2f} |"
+                f"{steps:,.0f} | {sps:,.0f} | {ratio} | {evals:.2f} |"
             )
     return "\n".join(lines)
 
@@ -323,6 +350,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     group.add_argument("--out", default="results/speed", help="results folder")
     group.add_argument("--commit", action="store_true", help="git-commit each result file")
+    group.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="jobs at once, one torch and one physics thread each: screens the env steps to "
+        "the threshold (deterministic), not the seconds (stored, flagged, not comparable)",
+    )
     group.add_argument("--table", action="store_true", help="only print the table of --out")
 
 
@@ -336,7 +370,10 @@ def main(args: argparse.Namespace) -> int:
             return 2
         comms = args.comms.split(",")
         seeds = [int(s) for s in args.seeds.split(",")]
-        measure(root, configs, comms, seeds, args.until, args.threads, args.commit)
+        if args.jobs > 1 and args.until != "threshold":
+            print("--jobs > 1 screens env steps only; --until budget needs --jobs 1")
+            return 2
+        measure(root, configs, comms, seeds, args.until, args.jobs, args.commit)
     print(table(root))
     return 0
 
@@ -345,7 +382,7 @@ if __name__ == "__main__":  # the child: one job, its record as the last line of
     t0 = float(os.environ[T0_VARIABLE])
     parser = argparse.ArgumentParser()
     parser.add_argument("job")
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--parallel", type=int, default=1)
     ns = parser.parse_args()
-    record = run_child(SpeedJob(**json.loads(ns.job)), ns.threads, t0)
+    record = run_child(SpeedJob(**json.loads(ns.job)), t0, ns.parallel)
     print(json.dumps(record))

@@ -22,6 +22,7 @@ import math
 import sys
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,7 @@ from swarm_mj.errors import EXIT_USER_ERROR, UserError
 from swarm_mj.outputs import hold
 from training import checkpoint as files
 from training.checkpoint import CHECKPOINT, load_checkpoint, resolve_checkpoint  # noqa: F401
-from training.config import TrainConfig, add_config_arguments, config_overrides
+from training.config import PRESETS, TrainConfig, add_config_arguments, config_overrides
 from training.envs import MakeEnv, build_env, default_make_env  # noqa: F401
 from training.evaluate import episodes_record, evaluate_checkpoint, summary  # noqa: F401
 from training.ippo import RolloutStorage, ppo_loss, update_kl_coeff
@@ -61,19 +62,23 @@ def train(
     make_env: MakeEnv | None = None,
     episode_sink: EpisodeSink | None = None,
     progress: bool = True,
+    stop_after: Callable[[dict[str, Any]], bool] | None = None,
 ) -> dict[str, Any]:
     """Train ``cfg`` into the run folder ``out_dir``; returns the last metrics row.
 
     ``make_env(cfg, num_envs, seed, n_agents)`` builds the batched env (default: swarm_mj's);
     ``episode_sink`` receives the evaluation episodes (e.g. an MCAP writer). The folder is
     held by this process while it trains: a second trainer in it is refused.
+    ``stop_after(row)``, called with each iteration's metrics row, ends the run after that
+    iteration when it returns True (a wall-clock budget): the iteration then counts as the
+    last one, with the final evaluation and checkpoint.
     """
     run = Path(out_dir)
     with hold(run, what="run folder", folder=True):
-        return _train(cfg, run, resume, make_env, episode_sink, progress)
+        return _train(cfg, run, resume, make_env, episode_sink, progress, stop_after)
 
 
-def _train(cfg, run, resume, make_env, episode_sink, progress) -> dict[str, Any]:
+def _train(cfg, run, resume, make_env, episode_sink, progress, stop_after) -> dict[str, Any]:
     from tqdm import tqdm
 
     torch.set_num_threads(cfg.threads)
@@ -192,7 +197,7 @@ def _train(cfg, run, resume, make_env, episode_sink, progress) -> dict[str, Any]
             "sps": B * T / (rollout_time + update_time),
         }
         files.append_jsonl(run / "metrics.jsonl", row)
-        last = iteration + 1 == cfg.num_iterations
+        last = iteration + 1 == cfg.num_iterations or bool(stop_after and stop_after(row))
         if eval_env is not None and ((iteration + 1) % cfg.eval_every == 0 or last):
             term_sums: dict[str, np.ndarray] = {}
             returns, lengths = run_episodes(
@@ -215,6 +220,8 @@ def _train(cfg, run, resume, make_env, episode_sink, progress) -> dict[str, Any]
             save_checkpoint(iteration + 1)
         bar.update(B * T)
         bar.set_postfix(ret=f"{row['episode_return']:.2f}", sps=f"{row['sps']:.0f}", refresh=False)
+        if last:
+            break
     bar.close()
     if episode_sink is not None:
         episode_sink.close()
@@ -327,10 +334,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--preset",
-        choices=("default", "paper"),
+        choices=tuple(PRESETS),
         default=None,
-        help="default: learns Discovery in 2M steps on 2 cores; paper: the "
-        "paper's VMAS table (see training/config.py)",
+        help="default: the fastest to a learnt policy on 2 cores (python -m "
+        "training.bench_train --time-to-return); decisive: the settings the pre-registered "
+        "suite ran with; paper: the paper's VMAS table (see training/config.py)",
     )
     parser.add_argument(
         "--resume", action="store_true", help="continue the run in --out from its last checkpoint"

@@ -57,6 +57,9 @@ MCAP_SCENE_WORLDS = 2
 """Worlds drawn in the Foxglove scene of an evaluation MCAP (all worlds are still logged)."""
 NOISE_STREAM = 7
 """Seed stream of the Gaussian-noise observations (apart from the trainer's streams 1-3)."""
+SUITE_PRESET = "decisive"
+"""The TrainConfig preset under every budget's overrides: the settings the suite registered,
+which later changes of the trainer's defaults leave alone."""
 
 
 class ExperimentError(UserError):
@@ -632,7 +635,9 @@ def _train(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
     from training.train import CHECKPOINT, train
 
     codec = str(root / job.codec_from / CODEC_FILE) if job.codec_from else None
-    cfg = TrainConfig.from_dict({**job.config, "codec": codec, "threads": threads})
+    cfg = TrainConfig.from_dict(
+        {**job.config, "codec": codec, "threads": threads}, preset=SUITE_PRESET
+    )
     # an extension of a shorter finished run: unfinished again until it reaches its steps
     (folder / DONE).unlink(missing_ok=True)
     resume = (folder / CHECKPOINT).is_file()
@@ -721,7 +726,7 @@ def _random(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
     from training.evaluate import episodes_record
     from training.policy import head_for
 
-    cfg = TrainConfig.from_dict({**job.config, "threads": threads})
+    cfg = TrainConfig.from_dict({**job.config, "threads": threads}, preset=SUITE_PRESET)
     env = env_factory(threads)(cfg, cfg.eval_episodes, cfg.eval_seed)
     head, rng = head_for(env), np.random.default_rng(cfg.eval_seed)
     term_sums: dict[str, np.ndarray] = {}

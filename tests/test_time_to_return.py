@@ -1,0 +1,116 @@
+"""Time to result: the suite's preset stays the settings it registered, a run can stop at a
+wall-clock rule, and ``bench_train --time-to-return`` measures and tabulates from files."""
+
+from __future__ import annotations
+
+import json
+
+from training import time_to_return as ttr
+from training import train as train_cli
+from training.config import PRESETS, TrainConfig
+from training.experiments import common
+
+DEFAULTS_0AC2D38 = dict(
+    threads=2,
+    num_envs=64,
+    rollout_steps=200,
+    max_steps=200,
+    steps=2_000_000,
+    latent_dim=72,
+    max_set_size=32,
+    codec_metrics_every=10,
+    standardise_latent=True,
+    width=256,
+    depth=2,
+    agent_id=False,
+    init_log_std=0.0,
+    lr=1e-3,
+    adam_eps=1e-5,
+    gamma=0.99,
+    gae_lambda=0.9,
+    clip=0.2,
+    kl_coeff=0.01,
+    kl_target=0.01,
+    vf_coeff=1.0,
+    ent_coeff=0.0,
+    num_epochs=4,
+    minibatch_size=1600,
+    max_grad_norm=0.5,
+    norm_adv=True,
+    checkpoint_every=10,
+    eval_every=10,
+    eval_episodes=20,
+    eval_seed=12345,
+)
+"""The trainer's defaults at commit 0ac2d38, the settings the decisive suite ran with."""
+
+
+def test_the_decisive_preset_is_the_suites_settings():
+    cfg = TrainConfig.from_dict({}, preset="decisive")
+    assert {k: getattr(cfg, k) for k in DEFAULTS_0AC2D38} == DEFAULTS_0AC2D38
+    assert cfg.precision == TrainConfig(precision="auto").precision  # auto, as it was
+    assert train_cli.build_parser().parse_args(["--out", "x", "--preset", "decisive"]).preset
+
+
+def test_experiments_build_runs_from_the_decisive_preset_not_the_default(tmp_path, monkeypatch):
+    # a change of the trainer's defaults must not reach a run of the suite
+    monkeypatch.setitem(PRESETS, "default", {"lr": 0.123, "clip": 0.3})
+    budget = common.resolve_budget("smoke")
+    job = common.train_job(budget, "discovery", 0)
+    common.execute(job, tmp_path, threads=1)
+    saved = json.loads((tmp_path / job.name / "config.json").read_text())["train"]
+    assert (saved["lr"], saved["clip"]) == (1e-3, 0.2)
+    assert saved["width"] == budget.train["width"]  # the budget's overrides still apply
+
+
+def test_stop_after_ends_the_run_with_its_final_evaluation_and_checkpoint(tmp_path):
+    cfg = TrainConfig.from_dict(
+        dict(num_envs=2, max_steps=10, rollout_steps=10, width=8, minibatch_size=20, threads=1)
+        | dict(steps=5 * 20, eval_every=100, eval_episodes=2, checkpoint_every=0)
+    )
+    seen = []
+    last = train_cli.train(
+        cfg, tmp_path, progress=False, stop_after=lambda row: seen.append(row) or len(seen) == 2
+    )
+    assert last["iteration"] == 2 and [r["iteration"] for r in seen] == [1, 2]
+    rows = (tmp_path / "metrics.jsonl").read_text().splitlines()
+    evals = [json.loads(line) for line in (tmp_path / "eval.jsonl").read_text().splitlines()]
+    assert len(rows) == 2 and [e["iteration"] for e in evals] == [2]
+    assert train_cli.load_checkpoint(tmp_path / "checkpoint.pt")["iteration"] == 2
+
+
+def test_a_job_runs_in_its_own_process_and_the_table_comes_from_the_files(tmp_path):
+    record = ttr.spawn(ttr.SpeedJob("smoke", "none", 0, "threshold"))
+    assert record["reached"] is None  # 80 steps learn nothing
+    assert record["env_steps"] == 80 and record["final_eval"]["n"] == ttr.EVAL_EPISODES
+    assert record["config"]["width"] == 16 and record["startup_s"] > 0
+    # its seconds count from the spawn: the start-up (imports) comes before the first row
+    assert record["timeline"][0][2] > record["startup_s"] > 0
+    cpu = ttr.cpu_key(record["machine"])
+
+    def fake(config, seed, seconds):
+        out = json.loads(json.dumps(record))
+        out["job"] = ttr.SpeedJob(config, "none", seed, "threshold").to_dict()
+        out["reached"] = {"seconds": seconds, "steps": 1000 * seconds, "iteration": 3}
+        return out
+
+    for seed, (ref, new) in enumerate([(100, 30), (120, 20), (80, 40)]):
+        for config, seconds in ((ttr.REFERENCE, ref), ("w64-mb12800", new)):
+            job = ttr.SpeedJob(config, "none", seed, "threshold")
+            path = ttr.result_path(tmp_path, cpu, job)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(fake(config, seed, seconds)))
+    rows = {line.split("|")[1].strip(): line for line in ttr.table(tmp_path).splitlines()[3:]}
+    assert "| 30, 20, 40 | 30 |" in rows["w64-mb12800"]  # per seed, then the median
+    assert "| 0.30 |" in rows["w64-mb12800"]  # median 30 s over the reference's 100 s
+    assert "| 100, 120, 80 | 100 |" in rows[ttr.REFERENCE]
+
+
+def test_cpu_kinds_get_their_own_folder():
+    amd = {"cpu_id": "AuthenticAMD family 25 model 17 stepping 1"}
+    intel = {"cpu_id": "GenuineIntel family 6 model 143 stepping 8"}
+    assert (ttr.cpu_key(amd), ttr.cpu_key(intel), ttr.cpu_key({})) == (
+        "amd-f25-m17",
+        "intel-f6-m143",
+        "unknown",
+    )
