@@ -14,13 +14,15 @@ resets), forward hooks on the collector's policy module (actor forward and actio
 counted inside ``collector.rollout`` only), ``algorithm.process_batch`` (value pass + GAE)
 and ``Experiment._optimizer_loop`` (one minibatch: sample, loss, backward, grad clip, Adam).
 
-Matched settings, as our ``TrainConfig`` defaults: 64 envs x 200 steps = 12,800 env-steps
-(BenchMARL "frames") per iteration, 4 epochs, minibatches of 1,600 agent samples (400 frames
-of 4 agents: 32 minibatches per epoch), actor and critic [256, 256] Tanh MLPs with parameters
-shared across the 4 agents, continuous actions, gamma 0.99, GAE lambda 0.9, PPO clip 0.2,
-entropy 0, critic coefficient 1, Adam lr 1e-3 (ours; BenchMARL's default is 5e-5) with eps
-1e-5, grad-norm clip 0.5, torch threads 2, VMAS Discovery episodes of 200 steps. The learning
-rate and the clip values change no timing; they are set to ours so the run is the same job.
+Matched settings, by default the suite's (``--preset decisive``, the trainer's defaults
+until the time-to-result change; ``bench_train`` also passes its profiled run's): 64 envs x
+200 steps = 12,800 env-steps (BenchMARL "frames") per iteration, 4 epochs, minibatches of
+1,600 agent samples (400 frames of 4 agents: 32 minibatches per epoch), actor and critic
+[256, 256] Tanh MLPs with parameters shared across the 4 agents, continuous actions, gamma
+0.99, GAE lambda 0.9, PPO clip 0.2, entropy 0, critic coefficient 1, Adam lr 1e-3 (ours;
+BenchMARL's default is 5e-5) with eps 1e-5, grad-norm clip 0.5, torch threads 2, VMAS
+Discovery episodes of 200 steps. The learning rate and the clip values change no timing;
+they are set to ours so the run is the same job.
 
 ``measure`` needs the optional extras ``.[benchmarl]`` and ``.[bench]`` (vmas); ``available``
 says whether they import. Nothing is written into the repository: BenchMARL's experiment

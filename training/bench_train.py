@@ -39,7 +39,7 @@ import torch
 from torch import nn
 
 from training import time_to_return
-from training.config import TrainConfig, bf16_is_fast
+from training.config import PRESETS, TrainConfig, bf16_is_fast
 from training.envs import default_make_env
 from training.ippo import ActorCritic, RolloutStorage
 from training.policy import build_policy
@@ -101,7 +101,7 @@ def random_codec(folder: Path, obs_dim: int, latent: int = 72) -> str:
 
 
 def build(cfg: TrainConfig) -> Setup:
-    env = default_make_env(cfg, cfg.num_envs, cfg.seed, nthread=cfg.threads)
+    env = default_make_env(cfg, cfg.num_envs, cfg.seed)  # physics on every core, as in train
     policy = build_policy(cfg, env, seed=cfg.seed)
     head = policy.head
     storage = RolloutStorage(
@@ -152,7 +152,7 @@ def best_iteration(s: Setup, rounds: int) -> tuple[dict[str, float], PhaseTimer]
 
 
 def bare_env_sps(cfg: TrainConfig, steps: int) -> float:
-    env = default_make_env(cfg, cfg.num_envs, cfg.seed, nthread=cfg.threads)
+    env = default_make_env(cfg, cfg.num_envs, cfg.seed)
     rng = np.random.default_rng(0)
     env.reset(seed=0)
     shape = (env.num_envs, env.n_agents, env.act_dim)
@@ -295,7 +295,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--quick", action="store_true", help="50-step rollouts, one round: a fast, noisier look"
     )
-    parser.add_argument("--threads", type=int, default=TrainConfig.threads)
+    parser.add_argument(
+        "--preset",
+        choices=tuple(PRESETS),
+        default="default",
+        help="the run profiled: the trainer's default, or decisive (the suite's settings, "
+        "the default of commit 0ac2d38: the profile before the time-to-result change)",
+    )
+    parser.add_argument(
+        "--threads", type=int, default=None, help="torch threads (default: the preset's)"
+    )
     parser.add_argument("--rounds", type=int, default=2, help="iterations timed per figure")
     parser.add_argument("--vs-benchmarl", action="store_true", help="BenchMARL in the same run")
     parser.add_argument("--json", default=None, metavar="PATH", help="also write the figures")
@@ -315,10 +324,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.time_to_return or args.table:
         return time_to_return.main(args)
+    base = TrainConfig.from_dict(
+        {} if args.threads is None else {"threads": args.threads}, preset=args.preset
+    )
     if args.bare:
-        torch.set_num_threads(args.threads)
-        print(f"machine: {machine()}, {args.threads} thread(s), bf16 units: {bf16_is_fast()}")
-        return bare_precisions(TrainConfig(threads=args.threads).minibatch_size)
+        torch.set_num_threads(base.threads)
+        print(f"machine: {machine()}, {base.threads} thread(s), bf16 units: {bf16_is_fast()}")
+        return bare_precisions(base.minibatch_size)
     if args.json:
         from swarm_mj.outputs import check_writable
 
@@ -330,18 +342,18 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(
                 "--vs-benchmarl needs BenchMARL and VMAS: pip install -e '.[benchmarl,bench]'"
             )
-    torch.set_num_threads(args.threads)
+    torch.set_num_threads(base.threads)
     rounds = 1 if args.quick else args.rounds
-    base = TrainConfig(threads=args.threads)
     if args.quick:
         base = dataclasses.replace(base, rollout_steps=50)
     frames = base.batch_env_steps
     report: dict[str, Any] = {"machine": machine(), "frames_per_iteration": frames}
     print(f"machine: {report['machine']}")
     print(
-        f"default run: Discovery, {base.num_envs} worlds x {base.rollout_steps} steps, "
+        f"{args.preset} run: Discovery, {base.num_envs} worlds x {base.rollout_steps} steps, "
         f"{base.n_agents} agents, MLP {base.depth}x{base.width} Tanh, {base.num_epochs} epochs, "
-        f"minibatch {base.minibatch_size}, {args.threads} threads"
+        f"minibatch {base.minibatch_size}, lr {base.lr:g}, {base.threads} torch thread(s), "
+        f"{base.precision} update"
     )
     tmp = Path(tempfile.mkdtemp(prefix="bench-train-"))
 
@@ -439,25 +451,40 @@ def main(argv: list[str] | None = None) -> int:
         )
         report["projections"][budget] = row
 
-    # 5. the peer, with the same threads (BenchMARL's collection suffers most from more)
+    # 5. the peer: BenchMARL with this run's settings (matched), and, when this is not the
+    # suite's run, with the suite's settings too (what our default is compared against)
     if args.vs_benchmarl:
         from training import bench_benchmarl
 
-        peer = bench_benchmarl.measure(settings={"threads": args.threads})
-        report["benchmarl"] = peer
-        ours = report["phases"]["bf16"]["times"]
-        print(f"\n{peer['peer']}, matched settings, {args.threads} threads:")
-        header = f"{'swarm-mj (agnostic, bf16)':>26} {'BenchMARL':>12} {'ratio':>7}"
-        print(f"  {'env-steps/s':<14} {header}")
-        for phase, mine, theirs in (
-            ("collection", frames / ours["rollout"], peer["collection_sps"]),
-            ("update", frames / (ours["values"] + ours["update"]), peer["training_sps"]),
-            ("overall", frames / ours["total"], peer["total_sps"]),
-        ):
-            print(f"  {phase:<14} {mine:26,.0f} {theirs:12,.0f} {mine / theirs:6.1f}x")
+        ours = report["phases"][base.precision]["times"]
+        report["benchmarl"] = {}
+        peers = {"matched": matched_settings(base)}
+        if args.preset != "decisive":
+            peers["the suite's settings"] = matched_settings(
+                TrainConfig.from_dict({}, preset="decisive")
+            )
+        for label, settings in peers.items():
+            peer = bench_benchmarl.measure(settings=settings)
+            report["benchmarl"][label] = peer
+            print(f"\n{peer['peer']}, {label} ({settings}):")
+            header = f"{f'swarm-mj {args.preset} (agnostic)':>30} {'BenchMARL':>12} {'ratio':>7}"
+            print(f"  {'env-steps/s':<14} {header}")
+            for phase, mine, theirs in (
+                ("collection", frames / ours["rollout"], peer["collection_sps"]),
+                ("update", frames / (ours["values"] + ours["update"]), peer["training_sps"]),
+                ("overall", frames / ours["total"], peer["total_sps"]),
+            ):
+                print(f"  {phase:<14} {mine:30,.0f} {theirs:12,.0f} {mine / theirs:6.1f}x")
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2, default=str) + "\n")
     return 0
+
+
+def matched_settings(cfg: TrainConfig) -> dict[str, Any]:
+    """BenchMARL's bench settings that match ``cfg`` (``bench_benchmarl.DEFAULT_SETTINGS``)."""
+    from training import bench_benchmarl
+
+    return {k: getattr(cfg, k) for k in bench_benchmarl.DEFAULT_SETTINGS if hasattr(cfg, k)}
 
 
 _ROLLOUT = {
