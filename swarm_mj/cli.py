@@ -1,6 +1,6 @@
 """``swarm-mj``: the command-line front door.
 
-Commands that need the learning code (pretrain, train, evaluate) import ``training``
+Commands that need the learning code (pretrain, train, evaluate, export) import ``training``
 inside the command, so the library stays importable without it; they parse their own
 arguments. This is the one module of ``swarm_mj`` that may import ``training``: it also
 hands ``record --policy CHECKPOINT`` its policy loader. Every ``UserError``, and every
@@ -25,6 +25,7 @@ DELEGATED = {
     "pretrain": "training.pretrain",
     "train": "training.train",
     "evaluate": "training.evaluate",
+    "export": "training.export",
 }
 
 
@@ -33,6 +34,10 @@ def main_record(argv: list[str]) -> int:
     from swarm_mj.record.cli import main_record as record
 
     def load_policy(path: str, env):
+        if str(path).endswith(".onnx"):  # an exported policy runs without the trainer
+            from swarm_mj.deploy import load_policy as load_exported
+
+            return load_exported(path, env)
         from training.evaluate import load_policy as load
 
         return load(path, env)

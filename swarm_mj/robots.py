@@ -7,6 +7,8 @@ problem and the fix, long before a scene is compiled around it.
 
 from __future__ import annotations
 
+import hashlib
+import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -204,6 +206,24 @@ def robot_sources(robot: str | Path) -> list[Path]:
                 sources.append(candidate)
                 break
     return sources
+
+
+def robot_sha256(robot: str | Path) -> str | None:
+    """The sha256 of every file the robot compiles from (built-in name or path), None if one
+    is missing: its MJCF file's own sha256 when it includes nothing, else that of each file's
+    name (relative to the robot's folder) and bytes in turn. A run and an exported policy
+    keep it, so that a robot file edited since is refused."""
+    try:
+        sources = robot_sources(robot)
+        if len(sources) == 1:
+            return hashlib.sha256(sources[0].read_bytes()).hexdigest()
+        digest, folder = hashlib.sha256(), sources[0].parent
+        for path in sources:
+            digest.update(os.path.relpath(path, folder).encode() + b"\0")
+            digest.update(hashlib.sha256(path.read_bytes()).digest())
+        return digest.hexdigest()
+    except (UserError, OSError):
+        return None
 
 
 def _collect_includes(robot: Path, name: str | None, sources: list, seen: set) -> None:

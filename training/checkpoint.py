@@ -15,7 +15,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +23,7 @@ import torch
 
 from swarm_mj.errors import UserError, WriteError
 from swarm_mj.outputs import atomic_write
+from swarm_mj.robots import robot_sha256  # the library's: a run and an export keep it
 from training.config import TrainConfig
 
 CHECKPOINT = "checkpoint.pt"
@@ -150,25 +150,6 @@ def check_codec_unchanged(cfg: TrainConfig, saved: dict[str, Any] | None) -> Tra
 
 
 # ---------------------------------------------------------------------- the robot file
-def robot_sha256(robot: str) -> str | None:
-    """The sha256 of every file the robot compiles from (built-in name or path), None if one
-    is missing: its MJCF file's own sha256 when it includes nothing, else that of each file's
-    name (relative to the robot's folder) and bytes in turn."""
-    from swarm_mj.robots import robot_sources
-
-    try:
-        sources = robot_sources(robot)
-        if len(sources) == 1:
-            return sha256(sources[0])
-        digest, folder = hashlib.sha256(), sources[0].parent
-        for path in sources:
-            digest.update(os.path.relpath(path, folder).encode() + b"\0")
-            digest.update(hashlib.sha256(path.read_bytes()).digest())
-        return digest.hexdigest()
-    except (UserError, OSError):
-        return None
-
-
 def robot_record(cfg: TrainConfig) -> dict[str, Any]:
     return {"robot": cfg.robot, "sha256": robot_sha256(cfg.robot)}
 

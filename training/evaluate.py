@@ -23,6 +23,8 @@ import torch
 from swarm_mj.episodes import EpisodeSink, run_episodes
 from swarm_mj.errors import EXIT_USER_ERROR, UserError
 from training.checkpoint import resolve_checkpoint
+from training.config import TrainConfig
+from training.envs import build_env
 from training.policy import TRAINED, TRAINED_LINKS, Links, _Trained  # noqa: F401
 from training.policy import load_policy as policy_from_checkpoint
 
@@ -41,7 +43,13 @@ def evaluate_checkpoint(
     comm_dropout: float | None = None,
 ) -> dict[str, Any]:
     """Deterministic policy vs uniform-random actions on the same ``episodes`` seeds, with
-    the trained link conditions or those given (see ``training.policy.load_policy``)."""
+    the trained link conditions or those given (see ``training.policy.load_policy``). A
+    ``.onnx`` file (``swarm-mj export``) runs on onnxruntime (``evaluate_exported``)."""
+    if Path(path).suffix == ".onnx":
+        links_given = {"comm_range": comm_range, "comm_dropout": comm_dropout}
+        return evaluate_exported(
+            Path(path), episodes, seed, n_agents, make_env, sink, **links_given
+        )
     checkpoint = resolve_checkpoint(path)
     cfg, env, policy, ckpt = policy_from_checkpoint(
         checkpoint,
@@ -73,6 +81,67 @@ def evaluate_checkpoint(
             "trained": Links.of(cfg).to_dict(),
             "evaluated": policy.comms.links.to_dict(),
         },
+        "seed": seed,
+        "policy": summary(returns),
+        "random": summary(random_returns),
+        "returns": returns.tolist(),
+        "random_returns": random_returns.tolist(),
+    }
+
+
+def evaluate_exported(
+    path: Path,
+    episodes: int = 20,
+    seed: int | None = None,
+    n_agents: int | None = None,
+    make_env: Callable | None = None,
+    sink: EpisodeSink | None = None,
+    *,
+    comm_range: float | None | _Trained = TRAINED,
+    comm_dropout: float | None = None,
+) -> dict[str, Any]:
+    """``evaluate_checkpoint`` of an exported policy, acting through ``swarm_mj.deploy`` on
+    onnxruntime in the env its metadata describes: on the same seeds it plays the episodes
+    the torch policy plays (message dropout draws from numpy's generator instead)."""
+    from swarm_mj import deploy
+
+    links: dict[str, Any] = {}
+    if not isinstance(comm_range, _Trained):
+        links["comm_range"] = comm_range
+    if comm_dropout is not None:
+        links["comm_dropout"] = comm_dropout
+    probe = deploy.load(path, links=links or None)
+    meta = probe.metadata
+    try:
+        cfg = TrainConfig.from_dict(meta["train"])
+    except UserError as exc:
+        raise UserError(f"{path}: {exc}") from exc
+    if n_agents is not None and cfg.agent_id and n_agents != cfg.n_agents:
+        raise UserError(
+            f"this policy was trained with agent ids for {cfg.n_agents} agents; "
+            "it cannot run other counts"
+        )
+    env = build_env(make_env, cfg, episodes, cfg.eval_seed, n_agents)
+    policy = deploy.load(path, env, links=links or None, threads=cfg.threads)
+    seed = cfg.eval_seed if seed is None else seed
+    source = meta.get("source", {})
+    iteration = int(source.get("iteration", -1))
+    returns, _ = run_episodes(
+        env, policy.deterministic_act(seed), seed, cfg.max_steps, sink, iteration=iteration
+    )
+    rng = np.random.default_rng(seed)
+    random_act = lambda obs, pos: policy.random_actions(obs.shape[:2], rng)  # noqa: E731
+    random_returns, _ = run_episodes(
+        env, random_act, seed, cfg.max_steps, sink, label="random", iteration=iteration
+    )
+    return {
+        "checkpoint": str(path),
+        "iteration": iteration,
+        "global_step": int(source.get("global_step", 0)),
+        "task": cfg.task,
+        "comms": cfg.comms,
+        "n_agents": env.n_agents,
+        "links": {"trained": meta["links"], "evaluated": dict(policy.links)},
         "seed": seed,
         "policy": summary(returns),
         "random": summary(random_returns),
@@ -158,7 +227,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "run",
         metavar="RUN_OR_CHECKPOINT",
-        help="a run folder (uses its checkpoint.pt) or a checkpoint file",
+        help="a run folder (uses its checkpoint.pt), a checkpoint file, or a policy.onnx "
+        "written by swarm-mj export (runs on onnxruntime)",
     )
     parser.add_argument("--episodes", type=int, default=20, help="episodes, one per world")
     parser.add_argument(
