@@ -22,7 +22,7 @@ import math
 import sys
 import time
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +38,7 @@ from training.config import PRESETS, TrainConfig, add_config_arguments, config_o
 from training.envs import MakeEnv, build_env, default_make_env  # noqa: F401
 from training.evaluate import episodes_record, evaluate_checkpoint, summary  # noqa: F401
 from training.ippo import RolloutStorage, ppo_loss, update_kl_coeff
+from training.loggers import MetricSink, RunLog, default_sinks
 from training.policy import Comms, Links, Policy, build_policy, head_for, load_policy  # noqa: F401
 from training.rollout import collect_rollout, fill_values
 from training.timing import Timer, untimed
@@ -63,6 +64,7 @@ def train(
     episode_sink: EpisodeSink | None = None,
     progress: bool = True,
     stop_after: Callable[[dict[str, Any]], bool] | None = None,
+    metric_sinks: Sequence[MetricSink] = (),
 ) -> dict[str, Any]:
     """Train ``cfg`` into the run folder ``out_dir``; returns the last metrics row.
 
@@ -71,14 +73,17 @@ def train(
     held by this process while it trains: a second trainer in it is refused.
     ``stop_after(row)``, called with each iteration's metrics row, ends the run after that
     iteration when it returns True (a wall-clock budget): the iteration then counts as the
-    last one, with the final evaluation and checkpoint.
+    last one, with the final evaluation and checkpoint. ``metric_sinks`` (``training.loggers``:
+    TensorBoard, W&B) receive every row after ``metrics.jsonl`` / ``eval.jsonl`` hold it.
     """
     run = Path(out_dir)
     with hold(run, what="run folder", folder=True):
-        return _train(cfg, run, resume, make_env, episode_sink, progress, stop_after)
+        return _train(cfg, run, resume, make_env, episode_sink, progress, stop_after, metric_sinks)
 
 
-def _train(cfg, run, resume, make_env, episode_sink, progress, stop_after) -> dict[str, Any]:
+def _train(
+    cfg, run, resume, make_env, episode_sink, progress, stop_after, metric_sinks=()
+) -> dict[str, Any]:
     from tqdm import tqdm
 
     torch.set_num_threads(cfg.threads)
@@ -121,6 +126,7 @@ def _train(cfg, run, resume, make_env, episode_sink, progress, stop_after) -> di
             "versions": {"torch": torch.__version__, "numpy": np.__version__},
         },
     )
+    log = RunLog(run, metric_sinks)  # the files (cut to the checkpoint), then the sinks
     storage = RolloutStorage(
         T,
         B,
@@ -196,7 +202,7 @@ def _train(cfg, run, resume, make_env, episode_sink, progress, stop_after) -> di
             "update_sps": B * T / update_time,
             "sps": B * T / (rollout_time + update_time),
         }
-        files.append_jsonl(run / "metrics.jsonl", row)
+        log.write("metrics", row)
         last = iteration + 1 == cfg.num_iterations or bool(stop_after and stop_after(row))
         if eval_env is not None and ((iteration + 1) % cfg.eval_every == 0 or last):
             term_sums: dict[str, np.ndarray] = {}
@@ -214,7 +220,7 @@ def _train(cfg, run, resume, make_env, episode_sink, progress, stop_after) -> di
                 "step": global_step,
                 **episodes_record(returns, lengths, term_sums),
             }
-            files.append_jsonl(run / "eval.jsonl", evaluation)
+            log.write("eval", evaluation)
             row["eval_return"] = evaluation["mean"]
         if last or (cfg.checkpoint_every and (iteration + 1) % cfg.checkpoint_every == 0):
             save_checkpoint(iteration + 1)
@@ -223,6 +229,7 @@ def _train(cfg, run, resume, make_env, episode_sink, progress, stop_after) -> di
         if last:
             break
     bar.close()
+    log.close()
     if episode_sink is not None:
         episode_sink.close()
     return row
@@ -349,6 +356,14 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="do not log evaluation episodes to MCAP (default: RUN/episodes/eval-NNN.mcap)",
     )
+    parser.add_argument(
+        "--no-tensorboard",
+        action="store_true",
+        help="no TensorBoard event files (default: RUN/tensorboard, every metric a scalar)",
+    )
+    parser.add_argument(
+        "--wandb", action="store_true", help="also log to Weights & Biases (the wandb extra)"
+    )
     add_config_arguments(parser)
     return parser
 
@@ -391,7 +406,17 @@ def main(argv: list[str] | None = None) -> int:
 
             # one new file per invocation, so a resumed run never touches an earlier file
             sink = McapEpisodeSink(files.next_episode_file(Path(args.out) / "episodes"))
-        train(cfg, args.out, resume=args.resume, progress=not args.quiet, episode_sink=sink)
+        sinks = default_sinks(
+            tensorboard=not args.no_tensorboard, wandb=args.wandb, config=cfg.to_dict()
+        )
+        train(
+            cfg,
+            args.out,
+            resume=args.resume,
+            progress=not args.quiet,
+            episode_sink=sink,
+            metric_sinks=sinks,
+        )
     except UserError as exc:
         print(f"swarm-mj train: error: {exc}", file=sys.stderr)
         raise SystemExit(EXIT_USER_ERROR) from None
