@@ -20,5 +20,6 @@ fi
 # torch is pinned to the CPU build these machines carry (an unpinned torch pulls CUDA).
 .venv/bin/python -m pip install -q --disable-pip-version-check "torch==2.13.0"
 # benchmarl brings torchrl 0.11.x, which keeps torch==2.13.0 (a later torchrl may pull a
-# newer CUDA torch; the extras pin below 0.12): CI runs the TorchRL and BenchMARL tests too.
-.venv/bin/python -m pip install -q --disable-pip-version-check -e ".[dev,benchmarl]" "torch==2.13.0"
+# newer CUDA torch; the extras pin below 0.12): CI runs the TorchRL and BenchMARL tests too,
+# and builds the docs (the docs extra).
+.venv/bin/python -m pip install -q --disable-pip-version-check -e ".[dev,benchmarl,docs]" "torch==2.13.0"
