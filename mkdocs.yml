@@ -44,6 +44,7 @@ plugins:
             separate_signature: true
             merge_init_into_class: true
             show_if_no_docstring: false
+            show_labels: false
 
 markdown_extensions:
   - admonition
@@ -81,4 +82,12 @@ nav:
   - Architecture: architecture.md
   - API reference:
       - api/index.md
-      - api/tasks.md
+      - The env: api/env.md
+      - Views: api/views.md
+      - Tasks: api/tasks.md
+      - Robots and scenes: api/robots.md
+      - Communication: api/comms.md
+      - Recording: api/record.md
+      - Deployment: api/deploy.md
+      - Errors, configs, flags: api/errors.md
+      - Training: api/training.md
