@@ -76,6 +76,8 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "t1-w64-lr2e-3-e2": {**ONE_THREAD, "width": 64, "lr": 2e-3, "num_epochs": 2},
     "t1-w64-mb3200-lr3e-3": {**ONE_THREAD, "width": 64, "minibatch_size": 3200, "lr": 3e-3},
     "t1-w32-lr2e-3": {**ONE_THREAD, "width": 32, "lr": 2e-3},
+    "t1-w64-lr2e-3-envs16": {**ONE_THREAD, "width": 64, "lr": 2e-3, "num_envs": 16},
+    "t1-w128-lr2e-3-envs32": {**ONE_THREAD, "width": 128, "lr": 2e-3, "num_envs": 32},
     # seconds long, for the tests: checks the plumbing, learns nothing
     "smoke": {
         "preset": "decisive",
