@@ -17,6 +17,10 @@ spaces:
 
 An example that needs an optional extra that is missing (it imports a module that is not
 installed, or a view says its library is missing) is skipped, naming the module.
+
+The commands a page shows (``swarm-mj CMD ...``, ``python -m MODULE ...``, in shell blocks
+and inline code) are not run, but every ``--flag`` they use must appear in their
+command's ``--help``.
 """
 
 from __future__ import annotations
@@ -226,3 +230,74 @@ def test_the_examples_are_found():
     assert all(
         name in FIXTURES for e in ALL for name in e.options.get("fixture", "").split(",") if name
     )
+
+
+# The commands the pages show, in shell blocks and in inline code: every --flag they use
+# must be one their command's --help lists (so a renamed or dropped flag fails here).
+COMMAND = re.compile(r"^(swarm-mj [a-z][\w-]*|python -m [\w.]+(?: [a-z][\w-]*)?)")
+INLINE = re.compile(r"`((?:swarm-mj|python -m) [^`]+)`")
+HISTORY = ("docs/history/", "docs/results.md", "docs/preregistration.md")  # records, not help
+
+
+def _commands(page: Path) -> list[str]:
+    text = page.read_text()
+    found = [" ".join(m.group(1).split()) for m in INLINE.finditer(text)]
+    for example in collect(page):
+        if example.language in ("bash", "sh"):
+            for line in example.code.replace("\\\n", " ").splitlines():
+                found.append(" ".join(line.split(" #")[0].split()))
+    return [c for c in found if COMMAND.match(c)]
+
+
+def _help(command: str) -> str:
+    """The --help text of `swarm-mj CMD` or `python -m MODULE [SUBCOMMAND]`."""
+    import contextlib
+    import io
+    import runpy
+
+    words = command.split()
+    out = io.StringIO()
+    if words[0] == "swarm-mj":
+        from swarm_mj.cli import main
+
+        run, argvs = (lambda argv: main(argv)), [[words[1], "--help"]]
+    else:
+        module = words[2]
+
+        def run(argv):
+            saved = sys.argv
+            sys.argv = [module, *argv]
+            try:
+                runpy.run_module(module, run_name="__main__", alter_sys=False)
+            finally:
+                sys.argv = saved
+
+        argvs = [[*words[3:4], "--help"], ["--help"]] if len(words) > 3 else [["--help"]]
+    for argv in argvs:
+        out.seek(0)
+        out.truncate()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+            try:
+                run(argv)
+            except SystemExit as exit:
+                if exit.code in (0, None):
+                    return out.getvalue()
+    raise AssertionError(f"`{command} --help` does not run")
+
+
+@pytest.mark.parametrize(
+    "page",
+    [p for p in PAGES if not str(p.relative_to(ROOT)).startswith(HISTORY) and _commands(p)],
+    ids=lambda p: str(p.relative_to(ROOT)),
+)
+def test_every_flag_of_a_shown_command_exists(page: Path):
+    helps: dict[str, str] = {}
+    wrong = []
+    for command in _commands(page):
+        key = COMMAND.match(command).group(1)
+        if key not in helps:
+            helps[key] = _help(key)
+        for flag in re.findall(r"(?<![\w-])(--[a-z][\w-]*)", command):
+            if not re.search(rf"(?<![\w-]){re.escape(flag)}(?![\w-])", helps[key]):
+                wrong.append(f"{command!r}: {flag}")
+    assert not wrong, f"{page.relative_to(ROOT)} shows flags their command lacks: {wrong}"
