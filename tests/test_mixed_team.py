@@ -453,11 +453,11 @@ def test_messages_are_one_element_layout_for_every_kind():
     assert ((msg >= low) & (msg <= high)).all()
 
 
-def test_codec_pretrains_on_mixed_rollouts_and_a_team_codec_is_refused_by_training(tmp_path):
+def test_codec_pretrains_on_mixed_rollouts_and_a_mixed_run_trains_on_it(tmp_path):
     from swarm_mj.comms import SetAutoencoder
-    from swarm_mj.errors import UserError
-    from training.envs import check_one_kind
+    from training.config import TrainConfig
     from training.pretrain import PretrainConfig, pretrain
+    from training.train import train
 
     config = PretrainConfig(
         task="discovery",
@@ -474,9 +474,11 @@ def test_codec_pretrains_on_mixed_rollouts_and_a_team_codec_is_refused_by_traini
     assert codec.obs_dim == 22 and codec.metadata["messages"] == "team"
     assert set(codec.metadata["kinds"]) == {"disc", "diffdrive"}
     assert "kind" in metrics["heldout"]["r2"]
-    env = swarm_mj.make_env("discovery", robots=MIXED)
-    with pytest.raises(UserError, match="mixed team .*train each kind alone"):
-        check_one_kind(env)
+    # the frozen team codec reads the mixed run's messages (tests/test_train_mixed.py: more)
+    cfg = dict(robot="disc:2,diffdrive:2", comms="agnostic", codec=str(tmp_path / "codec.pt"))
+    cfg.update(num_envs=2, rollout_steps=5, max_steps=5, steps=10, width=16, eval_every=0)
+    row = train(TrainConfig.from_dict(cfg), tmp_path / "run", progress=False)
+    assert row["codec/recon_error"] > 0 and "diffdrive/policy_loss" in row
 
 
 def test_the_cross_kind_ood_command_runs_small(tmp_path):

@@ -41,16 +41,15 @@ def build_env(make_env: MakeEnv | None, cfg: TrainConfig, num_envs: int, seed: i
         env = (make_env or default_make_env)(cfg, num_envs, seed, n_agents)
     except (ValueError, KeyError, TypeError, FileNotFoundError) as exc:
         raise UserError(f"cannot build the {cfg.task!r} env: {exc}") from exc
-    check_one_kind(env)
     return env
 
 
-def check_one_kind(env) -> None:
-    """Refuse a mixed team, which IPPO here does not train yet (one policy per kind is the
-    plan): one message naming the team and what works today."""
+def check_one_kind(env, what: str = "this command") -> None:
+    """Refuse a mixed team where only one robot kind works (``swarm-mj train`` trains a
+    mixed team with one policy per kind): one message naming the team and what works."""
     if getattr(env, "mixed", False):
         raise UserError(
-            f"robot {env.config.robot!r} is a mixed team ({env.team.describe()}); swarm-mj "
-            "train, evaluate and record --policy take one robot kind so far: train each kind "
-            "alone, or train the team with BenchMARL (swarm_mj.benchmarl: one group per kind)"
+            f"robot {env.config.robot!r} is a mixed team ({env.team.describe()}); {what} "
+            "takes one robot kind: train each kind alone, or use the team's run as it is "
+            "(swarm-mj evaluate, record --policy)"
         )

@@ -66,7 +66,7 @@ def evaluate_checkpoint(
         env, policy.deterministic_act(seed), seed, cfg.max_steps, sink, iteration=ckpt["iteration"]
     )
     rng = np.random.default_rng(seed)
-    random_act = lambda obs, pos: policy.head.random(obs.shape[:2], rng)  # noqa: E731
+    random_act = lambda obs, pos: policy.random_env_actions(obs, rng)  # noqa: E731
     random_returns, _ = run_episodes(
         env, random_act, seed, cfg.max_steps, sink, label="random", iteration=ckpt["iteration"]
     )

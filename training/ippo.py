@@ -175,8 +175,10 @@ class RolloutStorage:
     ``inputs`` holds each sample's policy input ``[latent, own obs]`` as computed at
     rollout time, so a frozen encoder runs once per step and never again per epoch;
     ``set_x`` / ``set_mask`` hold the raw sets when the encoder is trained and must be
-    re-run with gradients in the update. ``next_values[t]`` is V of the state after step t
-    (the next obs, or the ended episode's final obs), used by ``gae``.
+    re-run with gradients in the update. One group of a mixed team (N of its agents) hears
+    sets of ``set_size`` elements (the whole team) of ``element_dim`` (the message size).
+    ``next_values[t]`` is V of the state after step t (the next obs, or the ended
+    episode's final obs), used by ``gae``.
     """
 
     def __init__(
@@ -190,13 +192,17 @@ class RolloutStorage:
         action_shape: tuple[int, ...] = (),
         action_dtype: torch.dtype = torch.float32,
         store_sets: bool = False,
+        set_size: int | None = None,
+        element_dim: int | None = None,
     ):
         T, B, N = steps, num_envs, n_agents
+        S = N if set_size is None else set_size  # a group's agents hear the whole team
+        E = obs_dim if element_dim is None else element_dim  # a mixed team's message size
         self.shape = (T, B, N)
         self.obs = torch.zeros(T, B, N, obs_dim)
         self.inputs = torch.zeros(T, B, N, in_dim)
-        self.set_x = torch.zeros(T, B, N, N, obs_dim) if store_sets else None
-        self.set_mask = torch.zeros(T, B, N, N, dtype=torch.bool) if store_sets else None
+        self.set_x = torch.zeros(T, B, N, S, E) if store_sets else None
+        self.set_mask = torch.zeros(T, B, N, S, dtype=torch.bool) if store_sets else None
         self.actions = torch.zeros(T, B, N, *action_shape, dtype=action_dtype)
         self.dist_params = torch.zeros(T, B, N, param_dim)
         self.logprobs = torch.zeros(T, B, N)

@@ -1,7 +1,8 @@
 """The rollout phase of an IPPO iteration: act in every world, store, bootstrap the values.
 
 ``collect_rollout`` runs only the policy per step and leaves the values to ``fill_values``,
-one batched critic pass over every visited state (big matmuls are the fast ones).
+one batched critic pass over every visited state (big matmuls are the fast ones). A mixed
+team (``TeamPolicy``) fills one storage per group; ``fill_values`` then runs per group.
 """
 
 from __future__ import annotations
@@ -14,14 +15,14 @@ import torch
 
 from training.config import TrainConfig
 from training.ippo import RolloutStorage
-from training.policy import Policy
+from training.policy import Policy, TeamPolicy
 from training.timing import Timer, untimed
 
 
 def collect_rollout(
     env,
-    policy: Policy,
-    storage: RolloutStorage,
+    policy: Policy | TeamPolicy,
+    storage: RolloutStorage | dict[str, RolloutStorage],
     generator: torch.Generator,
     reset_seed: int,
     cfg: TrainConfig,
@@ -32,10 +33,13 @@ def collect_rollout(
     Only the policy runs per step; the values are left to ``fill_values``, one batched pass
     over every visited state. Returns the finished episodes' statistics and what
     ``fill_values`` needs to bootstrap: the inputs after the last step and, per step with
-    a time-limit end, the inputs of the ended episodes' final obs.
+    a time-limit end, the inputs of the ended episodes' final obs. A team (``TeamPolicy``
+    with a dict group -> storage) gets that bootstrap per group.
     """
-    T, B, N = storage.shape
-    head, comms = policy.head, policy.comms
+    team = policy if isinstance(policy, TeamPolicy) else TeamPolicy.of(policy)
+    storages = storage if isinstance(storage, dict) else {next(iter(team.policies)): storage}
+    T = next(iter(storages.values())).shape[0]
+    comms = team.comms
     obs, info = env.reset(seed=reset_seed)
     returns, lengths, term_totals = [], [], defaultdict(list)
     term_running: dict[str, np.ndarray] = {}
@@ -43,9 +47,10 @@ def collect_rollout(
     final_inputs: list[tuple[int, torch.Tensor]] = []
     for t in range(T):
         with timer("policy (sets, codec, forward, sampling)"):
-            out = policy.step(obs, env.agent_positions(), generator)
+            out = team.step(obs, env.agent_positions(), generator)
         with timer("storage writes"):
-            _store(storage, t, out, head)
+            for group, part in out["groups"].items():
+                _store(storages[group], t, part, team.policies[group].head)
         if out["sets"] is not None and t % cfg.codec_metrics_every == 0:
             with timer("codec metrics"):
                 codec_rows.append(comms.metrics(*out["sets"]))
@@ -54,13 +59,16 @@ def collect_rollout(
             obs, rewards, terminated, truncated, info = env.step(out["env_actions"])
         with timer("bookkeeping"):
             terminated, truncated = np.asarray(terminated), np.asarray(truncated)
-            storage.rewards[t] = torch.from_numpy(np.asarray(rewards, dtype=np.float32))
-            storage.terminated[t] = torch.from_numpy(terminated)
-            storage.truncated[t] = torch.from_numpy(truncated)
+            rewards = np.asarray(rewards, dtype=np.float32)
+            for group, part in storages.items():  # a one-kind team's group is every agent
+                own = rewards if not team.mixed else rewards[:, team.groups[group]]
+                part.rewards[t] = torch.from_numpy(own)
+                part.terminated[t] = torch.from_numpy(terminated)
+                part.truncated[t] = torch.from_numpy(truncated)
         if truncated.any():  # time-limit ends bootstrap with V(final obs)
             with timer("final-obs inputs"):
                 final_pos = _final_positions(info, env, comms.links.comm_range)
-                final_inputs.append((t, policy.observe(info["final_obs"], final_pos, generator)))
+                final_inputs.append((t, team.observe(info["final_obs"], final_pos, generator)))
         with timer("bookkeeping"):
             for name, term in info.get("reward_terms", {}).items():
                 term_running[name] = term_running.get(name, 0.0) + np.asarray(term)
@@ -71,7 +79,7 @@ def collect_rollout(
                 for name, running in term_running.items():
                     term_totals[name] += running[done].tolist()
                     running[done] = 0.0
-    last_inputs = policy.observe(obs, env.agent_positions(), generator)
+    last_inputs = team.observe(obs, env.agent_positions(), generator)
     episodes = {
         "episode_return": float(np.mean(returns)) if returns else math.nan,
         "episode_length": float(np.mean(lengths)) if lengths else math.nan,
@@ -82,7 +90,11 @@ def collect_rollout(
             for k in (codec_rows[0] if codec_rows else {})
         },
     }
-    return episodes, (last_inputs, final_inputs)
+    bootstrap = {
+        group: (last_inputs[group], [(t, inputs[group]) for t, inputs in final_inputs])
+        for group in storages
+    }
+    return episodes, bootstrap if isinstance(storage, dict) else next(iter(bootstrap.values()))
 
 
 def _store(storage: RolloutStorage, t: int, out: dict, head) -> None:
@@ -91,8 +103,8 @@ def _store(storage: RolloutStorage, t: int, out: dict, head) -> None:
     storage.obs[t] = out["obs"]
     storage.inputs[t] = out["x"].reshape(B, N, -1)
     if storage.set_x is not None:
-        storage.set_x[t] = out["sets"][0].reshape(B, N, N, -1)
-        storage.set_mask[t] = out["sets"][1].reshape(B, N, N)
+        storage.set_x[t] = out["sets"][0].reshape(storage.set_x.shape[1:])
+        storage.set_mask[t] = out["sets"][1].reshape(storage.set_mask.shape[1:])
     storage.actions[t] = out["actions"].reshape(B, N, *head.action_shape)
     storage.dist_params[t] = out["params"].reshape(B, N, -1)
     storage.logprobs[t] = head.log_prob(out["params"], out["actions"]).reshape(B, N)
@@ -125,5 +137,8 @@ def _final_positions(info: dict, env, comm_range: float | None) -> np.ndarray:
         return env.agent_positions()  # unused: full connectivity ignores positions
     if "final_positions" in info:
         return info["final_positions"]
-    # the observation carries the world-frame position (obs_fields["pos"])
+    # the observation carries the world-frame position (obs_fields["pos"]), and so does a
+    # mixed team's message of every robot (message_fields["pos"])
+    if isinstance(info["final_obs"], dict):
+        return env.messages(info["final_obs"])[..., env.message_fields["pos"]]
     return info["final_obs"][..., env.obs_fields["pos"]]

@@ -4,7 +4,14 @@
 iteration collect a rollout, fill the values, compute GAE, run the PPO epochs, adapt the KL
 coefficient, log, evaluate, checkpoint. The phases follow it in this file; the building
 blocks are elsewhere: ``ippo`` (networks, heads, storage, GAE, the loss), ``policy``
-(links, comms, the policy), ``checkpoint`` (the run folder), ``evaluate``.
+(links, comms, the policy, the team), ``checkpoint`` (the run folder), ``evaluate``.
+
+A team is groups (``policy.TeamPolicy``): one policy and value network per robot kind, each
+with its own rollout storage, GAE, PPO epochs and KL coefficient; the optimiser, the
+generators and the comms are the team's. A one-kind team is one group, and its run folder
+keeps the plain forms (one network, one KL coefficient, unprefixed metrics) bit for bit; a
+mixed team's checkpoint and config.json say which network acts for which agents
+(``policies``), and its per-group metrics are named ``GROUP/name``.
 
 Reproducibility and --resume: every random draw comes from objects seeded by ``seed``
 (network init, one torch.Generator for actions and message dropout, one numpy Generator for
@@ -39,7 +46,16 @@ from training.envs import MakeEnv, build_env, default_make_env  # noqa: F401
 from training.evaluate import episodes_record, evaluate_checkpoint, summary  # noqa: F401
 from training.ippo import RolloutStorage, ppo_loss, update_kl_coeff
 from training.loggers import MetricSink, RunLog, default_sinks
-from training.policy import Comms, Links, Policy, build_policy, head_for, load_policy  # noqa: F401
+from training.policy import (  # noqa: F401
+    Comms,
+    Links,
+    Policy,
+    TeamPolicy,
+    build_policy,
+    build_team,
+    head_for,
+    load_policy,
+)
 from training.rollout import collect_rollout, fill_values
 from training.timing import Timer, untimed
 
@@ -96,23 +112,24 @@ def _train(
     eval_env = (
         build_env(make_env, cfg, cfg.eval_episodes, cfg.eval_seed) if cfg.eval_every else None
     )
-    B, N, T = env.num_envs, env.n_agents, cfg.rollout_steps
-    policy = build_policy(cfg, env, codec_state=ckpt["codec"] if ckpt else None, seed=cfg.seed)
-    agent, comms, head = policy.agent, policy.comms, policy.head
-    params = policy.parameters()
-    optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps)
+    B, T = env.num_envs, cfg.rollout_steps
+    # one policy per robot kind (a one-kind team: one group, one policy)
+    team = build_team(cfg, env, codec_state=ckpt["codec"] if ckpt else None, seed=cfg.seed)
+    comms = team.comms
+    optimizer = torch.optim.Adam(team.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
     generator = torch.Generator().manual_seed(_seed(cfg.seed, STREAM_ACTIONS))
     rng = np.random.default_rng(_seed(cfg.seed, STREAM_MINIBATCH))
-    kl_coeff, start, global_step = cfg.kl_coeff, 0, 0
+    kl_coeffs = {group: cfg.kl_coeff for group in team.policies}
+    start, global_step = 0, 0
     if ckpt is not None:
-        agent.load_state_dict(ckpt["agent"])
+        team.load_agent_state(ckpt["agent"])
         optimizer.load_state_dict(ckpt["optimizer"])
         generator.set_state(ckpt["torch_rng"])
         rng.bit_generator.state = ckpt["numpy_rng"]
-        kl_coeff, start, global_step = ckpt["kl_coeff"], ckpt["iteration"], ckpt["global_step"]
+        kl_coeffs = team.by_group(ckpt["kl_coeff"])
+        start, global_step = ckpt["iteration"], ckpt["global_step"]
         for name in ("metrics.jsonl", "eval.jsonl"):
             files.truncate_jsonl(run / name, start)
-    in_dim = agent.in_dim
     files.write_run_config(
         run,
         {
@@ -120,44 +137,39 @@ def _train(
             "env": env.config_dict(),
             "codec": files.codec_record(cfg) if ckpt is None else files.saved_codec_record(run),
             "robot": robot,
-            "obs_dim": env.obs_dim,
+            "obs_dim": team.plain({g: p.obs_dim for g, p in team.policies.items()}),
             "latent_dim": comms.latent_dim,
-            "policy_in_dim": in_dim,
+            "policy_in_dim": team.plain({g: p.agent.in_dim for g, p in team.policies.items()}),
+            **({"policies": team.record()} if team.mixed else {}),
             "versions": {"torch": torch.__version__, "numpy": np.__version__},
         },
     )
     log = RunLog(run, metric_sinks)  # the files (cut to the checkpoint), then the sinks
-    storage = RolloutStorage(
-        T,
-        B,
-        N,
-        env.obs_dim,
-        in_dim,
-        head.param_dim,
-        head.action_shape,
-        head.action_dtype,
-        store_sets=comms.trained,
-    )
+    storages = team.storages(T, B)  # group -> RolloutStorage
 
     def save_checkpoint(iterations_done: int) -> None:
         if comms.trained:  # the task-specific codec, loadable frozen by another run
             meta = {"task": cfg.task, "robot": cfg.robot}
-            meta["obs_fields"] = getattr(env, "obs_fields", None)
+            fields = env.message_fields if team.mixed else getattr(env, "obs_fields", None)
+            meta["obs_fields"] = fields
             meta.update(iteration=iterations_done, global_step=global_step)
-            files.ship_specific_codec(run, comms.codec, storage.set_x, storage.set_mask, meta)
+            set_x = torch.cat([s.set_x for s in storages.values()], dim=2)  # every agent's
+            set_mask = torch.cat([s.set_mask for s in storages.values()], dim=2)
+            files.ship_specific_codec(run, comms.codec, set_x, set_mask, meta)
         files.save_checkpoint(
             run,
             {
                 "iteration": iterations_done,
                 "global_step": global_step,
-                "kl_coeff": kl_coeff,
-                "agent": agent.state_dict(),
+                "kl_coeff": team.plain(kl_coeffs),
+                "agent": team.agent_state(),
                 "optimizer": optimizer.state_dict(),
                 "codec": comms.codec.state_dict() if comms.trained else None,
                 "torch_rng": generator.get_state(),
                 "numpy_rng": rng.bit_generator.state,
                 "config": cfg.to_dict(),
                 "robot": robot,  # what decides the run travels with its weights
+                **({"policies": team.record()} if team.mixed else {}),
             },
         )
 
@@ -174,30 +186,35 @@ def _train(
         # --- rollout: T steps of all B worlds from a reset seeded by (seed, iteration)
         t_start = time.perf_counter()
         reset_seed = _seed(cfg.seed, STREAM_RESET, iteration)
-        episodes, bootstrap = collect_rollout(env, policy, storage, generator, reset_seed, cfg)
+        episodes, bootstrap = collect_rollout(env, team, storages, generator, reset_seed, cfg)
         rollout_time = time.perf_counter() - t_start
 
-        # --- update: values in one batched pass, GAE, then the PPO epochs
+        # --- update, group by group: values in one batched pass, GAE, then the PPO epochs
         t_update = time.perf_counter()
-        fill_values(policy, storage, *bootstrap)
-        storage.compute_returns(cfg.gamma, cfg.gae_lambda)
-        losses = ppo_update(policy, optimizer, params, storage, cfg, kl_coeff, rng)
-        kl_used, kl_coeff = kl_coeff, update_kl_coeff(kl_coeff, losses["kl"], cfg.kl_target)
+        stats: dict[str, dict[str, float]] = {}
+        for group, policy in team.policies.items():
+            storage, kl_used = storages[group], kl_coeffs[group]
+            fill_values(policy, storage, *bootstrap[group])
+            storage.compute_returns(cfg.gamma, cfg.gae_lambda)
+            losses = ppo_update(policy, optimizer, policy.parameters(), storage, cfg, kl_used, rng)
+            kl_coeffs[group] = update_kl_coeff(kl_used, losses["kl"], cfg.kl_target)
+            stats[group] = {
+                **losses,
+                "kl_coeff": kl_used,
+                "kl_coeff_next": kl_coeffs[group],
+                "explained_variance": _explained_variance(storage),
+            }
         update_time = time.perf_counter() - t_update
         global_step += B * T
 
         # --- log, evaluate, checkpoint
-        var_returns = float(storage.returns.var())
-        unexplained = float((storage.returns - storage.values).var())
+        rewards = torch.cat([s.rewards.reshape(-1) for s in storages.values()])
         row = {
             "iteration": iteration + 1,
             "step": global_step,
             **episodes,
-            "reward_per_step": float(storage.rewards.mean()),
-            **losses,
-            "kl_coeff": kl_used,
-            "kl_coeff_next": kl_coeff,
-            "explained_variance": 1 - unexplained / var_returns if var_returns > 0 else math.nan,
+            "reward_per_step": float(rewards.mean()),
+            **_group_stats(team, stats),
             "rollout_sps": B * T / rollout_time,
             "update_sps": B * T / update_time,
             "sps": B * T / (rollout_time + update_time),
@@ -208,7 +225,7 @@ def _train(
             term_sums: dict[str, np.ndarray] = {}
             returns, lengths = run_episodes(
                 eval_env,
-                policy.deterministic_act(cfg.eval_seed),
+                team.deterministic_act(cfg.eval_seed),
                 cfg.eval_seed,
                 cfg.max_steps,
                 episode_sink,
@@ -236,6 +253,21 @@ def _train(
 
 
 # ---------------------------------------------------------------------- the phases
+def _explained_variance(storage: RolloutStorage) -> float:
+    """1 - Var(returns - values) / Var(returns) of one group's rollout."""
+    var_returns = float(storage.returns.var())
+    unexplained = float((storage.returns - storage.values).var())
+    return 1 - unexplained / var_returns if var_returns > 0 else math.nan
+
+
+def _group_stats(team: TeamPolicy, stats: dict[str, dict[str, float]]) -> dict[str, float]:
+    """A one-kind team's update statistics under their plain names, a mixed team's as
+    ``GROUP/name``."""
+    if not team.mixed:
+        return team.plain(stats)
+    return {f"{group}/{key}": value for group, row in stats.items() for key, value in row.items()}
+
+
 def ppo_update(
     policy: Policy,
     optimizer: torch.optim.Optimizer,
