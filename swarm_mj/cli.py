@@ -70,6 +70,8 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """Random-policy episodes of every task (or one), with a summary per task."""
+    import gymnasium as gym
+
     from swarm_mj import make_env
     from swarm_mj.tasks import TASKS
 
@@ -82,10 +84,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         )
         rng = np.random.default_rng(args.seed)
         env.reset(seed=args.seed)
-        returns, events = [], {}
+        returns: list[float] = []
+        events: dict[str, int] = {}
         for _ in range(env.config.max_steps * args.episodes):
-            low, high = env.action_space.low, env.action_space.high
-            actions = rng.uniform(low, high, size=(env.num_envs, env.n_agents, env.act_dim))
+            space = env.action_space
+            assert isinstance(space, gym.spaces.Box), "swarm-mj run draws continuous actions"
+            actions = rng.uniform(
+                space.low, space.high, size=(env.num_envs, env.n_agents, env.act_dim)
+            )
             _, _, terminated, truncated, info = env.step(actions.astype(np.float32))
             for k, v in info["events"].items():
                 events[k] = events.get(k, 0) + int(np.sum(v))

@@ -52,7 +52,7 @@ def machine_message(err: OSError, doing: str = "") -> str:
     what was being done (default: the path), what failed, and what to do."""
     what = err.strerror or str(err) or type(err).__name__
     doing = doing or (str(err.filename) if err.filename else "")
-    fix = _FIXES.get(err.errno, "check the path and the machine, then run it again")
+    fix = _FIXES.get(err.errno or 0, "check the path and the machine, then run it again")
     return f"{doing + ': ' if doing else ''}{what}; {fix}"
 
 
@@ -71,6 +71,7 @@ def run_reporting(prog: str, call, *, user_errors: tuple[type[BaseException], ..
     exits 2, Ctrl-C exits 130; anything else is a bug and keeps its traceback."""
     import sys
 
+    caught: tuple[type[BaseException], ...] = (UserError, *user_errors)
     try:
         return call() or 0
     except KeyboardInterrupt:
@@ -80,7 +81,7 @@ def run_reporting(prog: str, call, *, user_errors: tuple[type[BaseException], ..
             file=sys.stderr,
         )
         return EXIT_INTERRUPTED
-    except (UserError, *user_errors) as err:
+    except caught as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
         return EXIT_USER_ERROR
     except OSError as err:

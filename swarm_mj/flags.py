@@ -47,11 +47,14 @@ def base_type(tp: Any) -> Any:
 def field_docs(cls: type) -> dict[str, str]:
     """Field name -> the docstring written under it in the class body."""
     tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    body = tree.body[0].body
+    class_def = tree.body[0]
+    assert isinstance(class_def, ast.ClassDef), f"{cls} is not a class"
+    body = class_def.body
     docs = {}
     for node, nxt in zip(body, body[1:], strict=False):
         if (
             isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
             and isinstance(nxt, ast.Expr)
             and isinstance(nxt.value, ast.Constant)
             and isinstance(nxt.value.value, str)
@@ -133,7 +136,7 @@ def add_config_flags(
         names = [flag_name(f.name), *aliases.get(f.name, ())]
         help_text = f"{docs.get(f.name, '')} (default: {getattr(defaults, f.name)})"
         help_text = help_text.replace("%", "%%")
-        common = dict(dest=f.name, default=argparse.SUPPRESS, help=help_text)
+        common: dict[str, Any] = dict(dest=f.name, default=argparse.SUPPRESS, help=help_text)
         if kind is bool:
             group.add_argument(*names, action=argparse.BooleanOptionalAction, **common)
             continue

@@ -50,7 +50,7 @@ def register_envs() -> None:
     """Register every task (idempotent), and its former versions under their own ids with
     the config overrides that give their rules (``swarm_mj/Pursuit-v1``: flee force 1)."""
     for task in sorted(TASKS):
-        ids = {env_id(task): {}}
+        ids: dict[str, dict[str, Any]] = {env_id(task): {}}
         stem = env_id(task).rsplit("-v", 1)[0]
         ids.update({f"{stem}-v{n}": rules for n, rules in TASKS[task].former_versions.items()})
         for gym_id, rules in ids.items():

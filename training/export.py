@@ -221,6 +221,12 @@ def export_run(
     check_new(out, force=force, what="exported policy")
     checkpoint = resolve_checkpoint(Path(run))
     cfg, env, policy, ckpt = load_policy(checkpoint)
+    if getattr(policy, "mixed", False):  # a TeamPolicy: one policy per robot kind
+        raise UserError(
+            f"{checkpoint} is a mixed team's run ({cfg.robot!r}, one policy per kind); export "
+            "takes one-kind runs so far (the format's groups name one graph per group: "
+            "swarm_mj/deploy.py)"
+        )
     source = {
         "checkpoint": str(checkpoint),
         "iteration": int(ckpt["iteration"]),

@@ -73,6 +73,15 @@ class SetAutoencoder(nn.Module):
     buffers. ``seed`` makes the initial weights reproducible without touching global RNG.
     """
 
+    # the buffers registered in __init__, typed for the checker (nn.Module's __getattr__
+    # would make each a Tensor | Module)
+    obs_mean: torch.Tensor
+    obs_std: torch.Tensor
+    error_stats: torch.Tensor
+    latent_mean: torch.Tensor
+    latent_std: torch.Tensor
+    onehots: torch.Tensor
+
     def __init__(
         self,
         obs_dim: int,

@@ -118,13 +118,16 @@ class Task:
     """The robot model of every agent, set by the env before ``props``: for a task whose
     props depend on the robots (Transport's payload mass)."""
 
+    sim: BatchSim
+    """The compiled batch of worlds the task acts in (``bind``)."""
+
     def __init__(self, config: TaskConfig, n_agents: int, robot_radius: float | np.ndarray):
         self.config = config
         self.n_agents = n_agents
         self.agent_radii, self.robot_radius = _team_radii(robot_radius, n_agents)
         """Each robot's footprint radius [N]; ``robot_radius`` is one kind's (of a mixed
         team, its first kind: the evader's)."""
-        self.sim: BatchSim | None = None
+        # ``sim`` (the compiled batch) is set by ``bind``, before any hook that reads it
 
     @property
     def lidar_mask(self) -> np.ndarray:

@@ -66,6 +66,7 @@ class Discovery(Task):
     name = "discovery"
     version = "discovery-v1"
     Config = DiscoveryConfig
+    config: DiscoveryConfig
 
     def props(self) -> SceneProps:
         return SceneProps(n_targets=self.config.n_targets, target_radius=self.config.target_radius)

@@ -74,6 +74,7 @@ class Flocking(ObstacleTask):
     version = "flocking-v1"
     state_attrs = ("_prev_spacing", "_prev_target")
     Config = FlockingConfig
+    config: FlockingConfig
     slot_bound = 2.0  # both points lie in the [-1, 1]^2 arena
 
     def props(self) -> SceneProps:

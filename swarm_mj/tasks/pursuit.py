@@ -157,6 +157,7 @@ class Pursuit(ObstacleTask):
     former_versions = {v: {**rules, "approach_weight": 0.0} for v, rules in former_versions.items()}
     state_attrs = ("_heading", "_prev_gap")
     Config = PursuitConfig
+    config: PursuitConfig
 
     @property
     def slot_bound(self) -> float:
