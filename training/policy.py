@@ -256,6 +256,16 @@ def head_for(env) -> GaussianHead | CategoricalHead:
     return head_for_space(env.action_space)
 
 
+def random_act(env, rng: np.random.Generator) -> Callable[[Any, np.ndarray], Any]:
+    """An ``act`` of uniform random actions for every agent of ``env`` (the random
+    baseline), each group of a mixed team in its own action space."""
+    if not getattr(env, "mixed", False):
+        head = head_for(env)
+        return lambda obs, pos: head.random(obs.shape[:2], rng)
+    heads = {g: head_for_space(space) for g, space in env.group_action_spaces.items()}
+    return lambda obs, pos: {g: h.random(obs[g].shape[:2], rng) for g, h in heads.items()}
+
+
 def head_for_space(space) -> GaussianHead | CategoricalHead:
     """The action head of one agent's action space (a Box or a Discrete)."""
     if hasattr(space, "n"):

@@ -13,6 +13,7 @@ docs/results.md and docs/figures/ from ``results/decisive``. See
 from training.experiments import (
     decisive_plan,
     limited_links,
+    mixed_team,
     novel_tasks,
     ood_agents,
     ood_detection,
@@ -26,7 +27,7 @@ EXPERIMENTS = {
 }
 """The paper's experiments (and limited links): name -> module with ``jobs(budget, seeds)``;
 in the order ``all`` runs them."""
-CHECKS = {module.NAME: module for module in (precision, pursuit_pilot, transport_pilot)}
+CHECKS = {module.NAME: module for module in (precision, pursuit_pilot, transport_pilot, mixed_team)}
 """Checks of the testbed itself and pilots, run by name only (not by ``all``)."""
 
 SUITES = {decisive_plan.NAME: decisive_plan}

@@ -601,8 +601,9 @@ def _pretrain(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any
     def factory(task: str, num_envs: int, n_agents: int, seed: int):
         import swarm_mj
 
+        nthread = min(threads, num_envs)  # the config's robot: a team's codec reads its messages
         return swarm_mj.make_env(
-            task, num_envs=num_envs, n_agents=n_agents, seed=seed, nthread=min(threads, num_envs)
+            task, num_envs=num_envs, n_agents=n_agents, seed=seed, robot=cfg.robot, nthread=nthread
         )
 
     _, metrics = pretrain(cfg, env_factory=factory, progress=False)
@@ -724,15 +725,14 @@ def _random(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
     from swarm_mj.episodes import run_episodes
     from training.config import TrainConfig
     from training.evaluate import episodes_record
-    from training.policy import head_for
+    from training.policy import random_act
 
     cfg = TrainConfig.from_dict({**job.config, "threads": threads}, preset=SUITE_PRESET)
     env = env_factory(threads)(cfg, cfg.eval_episodes, cfg.eval_seed)
-    head, rng = head_for(env), np.random.default_rng(cfg.eval_seed)
     term_sums: dict[str, np.ndarray] = {}
     returns, lengths = run_episodes(
         env,
-        lambda obs, pos: head.random(obs.shape[:2], rng),
+        random_act(env, np.random.default_rng(cfg.eval_seed)),
         cfg.eval_seed,
         cfg.max_steps,
         term_sums=term_sums,

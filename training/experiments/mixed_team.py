@@ -1,0 +1,122 @@
+"""The learning check of mixed teams (issue #33): 2 disc + 2 diffdrive robots on Discovery.
+
+The mixed team trains with one policy per kind, beside a 4-disc and a 4-diffdrive team on
+the same budget: 3 seeds x 2M env steps, with no comms and with a frozen agnostic codec
+(rollout-pretrained without reward on that team's own messages or observations, one per
+seed and team); the final evaluation is 100 fixed episodes (the same seeds for every run),
+read against the uniform-random policy of each team on those episodes. The mixed team
+passes if it learns well above its random policy under both comms variants.
+
+Every run takes the trainer's default preset (``swarm-mj train``'s), written out field by
+field when the jobs are built, so that finished results of older defaults are not mixed
+with new ones (their jobs differ); the budget sets only its evaluation cadence.
+
+``python -m training.experiments mixed-team --budget learning --out results`` runs it
+(resumable; ``--threads 1 --seeds 0,1`` and ``--threads 1 --seeds 2`` side by side use both
+cores), and the same command with ``--table`` prints the table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+from training.config import TrainConfig
+from training.experiments.common import (
+    DONE,
+    Budget,
+    Job,
+    pretrain_job,
+    random_job,
+    read_done,
+    train_job,
+)
+
+NAME = "mixed-team"
+TITLE = "Learning check: a mixed team (2 disc + 2 diffdrive) on Discovery"
+TASK = "discovery"
+TEAMS = ("disc:2,diffdrive:2", "disc", "diffdrive")
+"""The mixed team first, then each kind alone (4 robots)."""
+COMMS = ("none", "agnostic")
+IDENTITY = ("task", "robot", "n_agents", "comms", "codec", "seed", "steps", "threads")
+"""TrainConfig fields a job sets itself, not taken from the default preset."""
+
+
+def label(team: str) -> str:
+    """``disc:2,diffdrive:2`` -> ``disc2-diffdrive2`` (a folder name)."""
+    return team.replace(":", "").replace(",", "-")
+
+
+def default_preset(budget: Budget) -> dict[str, Any]:
+    """The trainer's default settings, every field written out, but those a job sets and
+    those the budget sets (its evaluation cadence, or the smoke budget's sizes)."""
+    defaults = {}
+    for f in dataclasses.fields(TrainConfig):
+        if f.name not in IDENTITY and f.name not in budget.train:
+            defaults[f.name] = f.default
+    return defaults
+
+
+def _on_team(job: Job, name: str, team: str, config: dict[str, Any]) -> Job:
+    return dataclasses.replace(job, name=name, config={**job.config, **config, "robot": team})
+
+
+def codec(budget: Budget, team: str, seed: int) -> Job:
+    job = pretrain_job(budget, TASK, "rollout", seed)
+    return _on_team(job, f"codecs/{TASK}-rollout-{label(team)}-s{seed}", team, {})
+
+
+def run(budget: Budget, team: str, comms: str, seed: int) -> Job:
+    source = codec(budget, team, seed) if comms == "agnostic" else None
+    job = train_job(budget, TASK, seed, comms, source)
+    name = f"runs/{TASK}-{label(team)}-{comms}-s{seed}"
+    return _on_team(job, name, team, default_preset(budget))
+
+
+def random(budget: Budget, team: str) -> Job:
+    job = random_job(budget, TASK)
+    return _on_team(job, f"evals/random-{TASK}-{label(team)}", team, default_preset(budget))
+
+
+def jobs(budget: Budget, seeds: tuple[int, ...]) -> list[Job]:
+    out = [random(budget, team) for team in TEAMS]
+    for seed in seeds:
+        for team in TEAMS:
+            out.append(codec(budget, team, seed))
+            out += [run(budget, team, comms, seed) for comms in COMMS]
+    return out
+
+
+def table(root: Path, budget: Budget) -> list[str]:
+    """Markdown rows: final evaluation (mean over seeds, 95% t interval) per team and comms,
+    beside that team's random policy on the same episodes."""
+    from training.evaluate import mean_interval
+
+    lines = [
+        "| team | comms | seeds | final eval return | 95% interval | random | train return |",
+        "|---|---|---:|---:|---|---:|---:|",
+    ]
+    for team in TEAMS:
+        floor = read_done(root, random(budget, team).name)
+        floor_text = f"{floor['result']['mean']:.2f}" if floor else "-"
+        for comms in COMMS:
+            evals, trains = [], []
+            for seed in budget.seeds:
+                folder = root / run(budget, team, comms, seed).name
+                if not (folder / DONE).is_file():
+                    continue
+                rows = (folder / "eval.jsonl").read_text().splitlines()
+                evals.append(json.loads(rows[-1])["mean"])
+                metrics = (folder / "metrics.jsonl").read_text().splitlines()
+                trains.append(json.loads(metrics[-1])["episode_return"])
+            if not evals:
+                lines.append(f"| {team} | {comms} | 0 | - | - | {floor_text} | - |")
+                continue
+            mean, low, high = mean_interval(evals)
+            lines.append(
+                f"| {team} | {comms} | {len(evals)} | {mean:.2f} | [{low:.2f}, {high:.2f}] | "
+                f"{floor_text} | {sum(trains) / len(trains):.2f} |"
+            )
+    return lines
