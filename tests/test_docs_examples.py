@@ -20,7 +20,8 @@ installed, or a view says its library is missing) is skipped, naming the module.
 
 The commands a page shows (``swarm-mj CMD ...``, ``python -m MODULE ...``, in shell blocks
 and inline code) are not run, but every ``--flag`` they use must appear in their
-command's ``--help``.
+command's ``--help``. The code blocks of the module docstrings (the API reference shows
+them) run in their module's namespace, or are listed in SKETCHES with the reason.
 """
 
 from __future__ import annotations
@@ -301,3 +302,54 @@ def test_every_flag_of_a_shown_command_exists(page: Path):
             if not re.search(rf"(?<![\w-]){re.escape(flag)}(?![\w-])", helps[key]):
                 wrong.append(f"{command!r}: {flag}")
     assert not wrong, f"{page.relative_to(ROOT)} shows flags their command lacks: {wrong}"
+
+
+# The API reference renders the module docstrings, and a few hold code after `::`. Each
+# that parses as Python runs in its module's namespace (as a doctest would), unless it is a
+# sketch listed here with the reason; a new one must be one or the other.
+SKETCHES = {
+    "swarm_mj.benchmarl": "a full default BenchMARL run; docs/env.md's example is its tested form",
+    "swarm_mj.gym_register": "the call of docs/env.md's Gymnasium example, tested there",
+    "swarm_mj.record.reader": "reads the file of the writer's sketch",
+    "swarm_mj.record.writer": "a loop sketch (`while ...:`, a `policy`); tests/test_record.py",
+    "swarm_mj.tasks.base": "the order of the env's calls, not code to run",
+}
+
+
+def _docstring_blocks() -> list[tuple[str, str]]:
+    """(module, code) of each literal block of a module docstring (read from the source, so
+    nothing is imported) that parses as Python."""
+    import textwrap
+
+    found = []
+    for path in sorted([*(ROOT / "swarm_mj").rglob("*.py"), *(ROOT / "training").rglob("*.py")]):
+        name = ".".join(path.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
+        lines = (ast.get_docstring(ast.parse(path.read_text())) or "").splitlines()
+        for i, line in enumerate(lines):
+            if not line.rstrip().endswith("::"):
+                continue
+            end = i + 1
+            while end < len(lines) and (not lines[end].strip() or lines[end].startswith(" ")):
+                end += 1
+            code = textwrap.dedent("\n".join(lines[i + 1 : end])).strip() + "\n"
+            try:
+                ast.parse(code)
+            except SyntaxError:
+                continue  # a layout or a table, not code
+            found.append((name, code))
+    return found
+
+
+def test_every_docstring_example_runs_or_is_a_listed_sketch(tmp_path, monkeypatch):
+    import importlib
+
+    monkeypatch.chdir(tmp_path)
+    blocks = _docstring_blocks()
+    assert blocks, "the collector finds no docstring examples"
+    for name, code in blocks:
+        if name in SKETCHES:
+            continue
+        namespace = dict(vars(importlib.import_module(name)))
+        exec(compile(code, f"{name} docstring", "exec"), namespace)
+    unused = set(SKETCHES) - {name for name, _ in blocks}
+    assert not unused, f"listed as sketches but no longer in a docstring: {sorted(unused)}"
