@@ -71,6 +71,7 @@ nav:
       - Write your own task: write-a-task.md
   - Communication: communication.md
   - Training: training.md
+  - Export and deploy: deploy.md
   - Speed: speed.md
   - Experiments:
       - Running the experiments: experiments.md

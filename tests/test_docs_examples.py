@@ -151,7 +151,20 @@ def _rally(tmp_path: Path, monkeypatch) -> None:
         del sys.modules[module]
 
 
-FIXTURES = {"my_bot.xml": _my_bot, "p.mcap": _p_mcap, "rally": _rally}
+def _policy_onnx(tmp_path: Path, monkeypatch) -> None:
+    """What `swarm-mj export RUN --out policy.onnx` writes, of a tiny Discovery run."""
+    for module in ("onnx", "onnxscript", "onnxruntime"):
+        pytest.importorskip(module, reason=f"needs {module}, an optional extra")
+    from swarm_mj.cli import main
+
+    run = str(tmp_path / "run")
+    tiny = "--num-envs 4 --max-steps 20 --rollout-steps 20 --width 16 --num-epochs 1"
+    tiny += " --minibatch-size 80 --eval-every 0 --steps 80 --threads 1 --quiet --no-tensorboard"
+    assert main(["train", "--task", "discovery", *tiny.split(), "--out", run]) == 0
+    assert main(["export", run, "--out", str(tmp_path / "policy.onnx")]) == 0
+
+
+FIXTURES = {"my_bot.xml": _my_bot, "p.mcap": _p_mcap, "rally": _rally, "policy.onnx": _policy_onnx}
 
 
 def _missing(name: str | None) -> str | None:
