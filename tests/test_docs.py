@@ -14,17 +14,14 @@ import pytest
 
 from swarm_mj.tasks import BUILTIN_TASKS, TASKS
 
+if importlib.util.find_spec("mkdocs") is None and not os.environ.get("CI"):  # CI has it
+    pytest.skip("needs the docs extra: pip install -e '.[docs]'", allow_module_level=True)
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "docs" / "_ext"))
 from rst_docstrings import rst_to_markdown  # noqa: E402
 
-needs_mkdocs = pytest.mark.skipif(
-    importlib.util.find_spec("mkdocs") is None and not os.environ.get("CI"),
-    reason="needs the docs extra: pip install -e '.[docs]'",  # CI installs it: never skipped
-)
 
-
-@needs_mkdocs
 def test_the_site_builds_strict(tmp_path):
     env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
     cmd = [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path)]
