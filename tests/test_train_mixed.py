@@ -9,6 +9,7 @@ import json
 
 import pytest
 import torch
+from test_train import TINY as ONE_KIND
 
 from swarm_mj.cli import main as swarm_mj
 from swarm_mj.comms import SetAutoencoder
@@ -20,22 +21,15 @@ from training.export import export_run
 from training.policy import TeamPolicy, load_policy
 
 TEAM = "disc:2,diffdrive:2"
-TINY = dict(
-    robot=TEAM,
-    num_envs=3,
-    max_steps=8,
-    rollout_steps=8,
-    width=16,
-    num_epochs=2,
-    minibatch_size=32,
-    eval_every=2,
-    eval_episodes=2,
-    checkpoint_every=1,
-    threads=1,
-    latent_dim=8,
-    max_set_size=8,
-    codec_metrics_every=3,
-)
+TINY = {  # test_train's tiny sizes, a mixed team at a fraction of the worlds and steps
+    **ONE_KIND,
+    "robot": TEAM,
+    "num_envs": 3,
+    "max_steps": 8,
+    "rollout_steps": 8,
+    "minibatch_size": 32,
+    "eval_episodes": 2,
+}
 ITERATION = TINY["num_envs"] * TINY["rollout_steps"]
 
 

@@ -238,6 +238,21 @@ def pretrain_job(
     )
 
 
+def final_returns(root: Path, runs: Iterable[Job]) -> tuple[list[float], list[float]]:
+    """``(final evaluation means, last training returns)`` of the finished runs among
+    ``runs`` (a table's cell over seeds)."""
+    evals, trains = [], []
+    for job in runs:
+        folder = root / job.name
+        if not (folder / DONE).is_file():
+            continue
+        rows = (folder / "eval.jsonl").read_text().splitlines()
+        evals.append(json.loads(rows[-1])["mean"])
+        metrics = (folder / "metrics.jsonl").read_text().splitlines()
+        trains.append(json.loads(metrics[-1])["episode_return"])
+    return evals, trains
+
+
 def codec_label(codec: Job) -> str:
     """``codecs/discovery-rollout123-s0`` -> ``rollout123``."""
     stem = codec.name.split("/", 1)[1].rsplit("-s", 1)[0]

@@ -19,15 +19,14 @@ cores), and the same command with ``--table`` prints the table.
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Any
 
 from training.config import TrainConfig
 from training.experiments.common import (
-    DONE,
     Budget,
     Job,
+    final_returns,
     pretrain_job,
     random_job,
     read_done,
@@ -102,15 +101,8 @@ def table(root: Path, budget: Budget) -> list[str]:
         floor = read_done(root, random(budget, team).name)
         floor_text = f"{floor['result']['mean']:.2f}" if floor else "-"
         for comms in COMMS:
-            evals, trains = [], []
-            for seed in budget.seeds:
-                folder = root / run(budget, team, comms, seed).name
-                if not (folder / DONE).is_file():
-                    continue
-                rows = (folder / "eval.jsonl").read_text().splitlines()
-                evals.append(json.loads(rows[-1])["mean"])
-                metrics = (folder / "metrics.jsonl").read_text().splitlines()
-                trains.append(json.loads(metrics[-1])["episode_return"])
+            runs = [run(budget, team, comms, seed) for seed in budget.seeds]
+            evals, trains = final_returns(root, runs)
             if not evals:
                 lines.append(f"| {team} | {comms} | 0 | - | - | {floor_text} | - |")
                 continue

@@ -14,10 +14,9 @@ cores), and the same command with ``--table`` prints the table.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
-from training.experiments.common import DONE, Budget, Job, pretrain_job, train_job
+from training.experiments.common import Budget, Job, final_returns, pretrain_job, train_job
 
 NAME = "precision"
 TITLE = "Learning check: fp32 vs bf16 updates"
@@ -52,15 +51,8 @@ def table(root: Path, budget: Budget) -> list[str]:
     ]
     for comms in COMMS:
         for precision in PRECISIONS:
-            evals, trains = [], []
-            for seed in budget.seeds:
-                folder = root / run(budget, comms, precision, seed).name
-                if not (folder / DONE).is_file():
-                    continue
-                rows = (folder / "eval.jsonl").read_text().splitlines()
-                evals.append(json.loads(rows[-1])["mean"])
-                metrics = (folder / "metrics.jsonl").read_text().splitlines()
-                trains.append(json.loads(metrics[-1])["episode_return"])
+            runs = [run(budget, comms, precision, seed) for seed in budget.seeds]
+            evals, trains = final_returns(root, runs)
             if not evals:
                 lines.append(f"| {comms} | {precision} | 0 | - | - | - |")
                 continue
