@@ -66,3 +66,11 @@ Per step::
     assert "<td><code>a</code>: +1 per catch<br><code>b</code>: shaping</td>" in out
     assert "Per step:\n\n    task.control(t, rng)" in out
     assert "=====" not in out
+
+
+def test_every_link_of_the_readme_leads_to_a_file():
+    """The README, the front page, is outside the site: its links are checked here."""
+    text = (ROOT / "README.md").read_text()
+    targets = [t.split("#")[0] for t in re.findall(r"\]\(([^)\s]+)\)", text)]
+    broken = [t for t in targets if "://" not in t and t and not (ROOT / t).exists()]
+    assert not broken, f"README.md links to missing files: {broken}"

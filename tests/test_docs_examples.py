@@ -38,6 +38,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = sorted(
     {
+        ROOT / "README.md",
         ROOT / "assets" / "robots" / "README.md",
         *(ROOT / "docs").rglob("*.md"),
     }
@@ -239,7 +240,7 @@ def test_the_examples_are_found():
     """The collector sees the README's and the docs' examples (a broken fence or pattern
     would otherwise make every test above vanish silently)."""
     pages = {e.page.name for e in PYTHON}
-    assert {"index.md", "env.md", "recording.md"} <= pages
+    assert {"README.md", "index.md", "env.md", "recording.md"} <= pages
     assert all(set(e.options) <= {"slow", "continues", "fixture", "excerpt", "skip"} for e in ALL)
     assert all(
         name in FIXTURES for e in ALL for name in e.options.get("fixture", "").split(",") if name
