@@ -3,9 +3,11 @@
 Every field below is a flag of ``swarm-mj train`` (``num_envs`` -> ``--num-envs``); the
 string under each field is its ``--help`` text (``swarm_mj.flags``, shared by every
 command), so the help and the code cannot drift apart. ``--preset paper`` is the paper's
-VMAS table (facts.md section 5); the default preset is what learns Discovery within 2M
-env steps on our physics. Why each default differs from the paper is written next to the
-field and collected in ``PAPER``.
+VMAS table (facts.md section 5); ``--preset decisive`` is what the pre-registered suite ran
+with (the defaults until the time-to-result change); the default is what reaches a learnt
+Discovery policy soonest in wall-clock time on 2 cores (``python -m training.bench_train
+--time-to-return``; width 64, lr 2e-3, one torch thread). Why each default differs from
+the paper is written next to the field and collected in ``PAPER``.
 """
 
 from __future__ import annotations
@@ -62,8 +64,12 @@ class TrainConfig:
     iterations as fit in it, at least one."""
     seed: int = 0
     """Seeds the networks, action sampling, minibatch order and the per-iteration resets."""
-    threads: int = 2
-    """torch intra-op threads (the machines have 2 cores)."""
+    threads: int = 1
+    """torch intra-op threads; the physics (mujoco.batch) uses every core either way. One, not
+    two: the networks are small, and torch's second OpenMP thread spins on the core the
+    physics threads need (on 2 cores of an AMD EPYC a rollout beside other work took 8x
+    longer with two torch threads; alone, one thread gave the faster iteration). The suite
+    ran with 2 (``--preset decisive``)."""
 
     # ------------------------------------------------------------------ communication
     comms: str = "none"
@@ -89,8 +95,10 @@ class TrainConfig:
     measured (decoding every step would cost as much as the policy)."""
 
     # ------------------------------------------------------------------ networks
-    width: int = 256
-    """Hidden width of the policy and value MLPs (paper: 256 for Discovery)."""
+    width: int = 64
+    """Hidden width of the policy and value MLPs. Paper: 256 for Discovery (the suite's); 64
+    reached the same training return in fewer env steps at about a third of the update's
+    cost (``python -m training.bench_train --time-to-return``, results/speed/)."""
     depth: int = 2
     """Hidden Tanh layers of each MLP (TAC: 2)."""
     agent_id: bool = False
@@ -109,9 +117,11 @@ class TrainConfig:
     config names what ran. Acting (rollouts, evaluation) and the codec run in fp32."""
 
     # ------------------------------------------------------------------ PPO
-    lr: float = 1e-3
+    lr: float = 2e-3
     """Adam step size. Paper: 5e-5, which had not left the random policy's return after
-    0.64M Discovery steps here; see PAPER for the measurements behind 1e-3."""
+    0.64M Discovery steps here (see PAPER); the suite's 1e-3 (``--preset decisive``) at
+    width 256; 2e-3 at width 64 reached the threshold return sooner than 1e-3 or 3e-3 in
+    the time-to-return sweep (results/speed/)."""
     adam_eps: float = 1e-5
     """Adam epsilon (CleanRL's value; RLlib's torch default is 1e-8)."""
     gamma: float = 0.99
@@ -267,10 +277,12 @@ PAPER: dict[str, Any] = {
     "max_grad_norm": 0.0,
     "steps": 12_000_000,
 }
-"""The paper's VMAS table (TAC, RLlib) where it differs from the default preset. Shared:
-gamma 0.99, lambda 0.9, clip 0.2, KL 0.01/0.01, vf 1, entropy 0, width 256 x 2 Tanh.
+"""The paper's VMAS table (TAC, RLlib) where it differs from the suite's settings (DECISIVE,
+the defaults when these measurements were made; today's default then moved to width 64,
+lr 2e-3 and one torch thread for time to result). Shared: gamma 0.99, lambda 0.9, clip
+0.2, KL 0.01/0.01, vf 1, entropy 0, width 256 x 2 Tanh.
 
-Why the default differs:
+Why the suite's settings differ:
 - lr 1e-3, not 5e-5. Measured on Discovery, --comms none, this preset otherwise: 5e-5 was
   still at the random policy's level at 0.64M steps (eval return 0.8; 3e-4: 7.75); the
   paper's 12M-step budget hides that, 2M does not. After 2M steps, on 100 unseen episodes,

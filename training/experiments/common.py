@@ -58,8 +58,15 @@ MCAP_SCENE_WORLDS = 2
 NOISE_STREAM = 7
 """Seed stream of the Gaussian-noise observations (apart from the trainer's streams 1-3)."""
 SUITE_PRESET = "decisive"
-"""The TrainConfig preset under every budget's overrides: the settings the suite registered,
-which later changes of the trainer's defaults leave alone."""
+"""The TrainConfig preset under a budget's overrides unless the budget names another: the
+settings the suite registered, which later changes of the trainer's defaults leave alone."""
+
+
+def preset_of(config: dict[str, Any]) -> tuple[dict[str, Any], str]:
+    """A job's TrainConfig fields and the preset under them (``"preset"`` in a budget's
+    ``train``; the suite's otherwise, so the stored jobs of older budgets keep their spec)."""
+    rest = dict(config)
+    return rest, rest.pop("preset", SUITE_PRESET)
 
 
 class ExperimentError(UserError):
@@ -157,6 +164,21 @@ BUDGETS: dict[str, Budget] = {
         pretrain=dict(iters=15000, rollout_envs=64, rollout_steps=15625),
         extension=500_000,
         cap=6_000_000,
+    ),
+    # the learning checks of new capabilities (Transport's pilot, mixed teams), trained with
+    # the trainer's default preset (the time-to-result default), 2M steps
+    "default": Budget(
+        "default",
+        seeds=(0, 1, 2),
+        steps=2_000_000,
+        train=dict(
+            preset="default",
+            eval_every=39,
+            eval_episodes=100,
+            checkpoint_every=10,
+            precision="auto",
+        ),
+        pretrain=dict(iters=15000, rollout_envs=64, rollout_steps=15625),
     ),
     "paper": Budget(
         "paper",
@@ -651,9 +673,8 @@ def _train(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
     from training.train import CHECKPOINT, train
 
     codec = str(root / job.codec_from / CODEC_FILE) if job.codec_from else None
-    cfg = TrainConfig.from_dict(
-        {**job.config, "codec": codec, "threads": threads}, preset=SUITE_PRESET
-    )
+    config, preset = preset_of(job.config)
+    cfg = TrainConfig.from_dict({**config, "codec": codec, "threads": threads}, preset=preset)
     # an extension of a shorter finished run: unfinished again until it reaches its steps
     (folder / DONE).unlink(missing_ok=True)
     resume = (folder / CHECKPOINT).is_file()
@@ -742,7 +763,8 @@ def _random(job: Job, root: Path, folder: Path, threads: int) -> dict[str, Any]:
     from training.evaluate import episodes_record
     from training.policy import random_act
 
-    cfg = TrainConfig.from_dict({**job.config, "threads": threads}, preset=SUITE_PRESET)
+    config, preset = preset_of(job.config)
+    cfg = TrainConfig.from_dict({**config, "threads": threads}, preset=preset)
     env = env_factory(threads)(cfg, cfg.eval_episodes, cfg.eval_seed)
     term_sums: dict[str, np.ndarray] = {}
     returns, lengths = run_episodes(

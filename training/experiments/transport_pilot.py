@@ -1,7 +1,8 @@
 """The Transport learnability pilot: does today's IPPO learn transport-v1 with no comms?
 
-Pursuit's pilot design (``pursuit_pilot``): no comms, seeds 0 and 1, the ``pilot`` budget
-(2M env steps), the 100 final evaluation episodes (``eval_seed`` 12345, 4 disc robots).
+Pursuit's pilot design (``pursuit_pilot``): no comms, seeds 0 and 1, the ``default`` budget
+(2M env steps with the trainer's default preset, the time-to-result default), the 100 final
+evaluation episodes (``eval_seed`` 12345, 4 disc robots).
 The margin, fixed on 2026-12-20 before any pilot run: seed s passes when its success rate
 p (the share of evaluation episodes whose ``success`` term fired) and the uniform-random
 policy's rate q on the same episodes (a job of the pilot, ``evals/random-transport-n4``)
@@ -10,7 +11,7 @@ difference (policy - random) lies above 0. The pilot passes when both seeds pass
 scripted pusher (``transport_scripted``, 0.60 on these episodes) is a second reference,
 not part of the rule.
 
-``python -m training.experiments transport-pilot --budget pilot --out
+``python -m training.experiments transport-pilot --budget default --seeds 0,1 --out
 results/pilot/transport-v1`` runs it (resumable); ``--table`` prints each seed's figures
 and the verdict from the stored results alone.
 """
@@ -59,7 +60,7 @@ def check(root: Path, budget: Budget) -> None:
     """The pilot's folder names the task version its runs compute."""
     from swarm_mj.tasks.transport import Transport
 
-    if budget.name == "pilot" and root.parent.name != Transport.version:
+    if budget.name in ("pilot", "default") and root.parent.name != Transport.version:
         raise ExperimentError(
             f"this code is {Transport.version}, but --out names {root.parent.name}: run the "
             f"pilot with --out results/pilot/{Transport.version}"
