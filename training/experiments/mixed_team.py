@@ -11,7 +11,7 @@ Every run takes the trainer's default preset (``swarm-mj train``'s), written out
 field when the jobs are built, so that finished results of older defaults are not mixed
 with new ones (their jobs differ); the budget sets only its evaluation cadence.
 
-``python -m training.experiments mixed-team --budget learning --out results`` runs it
+``python -m training.experiments mixed-team --budget default --out results`` runs it
 (resumable; ``--threads 1 --seeds 0,1`` and ``--threads 1 --seeds 2`` side by side use both
 cores), and the same command with ``--table`` prints the table.
 """
