@@ -78,6 +78,10 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "t1-w32-lr2e-3": {**ONE_THREAD, "width": 32, "lr": 2e-3},
     "t1-w64-lr2e-3-envs16": {**ONE_THREAD, "width": 64, "lr": 2e-3, "num_envs": 16},
     "t1-w128-lr2e-3-envs32": {**ONE_THREAD, "width": 128, "lr": 2e-3, "num_envs": 32},
+    # fewer, larger minibatches: at width 64 the update is bound by the per-step overhead
+    "t1-w64-mb6400-lr2e-3": {**ONE_THREAD, "width": 64, "minibatch_size": 6400, "lr": 2e-3},
+    "t1-w64-mb6400-lr3e-3": {**ONE_THREAD, "width": 64, "minibatch_size": 6400, "lr": 3e-3},
+    "t1-w64-mb6400-lr4e-3": {**ONE_THREAD, "width": 64, "minibatch_size": 6400, "lr": 4e-3},
     # seconds long, for the tests: checks the plumbing, learns nothing
     "smoke": {
         "preset": "decisive",
