@@ -498,3 +498,55 @@ def test_a_damaged_done_is_named_and_the_plan_still_prints(tmp_path, capsys):
     code = experiments_main(["report", *args, "--docs", str(tmp_path / "docs")])
     refused(code, capsys.readouterr().err, f"damaged result files: {done}")
     assert tree_hashes(tmp_path) == before
+
+
+def test_a_damaged_metrics_line_is_named_and_the_plan_still_prints(tmp_path, capsys):
+    shutil.copytree(REPO / "results/decisive", tmp_path / "decisive")
+    metrics = tmp_path / "decisive/runs/discovery-n4-none-s0/metrics.jsonl"
+    lines = metrics.read_text().splitlines()
+    metrics.write_text("\n".join([*lines[:3], lines[3][:20], *lines[4:]]) + "\n")  # torn line 4
+    args = ["--budget", "decisive", "--out", str(tmp_path)]
+    assert experiments_main(["decisive", *args, "--plan"]) == 0
+    err = capsys.readouterr().err
+    assert f"{metrics} line 4 is damaged" in err and "computes the job again" in err, err
+    assert "Traceback" not in err and "whole suite still to run" in err
+    before = tree_hashes(tmp_path)
+    code = experiments_main(["report", *args, "--docs", str(tmp_path / "docs")])
+    refused(code, capsys.readouterr().err, f"{metrics} (line 4 is not JSON)")
+    assert tree_hashes(tmp_path) == before
+
+
+# ---------------------------------------------------------------------- outputs, again
+def test_replay_render_does_not_replace_frames_or_an_mp4_without_force(tmp_path, capsys):
+    mcap = tmp_path / "x.mcap"
+    assert cli.main(["record", "--out", str(mcap), "--episodes", "1", "--max-steps", "3"]) == 0
+    frames = tmp_path / "frames"
+    (frames / "episode_0").mkdir(parents=True)
+    (frames / "episode_0/frame_0000.png").write_bytes(b"earlier")
+    (tmp_path / "v.mp4").write_bytes(b"earlier")
+    for out in (frames, tmp_path / "v.mp4"):
+        before = tree_hashes(tmp_path)
+        code, err = run_cli(["replay", str(mcap), "--render", str(out)], capsys)
+        refused(code, err, "pass --force")
+        assert tree_hashes(tmp_path) == before
+
+
+def test_report_figures_do_not_replace_pngs_without_force(tmp_path, capsys):
+    figures = tmp_path / "figures"
+    figures.mkdir()
+    (figures / "learning_curves.png").write_bytes(b"earlier")
+    before = tree_hashes(tmp_path)
+    args = ["report", "--budget", "smoke", "--out", str(tmp_path / "results")]
+    code = experiments_main([*args, "--figures", str(figures)])
+    refused(code, capsys.readouterr().err, "pass --force")
+    assert tree_hashes(tmp_path) == before
+
+
+def test_python_m_training_train_reports_a_machine_failure_in_one_line(tmp_path):
+    done = subprocess.run(
+        [sys.executable, "-m", "training.train", "--out", "/proc/swarm-mj-test/run", *TINY],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+    )
+    refused(done.returncode, done.stderr, "/proc/swarm-mj-test")

@@ -498,5 +498,7 @@ _ROLLOUT = {
 """The rollout's phases (the rest of the timer's phases belong to values and update)."""
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+if __name__ == "__main__":  # a machine failure or Ctrl-C is one line, as in swarm-mj
+    from swarm_mj.errors import run_reporting
+
+    raise SystemExit(run_reporting("python -m training.bench_train", main))

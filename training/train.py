@@ -455,5 +455,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # a machine failure or Ctrl-C is one line, as in swarm-mj
+    from swarm_mj.errors import run_reporting
+
+    raise SystemExit(run_reporting("python -m training.train", main))

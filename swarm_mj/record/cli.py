@@ -169,6 +169,11 @@ def replay_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--size", type=int, default=480, help="frame width and height")
     parser.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an existing --render MP4 or the frames already in its folder",
+    )
+    parser.add_argument(
         "--verify",
         action="store_true",
         help="re-simulate every episode; exit 1 unless every deviation is 0",
@@ -246,13 +251,20 @@ def summary(rec: Recording) -> list[str]:
     return lines
 
 
-def check_render_output(out: str | Path) -> Path:
+def check_render_output(out: str | Path, force: bool = False) -> Path:
     """Raise ``RecordingError`` unless frames (a folder) or an MP4 (a file) can be written
-    to ``out``: checked before the recording is read, by writing and removing a probe."""
+    to ``out``: checked before the recording is read, by writing and removing a probe. An
+    existing MP4, or frames already in the folder, are replaced only with ``force``."""
     out = Path(out)
-    folder = out.parent if out.suffix.lower() == ".mp4" else out
-    if out.suffix.lower() != ".mp4" and out.exists() and not out.is_dir():
+    mp4 = out.suffix.lower() == ".mp4"
+    folder = out.parent if mp4 else out
+    if not mp4 and out.exists() and not out.is_dir():
         raise RecordingError(f"--render {out} is a file; give a folder for PNG frames or an .mp4")
+    earlier = [out] if mp4 and out.exists() else sorted(folder.glob("episode_*/frame_*.png"))
+    if earlier and not force:
+        raise RecordingError(
+            f"--render {out}: {earlier[0]} exists; choose a new output or pass --force"
+        )
     probe = folder / f".swarm-mj-write-test-{os.getpid()}"
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -271,7 +283,7 @@ def main_replay(argv: list[str] | None = None) -> int:
     status = 0
     try:
         if args.render:
-            check_render_output(args.render)  # before any work
+            check_render_output(args.render, args.force)  # before any work
         rec = read_recording(args.file)
         print("\n".join(summary(rec)))
         if args.verify:

@@ -118,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--force",
         action="store_true",
         help="report --budget decisive: replace a page (and figures) under --docs that this "
-        "report did not make from --out",
+        "report did not make from --out; report --figures DIR: replace the PNGs in DIR",
     )
     parser.add_argument("--quiet", action="store_true", help="only warnings and errors")
     return parser
@@ -170,6 +170,12 @@ def _main(args) -> int:
 
         if args.figures:  # before the figures are drawn, not after
             check_writable(args.figures, what="--figures folder", folder=True)
+            earlier = sorted(Path(args.figures).glob("*.png"))
+            if earlier and not args.force:
+                raise ExperimentError(
+                    f"--figures {args.figures} already holds {earlier[0].name} (and "
+                    f"{len(earlier) - 1} more); choose an empty folder or pass --force"
+                )
         path = write_report(root, Path(args.figures) if args.figures else None)
         logging.getLogger("training.experiments").info("report written to %s", path)
         return 0

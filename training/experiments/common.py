@@ -468,13 +468,23 @@ def _read_result(path: Path) -> tuple[Any, str | None]:
 
 
 def damaged_results(root: Path) -> list[str]:
-    """'PATH (problem)' for every damaged ``DONE`` or ``eval.json`` under ``root``."""
+    """'PATH (problem)' for every damaged ``DONE``, ``eval.json``, ``metrics.jsonl`` or
+    ``eval.jsonl`` under ``root``."""
     found = []
     for name in (DONE, "eval.json"):
         for path in sorted(root.rglob(name)):
             problem = _read_result(path)[1]
             if problem is not None:
                 found.append(f"{path} ({problem})")
+    for name in ("metrics.jsonl", "eval.jsonl"):
+        for path in sorted(root.rglob(name)):
+            lines = path.read_text(errors="replace").splitlines()
+            for number, line in enumerate(lines, 1):
+                try:
+                    line.strip() and json.loads(line)
+                except ValueError:
+                    found.append(f"{path} (line {number} is not JSON)")
+                    break
     return found
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,7 @@ import numpy as np
 from training.experiments import analysis
 from training.experiments.common import (
     Budget,
+    ExperimentError,
     Job,
     evaluate_job,
     pretrain_job,
@@ -35,6 +37,7 @@ from training.experiments.common import (
     train_job,
 )
 
+log = logging.getLogger("training.experiments")
 NAME = "decisive"
 
 GROUPS = {"D4": ("discovery", 4), "D5": ("discovery", 5), "D10": ("discovery", 10)}
@@ -181,18 +184,35 @@ def iteration_steps(budget: Budget) -> int:
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """The rows of a JSON-lines file of a run (none if it does not exist)."""
+    """The rows of a JSON-lines file of a run (none if it does not exist); a damaged line
+    raises ``ExperimentError`` naming the file, the line and what to do."""
     if not path.is_file():
         return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    rows = []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except ValueError:
+            raise ExperimentError(
+                f"{path} line {number} is damaged (not JSON): restore it (git checkout -- "
+                f"{path}) or delete the run's DONE so that the suite computes the job again"
+            ) from None
+    return rows
 
 
 def curve(root: Path, name: str) -> np.ndarray | None:
-    """A finished run's training episode return per iteration (None if not finished)."""
+    """A finished run's training episode return per iteration (None if not finished, or if
+    its metrics are damaged: named once on stderr, the job then counts as not finished)."""
     done = read_done(root, name)
     if done is None:
         return None
-    rows = read_jsonl(root / name / "metrics.jsonl")
+    try:
+        rows = read_jsonl(root / name / "metrics.jsonl")
+    except ExperimentError as err:
+        log.warning("%s", err)
+        return None
     return np.array([r["episode_return"] for r in rows], dtype=float)
 
 
