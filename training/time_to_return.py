@@ -82,6 +82,7 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "t1-w64-mb6400-lr2e-3": {**ONE_THREAD, "width": 64, "minibatch_size": 6400, "lr": 2e-3},
     "t1-w64-mb6400-lr3e-3": {**ONE_THREAD, "width": 64, "minibatch_size": 6400, "lr": 3e-3},
     "t1-w64-mb6400-lr4e-3": {**ONE_THREAD, "width": 64, "minibatch_size": 6400, "lr": 4e-3},
+    "t1-w64-mb6400-lr6e-3": {**ONE_THREAD, "width": 64, "minibatch_size": 6400, "lr": 6e-3},
     # seconds long, for the tests: checks the plumbing, learns nothing
     "smoke": {
         "preset": "decisive",
