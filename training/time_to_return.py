@@ -324,7 +324,7 @@ def table(root: Path) -> str:
                 until += f", {r['parallel_jobs']} at once"
             groups.setdefault((j["comms"], j["config"], until), []).append(r)
         ref_median: dict[str, float] = {}
-        for (comms, config, _), rs in sorted(groups.items()):
+        for (comms, config, until), rs in sorted(groups.items()):
             if config == REFERENCE and "at once" not in until:
                 secs = [r["reached"]["seconds"] if r["reached"] else float("inf") for r in rs]
                 ref_median[comms] = min(ref_median.get(comms, 1e9), statistics.median(secs))
