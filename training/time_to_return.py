@@ -62,6 +62,8 @@ CONFIGS: dict[str, dict[str, Any]] = {
     REFERENCE: {"preset": "decisive"},
     # the trainer's default preset as it is in this checkout
     "default": {"preset": "default"},
+    # the default of commit 449af19 (its runs were stored as "default" and renamed to this)
+    "t1-w64-lr2e-3-auto": {"preset": "decisive", "threads": 1, "width": 64, "lr": 2e-3},
     # candidates: the reference with one torch thread, fp32, and the changes named
     "t1": dict(ONE_THREAD),
     "t1-w64": {**ONE_THREAD, "width": 64},
