@@ -4,7 +4,7 @@ Pre-trains a small codec without reward (random-policy rollouts of Discovery), t
 IPPO policy with that frozen task-agnostic codec for a few minutes, logs the evaluation
 episodes to MCAP under the run folder, and prints the result next to a random policy's.
 
-    python -m training.quickstart [--steps 300000] [--out logs/quickstart]
+    python -m training.quickstart [--steps 1000000] [--out logs/quickstart]
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from training.train import evaluate_checkpoint, train
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m training.quickstart", description=__doc__)
     p.add_argument("--task", default="discovery")
-    p.add_argument("--steps", type=int, default=300_000, help="IPPO env-step budget")
+    p.add_argument("--steps", type=int, default=1_000_000, help="IPPO env-step budget")
     p.add_argument("--pretrain-iters", type=int, default=2000, help="codec pre-training steps")
     p.add_argument(
         "--pretrain-rollout-steps",
