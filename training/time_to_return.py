@@ -168,8 +168,8 @@ def run_child(job: SpeedJob, t0: float, parallel: int = 1) -> dict[str, Any]:
         t = time.time() - t0
         returns.append(row["episode_return"])
         timeline.append([row["iteration"], row["step"], round(t, 3), row["episode_return"]])
-        busy.append(row["step"] - (timeline[-2][1] if len(timeline) > 1 else 0))
-        busy.append(busy.pop() / row["sps"])
+        steps_done = row["step"] - (timeline[-2][1] if len(timeline) > 1 else 0)
+        busy.append(steps_done / row["sps"])
         window = returns[-WINDOW:]
         if reached is None and len(window) == WINDOW and sum(window) / WINDOW >= threshold:
             reached = {"seconds": round(t, 3), "steps": row["step"], "iteration": row["iteration"]}
