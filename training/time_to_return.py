@@ -199,7 +199,8 @@ def run_child(job: SpeedJob, t0: float, parallel: int = 1) -> dict[str, Any]:
         "load_average_at_end": [round(x, 2) for x in os.getloadavg()],
         "final_eval": {k: evaluation[k] for k in ("mean", "ci_low", "ci_high", "n")},
         "timeline": timeline,
-        "config": cfg.to_dict(),
+        # the codec as the repository names it, not as this machine's path
+        "config": {**cfg.to_dict(), "codec": CODEC.format(seed=job.seed) if cfg.codec else None},
     }
 
 
