@@ -85,6 +85,11 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "t1-w64-mb6400-lr3e-3": {**ONE_THREAD, "width": 64, "minibatch_size": 6400, "lr": 3e-3},
     "t1-w64-mb6400-lr4e-3": {**ONE_THREAD, "width": 64, "minibatch_size": 6400, "lr": 4e-3},
     "t1-w64-mb6400-lr6e-3": {**ONE_THREAD, "width": 64, "minibatch_size": 6400, "lr": 6e-3},
+    # the default (width 64, minibatch 6400, lr 4e-3, one thread, precision auto) with one
+    # change, screened on agnostic comms, where the default needs 1.44x the reference's steps
+    "d-w128": {"preset": "default", "width": 128},
+    "d-w128-lr2e-3": {"preset": "default", "width": 128, "lr": 2e-3},
+    "d-lr2e-3": {"preset": "default", "lr": 2e-3},
     # seconds long, for the tests: checks the plumbing, learns nothing
     "smoke": {
         "preset": "decisive",
