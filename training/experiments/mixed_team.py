@@ -79,10 +79,16 @@ def random(budget: Budget, team: str) -> Job:
     return _on_team(job, f"evals/random-{TASK}-{label(team)}", team, default_preset(budget))
 
 
+SEED_MAJOR = False
+"""Team-major order: every seed of the mixed team (the check itself) before the kinds alone,
+so that a time box ends with the mixed team's rows whole; the order changes no result."""
+
+
 def jobs(budget: Budget, seeds: tuple[int, ...]) -> list[Job]:
-    out = [random(budget, team) for team in TEAMS]
-    for seed in seeds:
-        for team in TEAMS:
+    out = []
+    for team in TEAMS:
+        out.append(random(budget, team))
+        for seed in seeds:
             out.append(codec(budget, team, seed))
             out += [run(budget, team, comms, seed) for comms in COMMS]
     return out
