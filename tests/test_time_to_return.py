@@ -119,3 +119,52 @@ def test_cpu_kinds_get_their_own_folder():
         "intel-f6-m143",
         "unknown",
     )
+
+
+def _record(config, comms, seed, until, timeline, final=(5.0, 4.0, 6.0), parallel=1):
+    return {
+        "job": ttr.SpeedJob(config, comms, seed, until).to_dict(),
+        "machine": {"cpu_id": "AuthenticAMD family 25 model 17 stepping 1"},
+        "parallel_jobs": parallel,
+        "timeline": timeline,
+        "env_steps": timeline[-1][1],
+        "final_eval": dict(zip(("mean", "ci_low", "ci_high"), final, strict=True), n=100),
+    }
+
+
+def test_the_wall_budget_becomes_the_env_steps_each_configuration_trains_in_it():
+    # the reference: first iteration (10,000 steps) ends at 14 s, then 1 s per 1,000 steps,
+    # so 2M env steps take 14 + 1,990 s; the candidate runs 10x faster after a 4 s first one
+    ref = [[1, 10_000, 14.0, 0.0], [2, 20_000, 24.0, 0.0], [3, 30_000, 34.0, 0.0]]
+    new = [[1, 10_000, 4.0, 0.0], [2, 20_000, 5.0, 0.0]]
+    results = [
+        _record(ttr.REFERENCE, "none", 0, "threshold", ref),
+        _record("fast", "none", 0, "threshold", new),
+        # a screen's seconds do not count
+        _record(
+            "fast",
+            "none",
+            1,
+            "threshold",
+            [[1, 10_000, 400.0, 0], [2, 20_000, 900.0, 0]],
+            parallel=2,
+        ),
+    ]
+    budget, steps = ttr.budget_in_steps(results, "amd-f25-m17", "fast", "none")
+    assert budget == 2004.0
+    # (2004 - 4) s at 0.1 ms a step is 20,000,000 steps after the first iteration's 10,000,
+    # and the iteration that ends past the budget is the last one
+    assert steps == 20_010_000
+    assert ttr.budget_in_steps(results, "amd-f25-m17", "fast", "agnostic") is None
+
+
+def test_the_quality_table_compares_each_budget_run_with_the_references_2m_return():
+    one = [[1, 10, 1.0, 0.0]]
+    results = [_record(ttr.REFERENCE, "none", s, "2M", one, (8.0, 7.0, 9.0)) for s in range(3)]
+    results += [_record("good", "none", s, "budget-steps", one, (7.5, 7.0, 8.0)) for s in range(3)]
+    results += [_record("bad", "none", s, "budget-steps", one, (6.0, 5.0, 7.0)) for s in range(3)]
+    rows = {line.split("|")[1].strip(): line for line in ttr.quality_table(results)[4:]}
+    # three seeds' intervals of half-width 1 combine to 1/sqrt(3): the reference's lower
+    # bound is 8 - 0.58 = 7.42
+    assert "| 8.00 [7.42, 8.58] | - |" in rows[ttr.REFERENCE]
+    assert rows["good"].endswith("| kept |") and rows["bad"].endswith("| dropped |")

@@ -11,7 +11,10 @@ with 4 agents, no comms or a frozen agnostic codec, in a fresh process, and reco
 - the final evaluation return (``EVAL_EPISODES`` fixed episodes, the suite's eval seed)
   when it stops: at the threshold (``until="threshold"``, the sweep), or after a wall
   budget (``until="budget"``, the quality check: the first iteration that ends past it
-  is the last), or after 2M env steps (the reference's own budget, ``until="2M"``).
+  is the last), or after 2M env steps (the reference's own budget, ``until="2M"``), or
+  after the env steps that its configuration trains in that wall budget
+  (``until="budget-steps"``, the quality check on a shared machine; see
+  ``budget_in_steps``).
 
 The thresholds were fixed before the first measurement, from the committed curves of the
 suite's settings (``results/decisive/``, Discovery, 4 agents, 5 seeds): no comms reaches
@@ -51,6 +54,11 @@ CODEC = "results/decisive/codecs/discovery-uniform1234-s{seed}/codec.pt"  # unde
 """The frozen agnostic codec of each training seed (the suite's claim-1b codec)."""
 T0_VARIABLE = "SWARM_MJ_T0"
 """The job's spawn time (``time.time()`` in the parent), read by the child process."""
+
+KEEP_THREADS = ("2M", "budget-steps")
+"""Jobs whose final evaluation is the result: they keep their configuration's torch threads
+when run beside others (a thread count can change the float sums), so that a shared-machine
+run is bit for bit the lone one; their threads wait passively (``OMP_WAIT_POLICY``)."""
 
 ONE_THREAD = {"preset": "decisive", "threads": 1, "precision": "fp32"}
 """The reference's settings with one torch thread (the physics keeps every core) in fp32:
@@ -111,9 +119,11 @@ class SpeedJob:
     comms: str
     seed: int
     until: str
-    """threshold | budget | 2M."""
+    """threshold | budget | budget-steps | 2M."""
     budget_s: float = 0.0
-    """Wall budget in seconds (until="budget")."""
+    """Wall budget in seconds (until="budget" or "budget-steps")."""
+    steps: int = 0
+    """The env steps that the wall budget buys this configuration (until="budget-steps")."""
 
     @property
     def name(self) -> str:
@@ -142,11 +152,13 @@ def train_config(job: SpeedJob, parallel: int = 1):
         "codec": codec,
         "seed": job.seed,
         # a threshold job stops there or at 2M steps, a budget job at its budget
-        "steps": steps or (100 * REFERENCE_STEPS if job.until == "budget" else REFERENCE_STEPS),
+        "steps": job.steps
+        or steps
+        or (100 * REFERENCE_STEPS if job.until == "budget" else REFERENCE_STEPS),
         "eval_every": 10**9,  # the final evaluation only
         "eval_episodes": EVAL_EPISODES,
     }
-    if parallel > 1:
+    if parallel > 1 and job.until not in KEEP_THREADS:
         values["threads"] = 1
     return TrainConfig.from_dict(values, preset=preset)
 
@@ -226,6 +238,8 @@ def result_path(root: Path, cpu: str, job: SpeedJob) -> Path:
 def spawn(job: SpeedJob, parallel: int = 1) -> dict[str, Any]:
     """Run ``job`` in a fresh Python process, so its seconds include the start-up."""
     env = {**os.environ, T0_VARIABLE: repr(time.time())}
+    if parallel > 1:  # a spinning OpenMP thread starves the other jobs' (numbers unchanged)
+        env["OMP_WAIT_POLICY"] = "PASSIVE"
     argv = [sys.executable, "-m", "training.time_to_return", json.dumps(job.to_dict())]
     done = subprocess.run(
         [*argv, "--parallel", str(parallel)], env=env, capture_output=True, text=True, check=False
@@ -248,8 +262,58 @@ def reference_budget(results: list[dict[str, Any]], cpu: str, comms: str) -> flo
         and r["job"]["config"] == REFERENCE
         and r["job"]["comms"] == comms
         and r["job"]["until"] == "2M"
+        and r.get("parallel_jobs", 1) == 1  # a shared machine's seconds do not count
     ]
     return statistics.median(seconds) if seconds else None
+
+
+def _wall_model(record: dict[str, Any]) -> tuple[float, float, int]:
+    """(seconds when the first iteration ended, seconds per env step after it, steps per
+    iteration) of one job's timeline."""
+    (_, first_step, first_t, _), (_, last_step, last_t, _) = (
+        record["timeline"][0],
+        record["timeline"][-1],
+    )
+    return first_t, (last_t - first_t) / (last_step - first_step), first_step
+
+
+def budget_in_steps(
+    results: list[dict[str, Any]], cpu: str, config: str, comms: str
+) -> tuple[float, int] | None:
+    """The quality check's wall budget and the env steps ``config`` trains in it on ``cpu``.
+
+    Both come from the lone (quiet) threshold jobs' timelines of that CPU kind: the budget
+    is the median over the reference's seeds of the first iteration's end plus 2M env steps
+    at the rate of its later iterations; the steps are those of the first iteration of
+    ``config`` (at its median rate) that ends past the budget, the rule of ``until=budget``.
+    A job trained for those steps is deterministic for its seed, so it can run beside
+    others, where a wall-clock stop would depend on their load."""
+
+    def lone(name: str) -> list[dict[str, Any]]:
+        return [
+            r
+            for r in results
+            if cpu_key(r["machine"]) == cpu
+            and r["job"]["config"] == name
+            and r["job"]["comms"] == comms
+            and r["job"]["until"] == "threshold"
+            and r.get("parallel_jobs", 1) == 1
+            and len(r["timeline"]) > 1
+        ]
+
+    references, mine = lone(REFERENCE), lone(config)
+    if not references or not mine:
+        return None
+    budget = statistics.median(
+        first + (REFERENCE_STEPS - per_iteration) * rate
+        for first, rate, per_iteration in map(_wall_model, references)
+    )
+    models = [_wall_model(r) for r in mine]
+    first = statistics.median(m[0] for m in models)
+    rate = statistics.median(m[1] for m in models)
+    per_iteration = models[0][2]
+    iterations = max(1, -(-(budget - first) // (rate * per_iteration)) + 1)
+    return round(budget, 1), int(iterations) * per_iteration
 
 
 def measure(
@@ -277,6 +341,12 @@ def measure(
                 print(f"{job.name}: skipped, no reference 2M job on {cpu} yet", flush=True)
                 return
             job = SpeedJob(job.config, job.comms, job.seed, job.until, round(budget, 1))
+        elif job.until == "budget-steps":
+            bought = budget_in_steps(read_results(root), cpu, job.config, job.comms)
+            if bought is None:
+                print(f"{job.name}: skipped, no lone threshold jobs on {cpu} yet", flush=True)
+                return
+            job = SpeedJob(job.config, job.comms, job.seed, job.until, *bought)
         path = result_path(root, cpu, job)
         if path.is_file():
             print(f"{job.name}: done before ({path})", flush=True)
@@ -301,7 +371,12 @@ def measure(
                     subprocess.run(["git", *argv], check=False, cwd=root)
 
     jobs = [
-        SpeedJob(config, comms, seed, "2M" if config == REFERENCE and until == "budget" else until)
+        SpeedJob(
+            config,
+            comms,
+            seed,
+            "2M" if config == REFERENCE and until.startswith("budget") else until,
+        )
         for comms in comms_list
         for seed in seeds
         for config in configs
@@ -349,12 +424,58 @@ def table(root: Path) -> str:
             comparable = comms in ref_median and "at once" not in until
             ratio = f"{median / ref_median[comms]:.2f}" if comparable else "n/c"
             evals = statistics.mean([r["final_eval"]["mean"] for r in rs])
-            budget = f" ({rs[0]['job']['budget_s']:.0f} s)" if until == "budget" else ""
+            budget = f" ({rs[0]['job']['budget_s']:.0f} s)" if "budget" in until else ""
             lines.append(
                 f"| {config} | {comms} | {until}{budget} | {len(rs)} | {shown} | {median:.0f} | "
                 f"{steps:,.0f} | {sps:,.0f} | {ratio} | {evals:.2f} |"
             )
+        lines.extend(quality_table(mine))
     return "\n".join(lines)
+
+
+def _pooled(rs: list[dict[str, Any]]) -> tuple[float, float]:
+    """The mean of the seeds' final evaluations and the half-width of its 95% interval
+    (the seeds' own intervals combined: the mean of independent means)."""
+    means = [r["final_eval"]["mean"] for r in rs]
+    halves = [(r["final_eval"]["ci_high"] - r["final_eval"]["ci_low"]) / 2 for r in rs]
+    return statistics.mean(means), sum(h * h for h in halves) ** 0.5 / len(halves)
+
+
+def quality_table(results: list[dict[str, Any]]) -> list[str]:
+    """The quality check of one CPU kind: each configuration's final evaluation at the wall
+    budget against the reference's at 2M env steps, per comms (empty before any ran)."""
+    at_budget = [r for r in results if r["job"]["until"] in ("2M", "budget", "budget-steps")]
+    if not at_budget:
+        return []
+    lines = [
+        "",
+        "Quality at the reference's wall time for 2M env steps (final evaluation, "
+        f"{EVAL_EPISODES} fixed episodes per seed):",
+        "| config | comms | until | budget s | env steps | eval per seed | mean [95%] | "
+        "vs reference |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    for r in at_budget:
+        groups.setdefault((r["job"]["comms"], r["job"]["config"], r["job"]["until"]), []).append(r)
+    for (comms, config, until), rs in sorted(groups.items()):
+        rs = sorted(rs, key=lambda r: r["job"]["seed"])
+        mean, half = _pooled(rs)
+        references = groups.get((comms, REFERENCE, "2M"))
+        verdict = "-"
+        if config != REFERENCE and references:
+            ref_mean, ref_half = _pooled(references)
+            same_seeds = [r["job"]["seed"] for r in rs] == [r["job"]["seed"] for r in references]
+            kept = mean >= ref_mean - ref_half
+            verdict = ("kept" if kept else "dropped") + ("" if same_seeds else " (other seeds)")
+        seeds = ", ".join(f"{r['final_eval']['mean']:.2f}" for r in rs)
+        budget = f"{rs[0]['job']['budget_s']:.0f}" if until != "2M" else "-"
+        steps = statistics.median(r["env_steps"] for r in rs)
+        lines.append(
+            f"| {config} | {comms} | {until} | {budget} | {steps:,.0f} | {seeds} | "
+            f"{mean:.2f} [{mean - half:.2f}, {mean + half:.2f}] | {verdict} |"
+        )
+    return lines
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -364,10 +485,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--seeds", default="0,1,2")
     group.add_argument(
         "--until",
-        choices=("threshold", "budget"),
+        choices=("threshold", "budget", "budget-steps"),
         default="threshold",
         help="threshold: stop at the threshold (the sweep); budget: the reference trains 2M "
-        "steps and every other configuration its median wall time (the quality check)",
+        "steps and every other configuration its median wall time (the quality check); "
+        "budget-steps: the same budget as the env steps that each configuration's lone "
+        "threshold jobs show it trains in that time (deterministic, so --jobs may be > 1)",
     )
     group.add_argument("--out", default="results/speed", help="results folder")
     group.add_argument("--commit", action="store_true", help="git-commit each result file")
@@ -391,7 +514,7 @@ def main(args: argparse.Namespace) -> int:
             return 2
         comms = args.comms.split(",")
         seeds = [int(s) for s in args.seeds.split(",")]
-        if args.jobs > 1 and args.until != "threshold":
+        if args.jobs > 1 and args.until == "budget":
             print("--jobs > 1 screens env steps only; --until budget needs --jobs 1")
             return 2
         measure(root, configs, comms, seeds, args.until, args.jobs, args.commit)
