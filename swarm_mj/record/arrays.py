@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from google.protobuf import descriptor_pb2
@@ -96,9 +96,10 @@ class Layout:
     name: str
     fields: list[Field] = field(default_factory=list)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         self._by_number = {f.number: f for f in self.fields}
-        self._fast: _Fast | bool | None = None
+        # None until the first encode; False where nested groups rule out the fast path
+        self._fast: _Fast | Literal[False] | None = None
 
     @classmethod
     def of(cls, name: str, message: dict[str, Any]) -> Layout:
@@ -207,7 +208,7 @@ class Layout:
 
     def _encode(self, message: dict[str, Any]) -> bytes:
         """The general path: any field may be None; dtypes are checked and widened."""
-        parts = []
+        parts: list[bytes] = []
         for f in self.fields:
             value = message.get(f.key)
             if value is None:

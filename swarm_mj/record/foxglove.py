@@ -118,7 +118,7 @@ scene holds, so its 8 bytes are found exactly once in an encoded prototype."""
 class _Slots:
     """Hands out distinct placeholder doubles, in the order the values will come."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.count = 0
 
     def __call__(self) -> float:
@@ -152,9 +152,9 @@ class _Templates:
         poses repeat the scene's) read them from one short vector."""
         self.source = (np.asarray(sources, np.intp)[:, None] * 8 + np.arange(8)).reshape(-1)
 
-    def fill(self, values: np.ndarray) -> list[bytes]:
+    def fill(self, values: np.ndarray) -> list[memoryview]:
         """``values``: float64, every placeholder's value in prototype order (or the
-        vector that ``share`` indexes)."""
+        vector that ``share`` indexes). The bodies are views of one bytes copy."""
         raw = np.ascontiguousarray(values, dtype="<f8").view(np.uint8)
         self.buffer[self.index] = raw if self.source is None else raw[self.source]
         data = memoryview(self.buffer.tobytes())
@@ -431,7 +431,7 @@ class SceneBuilder:
                 _ENTITIES_TAG + _varint(len(ts_entity) + k) for k in self._template.lengths[:n]
             ]
             self._heads[len(ts_entity)] = heads
-        pieces = [b""] * (3 * n)
+        pieces: list[bytes | memoryview] = [b""] * (3 * n)
         pieces[0::3] = heads
         pieces[1::3] = [ts_entity] * n
         pieces[2::3] = bodies[:n]

@@ -28,6 +28,7 @@ import io
 import json
 import struct
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -82,7 +83,7 @@ REQUIRED_METADATA = (
     "config",
     "versions",
 )
-_READERS = {
+_READERS: dict[int, Callable[[ReadDataStream], Any]] = {
     Opcode.HEADER: Header.read,
     Opcode.FOOTER: Footer.read,
     Opcode.SCHEMA: Schema.read,
@@ -376,7 +377,7 @@ def _next_chunk(data: memoryview, after: int, index: list[int]) -> int | None:
 class _Collector:
     """Turns MCAP records into a Recording's parts as they stream by."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.schemas: dict[int, Schema] = {}
         self.channel_by_id: dict[int, ChannelInfo] = {}
         self.channels: dict[str, ChannelInfo] = {}

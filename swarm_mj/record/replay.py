@@ -64,7 +64,7 @@ def rebuild_env(rec: Recording) -> tuple[Any, list[str]]:
             f"({', '.join(unknown)}); replay it with the recorded versions {rec.versions}"
         )
     name, text = rec.robot_file
-    notes = []
+    notes: list[str] = []
     try:
         same = resolve_robot_path(env_cfg["robot"]).read_text() == text
     except (RobotContractError, OSError):
@@ -241,7 +241,7 @@ def verify(rec: Recording) -> VerifyReport:
             reset_seed = message.get("seed")
             if reset_seed is not None:
                 obs, _ = env.reset(seed=reset_seed)
-                found = {"reset/obs": deviation(message["obs"], obs)}
+                found: dict[str, float] = {"reset/obs": deviation(message["obs"], obs)}
                 pose = read_poses(env)
                 for key in message["pose"].keys() | pose.keys():
                     found[f"reset/pose/{key}"] = (
@@ -257,7 +257,7 @@ def verify(rec: Recording) -> VerifyReport:
                 )
         elif kind == "state":
             state = message["state"]
-            found: dict[str, float] = {}
+            found = {}
             if message["reason"] == "reset" and reset_seed is not None:
                 _state_deviations("reset/state", state, env.get_state(), found, report.notes)
             elif message["reason"] == "autoreset" and ready:

@@ -406,7 +406,7 @@ def exact(value: Any) -> np.ndarray | None:
     return np.ascontiguousarray(array)
 
 
-def _exact_all(d: dict[str, Any]) -> dict[str, np.ndarray]:
+def _exact_all(d: dict[str, Any]) -> dict[str, np.ndarray | None]:
     return {k: exact(v) for k, v in d.items()}
 
 
@@ -456,7 +456,7 @@ class EpisodeWriter:
         self._pending_scene: tuple[dict[str, np.ndarray], np.ndarray] | None = None
         self._lidar_slice = env.obs_fields["lidar"]
         self._step_layout: Layout | None = None
-        self._scene = None
+        self._scene: SceneBuilder | None = None
         if scene:
             props = env.scene.props
             self._scene = SceneBuilder(
@@ -606,8 +606,13 @@ class EpisodeWriter:
         data = orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
         self._channels[topic](data, time_ns, None)
 
-    def _write_scene(self, time_ns: int) -> None:
-        messages = self._scene.update(time_ns, *self._pending_scene)
+    def _write_scene(
+        self,
+        scene: SceneBuilder,
+        pending: tuple[dict[str, np.ndarray], np.ndarray],
+        time_ns: int,
+    ) -> None:
+        messages = scene.update(time_ns, *pending)
         self._channels[TOPIC_SCENE](messages.pop("scene"), time_ns, None)
         for kind, per_world in messages.items():
             for log, data in zip(self._world_channels[kind], per_world, strict=True):
@@ -681,7 +686,7 @@ class EpisodeWriter:
         env, k = self.env, self._k
         t = self._time(k)
         if self._scene is not None and self._pending_scene is not None:
-            self._write_scene(t)
+            self._write_scene(self._scene, self._pending_scene, t)
         if self._unannounced:  # episodes that began with the last reset or step
             self._unannounced = False
             for world in np.flatnonzero(self._episode < 0):
@@ -725,9 +730,10 @@ class EpisodeWriter:
             "recon_error": recon_error,
             "ood": ood,
         }
-        first = self._step_layout is None
-        if first:
-            self._start_steps(message)
+        layout = self._step_layout
+        first = layout is None
+        if layout is None:
+            layout = self._start_steps(message)
         elif self._missing and (latents is not None or recon_error is not None or ood is not None):
             given = [key for key in self._missing if message[key] is not None]
             if given:
@@ -735,9 +741,9 @@ class EpisodeWriter:
                     f"{self.path}: {', '.join(given)} given now but not at the first step: "
                     "log them at every step or at none"
                 )
-        self._step_channel(self._step_layout.encode(message), t, None)
+        self._step_channel(layout.encode(message), t, None)
         if first:
-            self._write_channel_table()
+            self._write_channel_table(layout)
         self._episode_t += 1
         self._k += 1
         self._pending_scene = (pose, self._lidar(obs))
@@ -769,7 +775,7 @@ class EpisodeWriter:
         self.flush()
         self._snapshot(self._k, "autoreset")
 
-    def _write_channel_table(self) -> None:
+    def _write_channel_table(self, layout: Layout) -> None:
         """The ``swarm_mj.channels`` metadata record: the swarm-mj topics, their encodings
         and the step layout, outside any chunk. The MCAP channel records sit inside the
         chunk of each channel's first message (and in the summary, which a killed writer
@@ -782,26 +788,27 @@ class EpisodeWriter:
             TOPIC_STEP: {
                 "schema": STEP_SCHEMA,
                 "encoding": "protobuf",
-                LAYOUT_KEY: self._step_layout.to_json(),
+                LAYOUT_KEY: layout.to_json(),
             },
         }
         self._mcap.write_metadata(CHANNELS_METADATA, {"channels": json.dumps(table)})
 
-    def _start_steps(self, message: dict[str, Any]) -> None:
+    def _start_steps(self, message: dict[str, Any]) -> Layout:
         """The step channel, laid out by the first step (final observations as the
-        observations; the communication fields as given)."""
+        observations; the communication fields as given); returns the step layout."""
         first = dict(message)
         obs = message["obs"]
         first["final_obs"] = dict(obs) if isinstance(obs, dict) else np.asarray(obs)
         self._missing = [key for key in _OPTIONAL if message[key] is None]
-        self._step_layout = Layout.of(STEP_SCHEMA, first)
+        layout = self._step_layout = Layout.of(STEP_SCHEMA, first)
         self._step_channel = self._channel(
             TOPIC_STEP,
             STEP_SCHEMA,
             "protobuf",
-            self._step_layout.schema(),
-            **{LAYOUT_KEY: self._step_layout.to_json()},
+            layout.schema(),
+            **{LAYOUT_KEY: layout.to_json()},
         )
+        return layout
 
     def _lidar(self, obs: Any) -> np.ndarray:
         """[W, N, R] lidar readings of ``obs``, in agent order (a mixed team's groups
@@ -920,6 +927,8 @@ class McapEpisodeSink(EpisodeSink):
         recon_error: Any = None,
         ood: Any = None,
     ) -> None:
+        if self.writer is None:
+            raise RuntimeError("on_reset(env, obs, ...) must come before on_step: log the reset")
         with writing(self.path):
             self.writer.write_step(
                 actions,
@@ -952,7 +961,7 @@ def random_policy(env: Any, seed: int | None) -> Policy:
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))
     shape = (env.num_envs, env.n_agents)
 
-    def act(obs: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    def act(obs: np.ndarray, positions: np.ndarray) -> np.ndarray | dict[str, np.ndarray]:
         if env.mixed:
             return _random_group_actions(env, rng)
         if env.config.discrete_actions:
