@@ -16,9 +16,11 @@ import numpy as np
 
 from training.experiments.common import Job, is_done, lacking_outputs, read_done
 
-DEFAULT_SPS = {256: 2200.0, 512: 770.0}
-"""Env-steps/s of one 1-thread fp32 job at width 256 and 512, 4 agents, measured on an AMD
-EPYC (2 cores) with a second job beside it; used until the suite has its own runs."""
+DEFAULT_SPS = {64: 5250.0, 256: 2200.0, 512: 770.0}
+"""Env-steps/s of one 1-thread fp32 job at width 64 (the trainer's default preset), 256 (the
+suite's) and 512, 4 agents, measured on an AMD EPYC (2 cores) with a second job beside it
+(width 64: the median of the two ``t1-w64-mb6400-lr4e-3`` screens in
+``results/speed/amd-f25-m17/``, minibatch 6,400); used until a folder has its own runs."""
 AGENT_FACTOR = {3: 1.1, 4: 1.0, 5: 0.8, 10: 0.45}
 """Speed relative to 4 agents (section 7's ratios; 3 agents assumed a little faster)."""
 DEFAULT_CODEC_S = 400.0
