@@ -498,8 +498,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--jobs",
         type=int,
         default=1,
-        help="jobs at once, one torch and one physics thread each: screens the env steps to "
-        "the threshold (deterministic), not the seconds (stored, flagged, not comparable)",
+        help="jobs at once, one torch and one physics thread each (a 2M or budget-steps job "
+        "keeps its torch threads): screens the env steps to the threshold (deterministic), "
+        "not the seconds (stored, flagged, not comparable)",
     )
     group.add_argument("--table", action="store_true", help="only print the table of --out")
 
