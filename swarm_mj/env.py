@@ -490,13 +490,14 @@ class SwarmEnv:
         return float(force / damping) if damping > 0 else float("inf")
 
     def team_dict(self) -> dict[str, Any]:
-        """Each group's agents, robot file, radius and sizes, for run folders and
-        recordings."""
+        """Each group's agents, robot file (and its sha256), radius and sizes, for run folders
+        and recordings."""
         return {
             group: {
                 "agents": [int(k) for k in agents],
                 "robot": self.team.kind(group).name,
                 "file": str(self.team.kind(group).path),
+                "sha256": self.team.kind(group).sha256,
                 "radius": self.team.kind(group).radius,
                 "obs_dim": self.obs_dims[group],
                 "act_dim": self.act_dims[group],

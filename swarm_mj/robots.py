@@ -88,6 +88,9 @@ class RobotModel:
     """The observation appends cos(yaw), sin(yaw)."""
     top_speed: float | None = None
     """Declared top speed per axis, or None to derive it from force over damping."""
+    sha256: str | None = None
+    """``robot_sha256`` of its files when it was loaded: what a run folder or a recording
+    names it by, read once (a copy it was loaded from may be gone later)."""
 
     @property
     def act_dim(self) -> int:
@@ -298,6 +301,7 @@ def load_robot(robot: str | Path) -> RobotModel:
         touches_floor=touches_floor,
         observe_heading=_numeric(model, HEADING_NUMERIC) == 1.0,
         top_speed=_numeric(model, TOP_SPEED_NUMERIC),
+        sha256=robot_sha256(path),
     )
 
 

@@ -5,6 +5,7 @@ for bit against the code before teams existed."""
 import hashlib
 import json
 import unittest
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 
 import swarm_mj
 from swarm_mj.env import ActionError, StateMismatchError
+from swarm_mj.robots import robot_sha256
 from swarm_mj.team import TeamError
 
 MIXED = {"disc": 2, "diffdrive": 2}
@@ -370,7 +372,11 @@ def test_a_mixed_recording_names_kinds_and_files_draws_each_kind_and_replays_exa
         ("diffdrive", "diffdrive.xml"),
         ("diffdrive", "diffdrive.xml"),
     ]
-    assert json.loads(rec.metadata["team"])["diffdrive"]["agents"] == [2, 3]
+    team = json.loads(rec.metadata["team"])
+    assert team["diffdrive"]["agents"] == [2, 3]
+    for kind in ("square", "disc", "diffdrive"):  # each kind's file named with its sha256
+        assert team[kind]["sha256"] == robot_sha256(kind)
+        assert Path(team[kind]["file"]).name == f"{kind}.xml"
     assert set(rec.robot_files) == {"square.xml", "disc.xml", "diffdrive.xml"}
     assert rec.steps[0]["obs"]["diffdrive"].shape == (2, 2, 20)
     report = verify(rec)

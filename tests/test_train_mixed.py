@@ -172,3 +172,36 @@ def test_the_cli_trains_a_mixed_team(tmp_path):
     assert train_cli.main([*argv, "--width", "16", "--threads", "1", "--quiet"]) == 0
     (episodes,) = (run / "episodes").glob("eval-*.mcap")
     assert swarm_mj(["replay", str(episodes), "--verify"]) == 0
+
+
+def test_a_mixed_run_names_each_kind_file_and_refuses_an_edited_one(tmp_path, capsys):
+    from pathlib import Path
+
+    from swarm_mj.robots import robot_sha256
+
+    bot = tmp_path / "bot.xml"  # a user robot beside a built-in one
+    bot.write_text((Path(__file__).parents[1] / "assets/robots/disc.xml").read_text())
+    team, run = f"{bot}:2,diffdrive:2", tmp_path / "run"
+    train_cli.train(tiny(robot=team, steps=ITERATION), run, progress=False)
+    config = json.loads((run / "config.json").read_text())
+    shas = {"bot": robot_sha256(bot), "diffdrive": robot_sha256("diffdrive")}
+    assert config["robot"]["kinds"] == {
+        "bot": {"robot": str(bot), "sha256": shas["bot"]},
+        "diffdrive": {"robot": "diffdrive", "sha256": shas["diffdrive"]},
+    }
+    assert config["robot"]["sha256"]  # the team's, of both kinds' records
+    for group, sha in shas.items():  # the env's record (recordings) and the policy map
+        assert config["env"]["team"][group]["sha256"] == sha
+        assert config["policies"][group]["sha256"] == sha
+    bot.write_text(bot.read_text().replace("<mujoco", "<!-- edited -->\n<mujoco", 1))
+    for argv in (
+        ["train", "--out", str(run), "--resume", "--steps", str(2 * ITERATION), "--quiet"],
+        ["evaluate", str(run), "--episodes", "2"],
+    ):
+        try:
+            code = swarm_mj(argv)
+        except SystemExit as exc:  # train exits with the code, evaluate returns it
+            code = exc.code
+        err = capsys.readouterr().err
+        assert code == 2
+        assert f"robot file {bot} (the team's 'bot')" in err and "changed since" in err, err

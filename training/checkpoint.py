@@ -151,24 +151,70 @@ def check_codec_unchanged(cfg: TrainConfig, saved: dict[str, Any] | None) -> Tra
 
 # ---------------------------------------------------------------------- the robot file
 def robot_record(cfg: TrainConfig) -> dict[str, Any]:
-    return {"robot": cfg.robot, "sha256": robot_sha256(cfg.robot)}
+    """The robot a run learns with: its name or path and the sha256 of its files; a mixed
+    team's ``kinds`` name each kind's file and sha256 (group -> ``{"robot", "sha256"}``),
+    and its ``sha256`` is that of those records together."""
+    kinds = team_kinds(cfg.robot)
+    if kinds is None:  # one kind, maybe written as a team (disc:4)
+        return {"robot": cfg.robot, "sha256": robot_sha256(_one_kind(cfg.robot))}
+    records = {group: {"robot": entry, "sha256": robot_sha256(entry)} for group, entry in kinds}
+    known = all(r["sha256"] for r in records.values())
+    team_sha = hashlib.sha256(json.dumps(records, sort_keys=True).encode()).hexdigest()
+    return {"robot": cfg.robot, "sha256": team_sha if known else None, "kinds": records}
+
+
+def team_kinds(robot: str) -> list[tuple[str, str]] | None:
+    """A mixed team's kinds as (group, the team's entry naming its file), in team order;
+    None for a one-kind team (written as a team or not)."""
+    from swarm_mj.robots import resolve_robot_path
+    from swarm_mj.team import canonical_team, is_team, team_members
+
+    if not is_team(robot) or not is_team(spec := canonical_team(robot)[0]):
+        return None
+    kinds: dict[Path, tuple[str, str]] = {}
+    for entry in team_members(spec):
+        try:
+            path = resolve_robot_path(entry)
+        except UserError:  # a missing robot: the env names it when it is built
+            path = Path(entry)
+        kinds.setdefault(path, (path.stem, entry))
+    return list(kinds.values())
+
+
+def _one_kind(robot: str) -> str:
+    """A one-kind team's robot entry (``disc:4`` -> ``disc``); a plain name as it is."""
+    from swarm_mj.team import canonical_team, is_team
+
+    return canonical_team(robot)[0] if is_team(robot) else robot
 
 
 def check_robot_unchanged(cfg: TrainConfig, saved: dict[str, Any] | None) -> None:
     """Refuse a robot file, or a file it includes or names, edited since the run started:
     its physics would not be the physics the policy learnt (runs from before this record
-    was kept are not checked)."""
+    was kept are not checked). A mixed team's kinds are checked one by one, and the
+    message names the kind whose file changed."""
+    if saved and isinstance(saved.get("kinds"), dict):
+        for group, kind in saved["kinds"].items():
+            if kind.get("sha256"):
+                _check_file_unchanged(
+                    str(kind["robot"]), kind["sha256"], f" (the team's {group!r})"
+                )
+        return
     if not saved or not saved.get("sha256"):
         return
-    now = robot_sha256(cfg.robot)
-    if now != saved["sha256"]:
+    _check_file_unchanged(_one_kind(cfg.robot), saved["sha256"], "")
+
+
+def _check_file_unchanged(robot: str, saved_sha: str, what: str) -> None:
+    now = robot_sha256(robot)
+    if now != saved_sha:
         state = (
             "or a file it includes is missing"
             if now is None
             else "or a file it includes changed since this run started (sha256 differs)"
         )
         raise UserError(
-            f"robot file {cfg.robot} {state}; restore it, or start a new run with the new robot"
+            f"robot file {robot}{what} {state}; restore it, or start a new run with the new robot"
         )
 
 

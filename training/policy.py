@@ -600,7 +600,7 @@ def build_team(
         head = head_for_space(env.group_action_spaces[group])
         policies[group] = _policy(cfg, comms, head, env.obs_dims[group], len(agents), group_seed)
     kinds = {
-        group: {"robot": entry["robot"], "file": entry["file"], "obs_dim": entry["obs_dim"]}
+        group: {k: entry[k] for k in ("robot", "file", "sha256", "obs_dim")}
         for group, entry in env.team_dict().items()
     }
     return TeamPolicy(policies, dict(env.groups), element_dim, env.messages, kinds)
