@@ -106,8 +106,6 @@ class Task:
     """Earlier versions whose rules this code still gives with some config overrides:
     version number -> those overrides (their Gymnasium ids stay registered)."""
     Config: ClassVar[type[TaskConfig]]
-    slot_bound: float = 0.0
-    """Bound on each task-slot component, for the observation space."""
     state_attrs: ClassVar[tuple[str, ...]] = ()
     """Per-world arrays a task keeps between steps (shaping memory, headings): what
     ``get_state`` / ``set_state`` save and restore, so that replays are exact."""
@@ -128,6 +126,12 @@ class Task:
         """Each robot's footprint radius [N]; ``robot_radius`` is one kind's (of a mixed
         team, its first kind: the evader's)."""
         # ``sim`` (the compiled batch) is set by ``bind``, before any hook that reads it
+
+    @property
+    def slot_bound(self) -> float:
+        """Bound on each task-slot component, for the observation space: a task sets it as a
+        class attribute (``slot_bound = 2.0``) or a property of its config."""
+        return 0.0
 
     @property
     def lidar_mask(self) -> np.ndarray:
@@ -210,8 +214,11 @@ class Task:
             sim.qpos[rows, sim.evader_qpos] = placed["evader"][:, 0]
         return placed
 
-    def _spawn_kinds(self, props: SceneProps | None = None) -> list[tuple[str, int, float]]:
-        """(kind, count, radius) of everything ``place`` spawns, in spawn order."""
+    def _spawn_kinds(
+        self, props: SceneProps | None = None
+    ) -> list[tuple[str, int, float | np.ndarray]]:
+        """(kind, count, radius) of everything ``place`` spawns, in spawn order (the agents'
+        radius is each agent's, [N])."""
         props = self.sim.scene.props if props is None else props
         return [
             ("agents", self.n_agents, self.agent_radii),
@@ -234,7 +241,8 @@ def _team_radii(robot_radius: float | np.ndarray, n_agents: int) -> tuple[np.nda
     or each agent's radius (a mixed team; the first is the evader's kind)."""
     radii = np.asarray(robot_radius, dtype=np.float64)
     if radii.ndim == 0:
-        return np.full(n_agents, radii), robot_radius
+        one = float(radii) if isinstance(robot_radius, np.ndarray) else robot_radius
+        return np.full(n_agents, radii), one
     if radii.shape != (n_agents,):
         raise ValueError(f"robot_radius: {radii.shape} radii for {n_agents} agents")
     return radii.copy(), float(radii[0])
