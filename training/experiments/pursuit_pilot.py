@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from training.experiments import pilot_table
 from training.experiments.common import (
-    DONE,
     Budget,
     ExperimentError,
     Job,
@@ -117,26 +117,19 @@ random_returns = random_catches  # its former name: before pursuit-v6 the return
 
 def verdict(policy: np.ndarray, random: np.ndarray) -> tuple[bool, dict[str, float]]:
     """Section 4's pass rule for one seed."""
-    from training.evaluate import mean_interval
-
-    c, r = float(np.mean(policy)), float(np.mean(random))
-    diff, low, high = mean_interval(np.asarray(policy) - np.asarray(random))
-    figures = {"policy": c, "random": r, "diff": diff, "low": low, "high": high}
-    return bool(c >= r + 0.5 and c >= 2 * r and low > 0), figures
+    figures = pilot_table.paired_figures(policy, random)
+    c, r = figures["policy"], figures["random"]
+    return bool(c >= r + 0.5 and c >= 2 * r and figures["low"] > 0), figures
 
 
 def seed_verdicts(root: Path, budget: Budget) -> dict[int, tuple[bool, dict] | None]:
     """Seed -> (passes, figures) of its no-comms run; None while the run is not finished."""
-    out: dict[int, tuple[bool, dict] | None] = {}
-    for seed in budget.seeds:
-        folder = root / run(budget, "none", seed).name
-        if not (folder / DONE).is_file():
-            out[seed] = None
-            continue
-        rows = (folder / "eval.jsonl").read_text().splitlines()
-        policy = episode_catches(json.loads(rows[-1]))
-        out[seed] = verdict(policy, random_catches(root, budget))
-    return out
+    return pilot_table.seed_verdicts(
+        {seed: root / run(budget, "none", seed).name for seed in budget.seeds},
+        episode_catches,
+        lambda: random_catches(root, budget),
+        verdict,
+    )
 
 
 def passed(root: Path, budget: Budget) -> bool | None:
@@ -164,23 +157,8 @@ def ladder(pilots: Path, budget: Budget) -> dict[str, dict | None]:
 
 
 def table(root: Path, budget: Budget) -> list[str]:
-    lines = [
-        "| seed | no-comms catches | random | difference [95% interval] | passes |",
-        "|---:|---:|---:|---|---|",
-    ]
     verdicts = seed_verdicts(root, budget)
-    passes = []
-    for seed, outcome in verdicts.items():
-        if outcome is None:
-            lines.append(f"| {seed} | - | - | not finished | - |")
-            passes.append(None)
-            continue
-        ok, f = outcome
-        passes.append(ok)
-        lines.append(
-            f"| {seed} | {f['policy']:.2f} | {f['random']:.2f} | {f['diff']:+.2f} "
-            f"[{f['low']:.2f}, {f['high']:.2f}] | {'yes' if ok else 'no'} |"
-        )
+    lines, passes = pilot_table.table_rows(verdicts, "no-comms catches", "not finished")
     if None in passes:
         lines.append("\nPilot: not finished.")
     else:

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from training.experiments import pilot_table
 from training.experiments.common import (
-    DONE,
     Budget,
     ExperimentError,
     Job,
@@ -81,44 +81,23 @@ def random_successes(root: Path, budget: Budget) -> np.ndarray:
 
 def verdict(policy: np.ndarray, random: np.ndarray) -> tuple[bool, dict[str, float]]:
     """The pass rule for one seed."""
-    from training.evaluate import mean_interval
-
-    p, q = float(np.mean(policy)), float(np.mean(random))
-    diff, low, high = mean_interval(np.asarray(policy) - np.asarray(random))
-    figures = {"policy": p, "random": q, "diff": diff, "low": low, "high": high}
-    return bool(p >= q + MARGIN and low > 0), figures
+    figures = pilot_table.paired_figures(policy, random)
+    return bool(figures["policy"] >= figures["random"] + MARGIN and figures["low"] > 0), figures
 
 
 def seed_verdicts(root: Path, budget: Budget) -> dict[int, tuple[bool, dict] | None]:
-    out: dict[int, tuple[bool, dict] | None] = {}
-    for seed in budget.seeds:
-        folder = root / run(budget, seed).name
-        if not (folder / DONE).is_file():
-            out[seed] = None
-            continue
-        rows = (folder / "eval.jsonl").read_text().splitlines()
-        policy = episode_successes(json.loads(rows[-1]))
-        out[seed] = verdict(policy, random_successes(root, budget))
-    return out
+    """Seed -> (passes, figures) of its run; None while the run is not finished."""
+    return pilot_table.seed_verdicts(
+        {seed: root / run(budget, seed).name for seed in budget.seeds},
+        episode_successes,
+        lambda: random_successes(root, budget),
+        verdict,
+    )
 
 
 def table(root: Path, budget: Budget) -> list[str]:
-    lines = [
-        "| seed | no-comms success rate | random | difference [95% interval] | passes |",
-        "|---:|---:|---:|---|---|",
-    ]
-    passes = []
-    for seed, outcome in seed_verdicts(root, budget).items():
-        if outcome is None:
-            lines.append(f"| {seed} | - | - | not yet measured | - |")
-            passes.append(None)
-            continue
-        ok, f = outcome
-        passes.append(ok)
-        lines.append(
-            f"| {seed} | {f['policy']:.2f} | {f['random']:.2f} | {f['diff']:+.2f} "
-            f"[{f['low']:.2f}, {f['high']:.2f}] | {'yes' if ok else 'no'} |"
-        )
+    verdicts = seed_verdicts(root, budget)
+    lines, passes = pilot_table.table_rows(verdicts, "no-comms success rate", "not yet measured")
     verdict_line = "not finished" if None in passes else ("passes" if all(passes) else "fails")
     lines.append(f"\nPilot: {verdict_line} (both seeds must pass; margin +{MARGIN:.2f}).")
     return lines
