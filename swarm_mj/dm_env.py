@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from swarm_mj.errors import UserError
@@ -78,8 +79,9 @@ class SwarmDmEnv(dm_env.Environment):
 
     def _group_specs(self) -> tuple[dict, dict]:
         """A mixed team's specs: group -> that group's observation and action spec."""
-        obs_spaces = self.swarm.single_observation_space.spaces
-        act_spaces = self.swarm.single_action_space.spaces
+        obs_space, act_space = self.swarm.single_observation_space, self.swarm.single_action_space
+        assert isinstance(obs_space, gym.spaces.Dict) and isinstance(act_space, gym.spaces.Dict)
+        obs_spaces, act_spaces = obs_space.spaces, act_space.spaces
         observation, action = {}, {}
         for group, idx in self.swarm.groups.items():
             observation[group], action[group] = self._specs(
@@ -98,6 +100,7 @@ class SwarmDmEnv(dm_env.Environment):
         if self._first is not None:  # the previous step was LAST: the new episode is here
             first, self._first = self._first, None
             return dm_env.restart(first)
+        batch: np.ndarray | dict[str, np.ndarray]
         if self.swarm.mixed:
             batch = {g: np.asarray(action[g])[None] for g in self.swarm.groups}
         else:

@@ -75,6 +75,7 @@ class SwarmParallelEnv(ParallelEnv):
             raise AgentActionError(f"no action for {missing}; give one action per live agent")
         for agent in self.possible_agents:
             self._check_action(agent, actions[agent])
+        batch: np.ndarray | dict[str, np.ndarray]
         if self.env.mixed:
             batch = self._group_batch(actions)
         elif self.env.config.discrete_actions:
@@ -106,12 +107,13 @@ class SwarmParallelEnv(ParallelEnv):
             value = None
         if isinstance(space, gym.spaces.Discrete):
             integer = value is not None and value.shape == () and value.dtype.kind in "iu"
-            if not integer or not 0 <= int(value) < space.n:
+            if value is None or not integer or not 0 <= int(value) < space.n:
                 raise AgentActionError(
                     f"action of {agent} is {action!r}; its space takes one integer in "
                     f"[0, {space.n - 1}]"
                 )
             return
+        assert isinstance(space, gym.spaces.Box)  # the env's action spaces: Discrete or Box
         if value is None or value.shape != space.shape or value.dtype.kind not in "iuf":
             given = "not an array" if value is None else f"shape {value.shape} ({value.dtype})"
             raise AgentActionError(

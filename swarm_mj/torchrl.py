@@ -35,6 +35,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from swarm_mj.errors import UserError
@@ -136,8 +137,10 @@ class SwarmTorchRLEnv(EnvBase):
             n, kind = len(self._agents(key)), self._kind(key)
             space = self.swarm.group_action_spaces[kind]
             if self.swarm.config.discrete_actions:
+                assert isinstance(space, gym.spaces.Discrete)
                 action = Categorical(int(space.n), shape=(n,), dtype=torch.int64, device=dev)
             else:
+                assert isinstance(space, gym.spaces.Box)
                 low = torch.as_tensor(np.broadcast_to(space.low, (n, *space.shape)).copy())
                 high = torch.as_tensor(np.broadcast_to(space.high, (n, *space.shape)).copy())
                 action = Bounded(
@@ -189,6 +192,7 @@ class SwarmTorchRLEnv(EnvBase):
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action: np.ndarray | dict[str, np.ndarray]
         if self.swarm.mixed:
             action = {
                 key: tensordict.get((key, "action")).detach().cpu().numpy() for key in self._groups
