@@ -43,7 +43,7 @@ Termination        success; otherwise the time limit
 The claim, measured (``python -m training.experiments.transport_scripted physics``, the
 physics tests in
 ``tests/test_transport.py``): pushing along x at full force for 5 s from rest, one robot
-at the middle of the payload's face creeps it 0.8 mm (disc), 11 mm (square), 7 mm
+at the middle of the payload's face creeps it 0.8 mm (disc), 12 mm (square), 7 mm
 (diffdrive): MuJoCo's soft contacts let a payload creep under a push below the friction
 limit. Three robots side by side move it 0.80-0.84 m (the diffdrive's to the wall), two
 0.29-0.84 m. One robot pushing diagonally (both force components at full) near a corner
