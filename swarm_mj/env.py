@@ -30,7 +30,7 @@ from swarm_mj.config import Range, at_least, build_config, check_fields, config_
 from swarm_mj.errors import ConfigError, UnknownKeyError, UserError
 from swarm_mj.robots import load_robot
 from swarm_mj.scene import ARENA_HALF, WALL_HALF_THICKNESS, build_scene
-from swarm_mj.sim import BatchSim, lidar_directions
+from swarm_mj.sim import BatchSim, SimViews, lidar_directions
 from swarm_mj.tasks import get_task
 from swarm_mj.team import Team, TeamError, canonical_team, is_team, load_team, team_spec
 
@@ -93,6 +93,12 @@ class EnvConfig:
     """Reading when a ray hits nothing within range."""
     nthread: int | None = None
     """Physics threads; None uses every core (capped at num_envs)."""
+    backend: str = "c"
+    """Physics engine: ``c`` (MuJoCo's C engine, ``mujoco.batch``) or ``warp`` (MuJoCo Warp,
+    float32; the ``warp`` extra; docs/warp.md)."""
+    device: str = "cpu"
+    """Warp device of the ``warp`` backend (``cpu``, ``cuda``, ``cuda:1``); ``c`` runs on
+    the CPU only."""
 
     field_ranges: ClassVar[dict[str, Range]] = {
         "num_envs": at_least(1),
@@ -111,6 +117,7 @@ class EnvConfig:
     def __post_init__(self):
         check_fields(self, self.field_ranges)
         _normalise_team(self)
+        _check_backend(self)
         ratio = self.control_dt / self.physics_dt
         if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
             raise ConfigError(
@@ -152,7 +159,7 @@ class SwarmEnv:
         self.task.check_placement(props)  # before the compile, which takes seconds at 1000
         members = self.team.members if self.mixed else None
         self.scene = build_scene(self.robot, config.n_agents, props, config.physics_dt, members)
-        self.sim = BatchSim(self.scene, config.num_envs, config.nthread)
+        self.sim = _make_sim(self.scene, config)
         self.task.bind(self.sim)
         for kind in self.team.kinds:
             speed = self.kind_top_speed(kind.name)
@@ -361,7 +368,7 @@ class SwarmEnv:
         """Everything that decides the future given the actions: physics rows of every
         world, the random generator, episode counters and the task's memory."""
         return {
-            "physics": self.sim.batch.state.copy(),
+            "physics": self.sim.physics.copy(),
             "rng": self._rng.bit_generator.state,
             "step": self._step.copy(),
             "return": self._return.copy(),
@@ -378,12 +385,13 @@ class SwarmEnv:
         self._check_state_layout(state)
         if "meaning" in state:
             self._check_meaning(state["meaning"])
-        if state["physics"].shape != self.sim.batch.state.shape:
+        physics = self.sim.physics
+        if state["physics"].shape != physics.shape:
             raise StateMismatchError(
                 f"state has physics rows {state['physics'].shape}, this env "
-                f"{self.sim.batch.state.shape}: make the env with the recorded config"
+                f"{physics.shape}: make the env with the recorded config"
             )
-        self.sim.batch.state[...] = state["physics"]
+        self.sim.set_physics(state["physics"])
         self._rng = np.random.default_rng()
         self._rng.bit_generator.state = state["rng"]
         self._step[...] = state["step"]
@@ -406,7 +414,7 @@ class SwarmEnv:
                 f"set_state: the state has no {', '.join(map(repr, missing))}; a get_state() "
                 f"snapshot holds {', '.join(map(repr, keys))} (and 'meaning')"
             )
-        arrays = {"physics": self.sim.batch.state, "step": self._step, "return": self._return}
+        arrays = {"physics": self.sim.physics, "step": self._step, "return": self._return}
         arrays["warnings_seen"] = self.sim._warnings_seen
         for key, mine in arrays.items():
             value = state[key]
@@ -934,6 +942,30 @@ def _normalise_team(config: EnvConfig) -> None:
             f"{config.n_agents}: make them agree"
         )
     object.__setattr__(config, "robot", spec)
+
+
+BACKENDS = ("c", "warp")
+
+
+def _check_backend(config: EnvConfig) -> None:
+    if config.backend not in BACKENDS:
+        raise ConfigError(
+            f"EnvConfig.backend = {config.backend!r} is invalid: must be one of {BACKENDS}"
+        )
+    if config.backend == "c" and config.device != "cpu":
+        raise ConfigError(
+            f"EnvConfig.device = {config.device!r} needs backend='warp': the C backend "
+            "runs on the CPU only"
+        )
+
+
+def _make_sim(scene: Any, config: EnvConfig) -> SimViews:
+    """The physics of ``config.backend``: MuJoCo's C engine, or MuJoCo Warp on a device."""
+    if config.backend == "warp":
+        from swarm_mj.warp_sim import WarpSim  # only with the warp extra
+
+        return WarpSim(scene, config.num_envs, config.device)
+    return BatchSim(scene, config.num_envs, config.nthread)
 
 
 def _digest(text: str) -> np.ndarray:

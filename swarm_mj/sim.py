@@ -16,22 +16,23 @@ import numpy as np
 from swarm_mj.scene import HEIGHT, Scene
 
 
-class BatchSim:
-    """``num_worlds`` copies of a compiled scene, with named views the tasks use."""
+class SimViews:
+    """The ids of a scene's named objects and the ``[num_worlds, ...]`` views the tasks read,
+    over the state arrays ``qpos``, ``qvel``, ``ctrl``, ``mocap_pos`` and ``time`` that a
+    backend binds (``BatchSim`` here, ``swarm_mj.warp_sim.WarpSim`` on MuJoCo Warp)."""
 
-    def __init__(self, scene: Scene, num_worlds: int, nthread: int | None = None):
-        self.scene = scene
-        self.model = scene.model
-        self.num_worlds = num_worlds
-        if nthread is None:
-            nthread = min(os.cpu_count() or 1, num_worlds)
-        self.batch = mujoco.batch.Batch(self.model, num_worlds, nthread=nthread)
-        b = self.batch
-        self.qpos, self.qvel, self.ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
-        self.mocap_pos = b.bind("mocap_pos")
-        self.time = b.bind("time")
-        self._rays: tuple | None = None  # (key, origins, directions) of the last cast
+    scene: Scene
+    model: mujoco.MjModel
+    num_worlds: int
+    qpos: np.ndarray
+    qvel: np.ndarray
+    ctrl: np.ndarray
+    mocap_pos: np.ndarray
+    time: np.ndarray
+    _warnings_seen: np.ndarray
 
+    def _bind_names(self, scene: Scene) -> None:
+        """Look up every named object the tasks use, once."""
         n = scene.n_agents
         robot = scene.robot
         self.agent_qpos = np.array(
@@ -66,7 +67,6 @@ class BatchSim:
         self.target_mocap = self._mocap_ids("target", scene.props.n_targets)
         if scene.props.flock_target:
             self.flock_target_mocap = int(self.model.body("flock_target").mocapid[0])
-        self._warnings_seen = np.zeros(num_worlds, dtype=np.int64)
 
     def _qpos_adr(self, joint: str) -> int:
         return int(self.model.joint(joint).qposadr[0])
@@ -111,6 +111,35 @@ class BatchSim:
     def flock_target_xy(self) -> np.ndarray:
         """[W, 2] the flocking target's centre (a mocap body)."""
         return self.mocap_pos[:, self.flock_target_mocap, :2].copy()
+
+
+class BatchSim(SimViews):
+    """``num_worlds`` copies of a compiled scene, with named views the tasks use."""
+
+    def __init__(self, scene: Scene, num_worlds: int, nthread: int | None = None):
+        self.scene = scene
+        self.model = scene.model
+        self.num_worlds = num_worlds
+        if nthread is None:
+            nthread = min(os.cpu_count() or 1, num_worlds)
+        self.batch = mujoco.batch.Batch(self.model, num_worlds, nthread=nthread)
+        b = self.batch
+        self.qpos, self.qvel, self.ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
+        self.mocap_pos = b.bind("mocap_pos")
+        self.time = b.bind("time")
+        self._rays: tuple | None = None  # (key, origins, directions) of the last cast
+        self._bind_names(scene)
+        self._warnings_seen = np.zeros(num_worlds, dtype=np.int64)
+
+    # --- the physics state of every world (env.get_state / set_state) ---------------------
+    @property
+    def physics(self) -> np.ndarray:
+        """[W, mjSTATE_INTEGRATION size] float64: every world's state row (the live array)."""
+        return self.batch.state
+
+    def set_physics(self, state: np.ndarray) -> None:
+        """Write every world's state row (``physics``' shape and dtype)."""
+        self.batch.state[...] = state
 
     # --- stepping -------------------------------------------------------------------------
     def step(self, nstep: int) -> np.ndarray:

@@ -1,0 +1,319 @@
+"""Batched physics on MuJoCo Warp: ``WarpSim``, the same interface as ``sim.BatchSim``.
+
+``make_env(..., backend="warp", device="cpu" | "cuda")`` steps its worlds here. The model is
+the scene's own, put on a Warp device (``mujoco_warp.put_model``) with two option changes
+that MuJoCo Warp needs (see ``warp_model``); each world's state lives in one
+``mujoco_warp.Data`` of ``num_worlds`` worlds, in float32.
+
+On Warp's CPU device ``qpos``, ``qvel``, ``ctrl``, ``mocap_pos`` and ``time`` are numpy views
+of the Warp arrays themselves (no copies), so the tasks' numpy code reads and writes the
+device state directly. On a CUDA device they are host mirrors, copied to the device before a
+step, a ray cast or a state read and back after a step, a reset or a state write: correct,
+but the copies cost what a device-resident rollout would save (not built yet, see
+docs/warp.md).
+
+A control step's ``nstep`` physics substeps are captured once as a Warp graph and replayed
+(``wp.ScopedCapture`` / ``wp.capture_launch``): the Python launch overhead of the hundred or
+so kernels of a step goes, and the results are those of plain calls.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from swarm_mj.errors import UserError
+from swarm_mj.scene import HEIGHT, Scene
+from swarm_mj.sim import SimViews
+
+PINS = {"mujoco": "4.2.0", "mujoco-warp": "4.2.0", "warp-lang": "1.20.1"}
+"""The versions the Warp backend is tested with (the ``warp`` extra of pyproject.toml).
+MuJoCo Warp reads MuJoCo's compiled model, so the two must be the same release."""
+
+INSTALL_HINT = "pip install 'swarm-mj[warp]'"
+
+STATE_SIG = int(mujoco.mjtState.mjSTATE_INTEGRATION)
+"""The physics state ``env.get_state`` keeps: the same rows as ``mujoco.batch``'s."""
+
+
+class WarpBackendError(UserError):
+    """The Warp backend cannot start: the extra is missing, versions skew, a bad device."""
+
+
+def _version(package: str) -> str | None:
+    try:
+        return version(package)
+    except PackageNotFoundError:
+        return None
+
+
+def check_versions() -> None:
+    """Raise ``WarpBackendError`` naming the pins unless mujoco-warp and warp-lang are
+    installed and mujoco-warp is the same release as mujoco."""
+    pins = ", ".join(f"{k}=={v}" for k, v in PINS.items())
+    have = {k: _version(k) for k in PINS}
+    missing = [k for k in ("mujoco-warp", "warp-lang") if have[k] is None]
+    if missing:
+        raise WarpBackendError(
+            f"backend='warp' needs {' and '.join(missing)}, which are not installed: "
+            f"{INSTALL_HINT} (tested with {pins})"
+        )
+    if have["mujoco-warp"] != have["mujoco"]:
+        raise WarpBackendError(
+            f"backend='warp' needs mujoco-warp of the same release as mujoco, but mujoco is "
+            f"{have['mujoco']} and mujoco-warp {have['mujoco-warp']} (put_model fails across "
+            f"releases): {INSTALL_HINT} installs the tested pins {pins}"
+        )
+
+
+def kernel_cache_dir() -> Path:
+    """Where compiled Warp kernels are kept between runs: ``$SWARM_MJ_WARP_CACHE``, else
+    ``$XDG_CACHE_HOME/swarm-mj/warp`` (``~/.cache/swarm-mj/warp``). Warp keeps one folder per
+    its version inside; the first start compiles (about a minute on two cores), later ones
+    load from here in about a second."""
+    given = os.environ.get("SWARM_MJ_WARP_CACHE")
+    if given:
+        return Path(given).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "swarm-mj" / "warp"
+
+
+def load_warp() -> tuple[Any, Any]:
+    """``(warp, mujoco_warp)``, versions checked, Warp initialised with the kernel cache in
+    ``kernel_cache_dir()`` (unless Warp was already initialised, or ``WARP_CACHE_PATH``
+    names another folder) and its info messages off."""
+    check_versions()
+    import warp as wp
+
+    if wp._src.context.runtime is None:  # not yet initialised: the cache can still move
+        if not os.environ.get("WARP_CACHE_PATH"):
+            wp.config.kernel_cache_dir = str(kernel_cache_dir())
+        wp.config.log_level = wp.LOG_WARNING  # no banner, no line per kernel module loaded
+        wp.init()
+    import mujoco_warp as mjw
+
+    return wp, mjw
+
+
+def warp_model(model: mujoco.MjModel) -> mujoco.MjModel:
+    """A copy of the scene's model with the options MuJoCo Warp needs; the C backend's
+    model is untouched.
+
+    - ``mjDSBL_MIDPHASE`` cleared: ``put_model`` refuses it (the scene sets it for speed in
+      C; it changes no contact).
+    - ``mjDSBL_NATIVECCD`` set: with Warp's default convex path box-box contacts (the
+      ``square`` robot against walls and other squares) are missed at times, 0.27 m of
+      position error over 300 steps; with the fallback path 5.3e-4 m.
+    """
+    out = copy.copy(model)
+    out.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_MIDPHASE)
+    out.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)
+    return out
+
+
+class WarpSim(SimViews):
+    """``num_worlds`` copies of a compiled scene on a Warp device, with ``BatchSim``'s
+    named views, state arrays and methods (``step``, ``reset``, ``lidar``, ``physics``)."""
+
+    def __init__(self, scene: Scene, num_worlds: int, device: str = "cpu"):
+        wp, mjw = load_warp()
+        self._wp, self._mjw = wp, mjw
+        self.scene = scene
+        self.model = scene.model
+        self.num_worlds = num_worlds
+        try:
+            self.device = wp.get_device(device)
+        except (RuntimeError, ValueError) as exc:
+            have = ", ".join(str(d) for d in wp.get_devices())
+            raise WarpBackendError(
+                f"device={device!r} is not a Warp device here ({exc}); devices: {have}"
+            ) from exc
+        self.on_host = self.device.is_cpu
+        with wp.ScopedDevice(self.device):
+            self.wmodel = mjw.put_model(warp_model(self.model))
+            self.data = mjw.make_data(self.model, nworld=num_worlds)
+            self._reset_mask = wp.zeros(num_worlds, dtype=bool)
+            size = mujoco.mj_stateSize(self.model, STATE_SIG)
+            self._state = wp.zeros((num_worlds, size), dtype=float)
+        d = self.data
+        self._fields = {
+            "qpos": d.qpos,
+            "qvel": d.qvel,
+            "ctrl": d.ctrl,
+            "mocap_pos": d.mocap_pos,
+            "time": d.time,
+        }
+        views = {name: a.numpy() for name, a in self._fields.items()}  # CPU: views, no copy
+        self.qpos, self.qvel, self.ctrl = views["qpos"], views["qvel"], views["ctrl"]
+        self.mocap_pos, self.time = views["mocap_pos"], views["time"]
+        self._graphs: dict[int, Any] = {}
+        self._rays: dict[str, Any] | None = None
+        self._bind_names(scene)
+        self._warnings_seen = np.zeros(num_worlds, dtype=np.int64)
+        overflow = mjw.OverflowType
+        self._fatal = int(
+            overflow.NEFC
+            | overflow.NJMAX_NNZ
+            | overflow.BROADPHASE
+            | overflow.NARROWPHASE
+            | overflow.CCD
+            | overflow.BADQACC
+        )
+        """Overflows that make a world's step wrong (a full contact or constraint buffer, a
+        bad acceleration), as ``mujoco.batch``'s warnings do; not the solver's iteration
+        limit."""
+
+    # --- host mirrors (a CUDA device only) ------------------------------------------------
+    def _push(self, *names: str) -> None:
+        """Host arrays -> device (nothing to do on the CPU device: they are the same)."""
+        if self.on_host:
+            return
+        for name in names or tuple(self._fields):
+            array = self._fields[name]
+            self._wp.copy(array, self._wp.array(getattr(self, name), dtype=array.dtype))
+
+    def _pull(self, *names: str) -> None:
+        """Device arrays -> host mirrors."""
+        if self.on_host:
+            return
+        for name in names or tuple(self._fields):
+            getattr(self, name)[...] = self._fields[name].numpy()
+
+    # --- the physics state of every world (env.get_state / set_state) ---------------------
+    @property
+    def physics(self) -> np.ndarray:
+        """[W, mjSTATE_INTEGRATION size] float64: every world's state row, laid out as
+        ``mujoco.batch``'s (a fresh array; Warp keeps it in float32)."""
+        self._push()
+        with self._wp.ScopedDevice(self.device):
+            self._mjw.get_state(self.wmodel, self.data, self._state, STATE_SIG)
+        return self._state.numpy().astype(np.float64)
+
+    def set_physics(self, state: np.ndarray) -> None:
+        """Write every world's state row (rounded to float32): a C backend's state too."""
+        wp = self._wp
+        self._state.assign(wp.array(np.asarray(state, np.float32), device=self.device))
+        with wp.ScopedDevice(self.device):
+            self._mjw.set_state(self.wmodel, self.data, self._state, STATE_SIG)
+        self._pull()
+
+    # --- stepping -------------------------------------------------------------------------
+    def step(self, nstep: int) -> np.ndarray:
+        """Advance every world by ``nstep`` substeps; return a [W] mask of diverged worlds:
+        a fatal overflow flagged for it (see ``_fatal``) or a non-finite state."""
+        wp = self._wp
+        self._push()
+        graph = self._graphs.get(nstep)
+        with wp.ScopedDevice(self.device):
+            if graph is None:
+                # the first call compiles and loads the kernels (a capture cannot), then
+                # records the substeps for every later call
+                for _ in range(nstep):
+                    self._mjw.step(self.wmodel, self.data)
+                with wp.ScopedCapture(device=self.device) as capture:
+                    for _ in range(nstep):
+                        self._mjw.step(self.wmodel, self.data)
+                self._graphs[nstep] = capture.graph
+            else:
+                wp.capture_launch(graph)
+        self._pull("qpos", "qvel", "time")
+        flags = self.data.overflow.numpy()
+        failed = (flags & self._fatal) != 0
+        failed |= ~np.isfinite(self.qpos).all(axis=1) | ~np.isfinite(self.qvel).all(axis=1)
+        return failed
+
+    def reset(self, ids: np.ndarray) -> None:
+        """Back to the model's defaults (``mujoco_warp.reset_data`` of those worlds); callers
+        then write the new positions."""
+        mask = np.zeros(self.num_worlds, dtype=bool)
+        mask[np.asarray(ids, dtype=np.intp)] = True
+        wp = self._wp
+        self._push()
+        self._reset_mask.assign(wp.array(mask, dtype=bool, device=self.device))
+        with wp.ScopedDevice(self.device):
+            self._mjw.reset_data(self.wmodel, self.data, reset=self._reset_mask)
+        self._pull()
+        self._warnings_seen[ids] = 0
+
+    # --- lidar ----------------------------------------------------------------------------
+    def lidar(
+        self,
+        origins: np.ndarray,
+        directions: np.ndarray,
+        geomgroup: np.ndarray,
+        max_range: float,
+    ) -> np.ndarray:
+        """Planar ray cast, once for all worlds and robots, as ``BatchSim.lidar``: float32
+        [W, N, R] hit distances, ``max_range`` for a miss. The geoms' poses come from the
+        current state (kinematics first: a step leaves them at its start)."""
+        wp = self._wp
+        w, n, _ = origins.shape
+        r = directions.shape[0]
+        rays = self._ray_buffers(w, n, directions, geomgroup)
+        rays["pnt_host"][..., :2] = origins[:, :, None, :]
+        rays["pnt"].assign(rays["pnt_host"].reshape(w, n * r, 3))
+        self._push("qpos", "mocap_pos")
+        with wp.ScopedDevice(self.device):
+            wp.capture_launch(rays["graph"])
+        dist = rays["dist"].numpy()
+        dist[dist < 0] = max_range  # a miss
+        np.minimum(dist, max_range, out=dist)
+        return dist.reshape(w, n, r).astype(np.float32)
+
+    def _ray_buffers(
+        self, w: int, n: int, directions: np.ndarray, geomgroup: np.ndarray
+    ) -> dict[str, Any]:
+        """The device arrays and the captured kinematics + ray graph of a cast, kept for
+        the next call with the same shape, directions and groups."""
+        wp, mjw = self._wp, self._mjw
+        key = repr((w, n, directions.tobytes(), np.asarray(geomgroup).tobytes()))
+        if self._rays is not None and self._rays["key"] == key:
+            return self._rays
+        r = directions.shape[0]
+        pnt_host = np.empty((w, n, r, 3), np.float32)
+        pnt_host[..., 2] = HEIGHT
+        vec = np.zeros((w, n * r, 3), np.float32)
+        vec[..., :2] = np.tile(directions, (n, 1))
+        groups = mjw._src.types.vec6(*(int(g) for g in np.asarray(geomgroup)[:6]))
+        with wp.ScopedDevice(self.device):
+            pnt = wp.array(pnt_host.reshape(w, n * r, 3), dtype=wp.vec3)
+            vec_d = wp.array(vec, dtype=wp.vec3)
+            exclude = wp.full(n * r, -1, dtype=int)
+            dist = wp.zeros((w, n * r), dtype=float)
+            geomid = wp.zeros((w, n * r), dtype=int)
+            normal = wp.zeros((w, n * r), dtype=wp.vec3)
+
+            def cast() -> None:
+                mjw.kinematics(self.wmodel, self.data)
+                mjw.rays(
+                    self.wmodel, self.data, pnt, vec_d, groups, True, exclude, dist, geomid, normal
+                )
+
+            cast()  # compiles and loads the kernels, which a capture cannot
+            with wp.ScopedCapture(device=self.device) as capture:
+                cast()
+        self._rays = {
+            "key": key,
+            "pnt_host": pnt_host,
+            "pnt": pnt,
+            "dist": dist,
+            "geomid": geomid,
+            "graph": capture.graph,
+            "keep": (vec_d, exclude, normal),  # the graph reads them
+        }
+        return self._rays
+
+    def contact_counts(self) -> np.ndarray:
+        """[W] contacts that the solver saw in each world's last substep (``ncon`` of
+        ``mujoco.batch``)."""
+        d = self.data
+        nacon = min(int(d.nacon.numpy()[0]), d.naconmax)
+        worlds = d.contact.worldid.numpy()[:nacon]
+        solver = (d.contact.type.numpy()[:nacon] & int(self._mjw.ContactType.CONSTRAINT)) != 0
+        return np.bincount(worlds[solver], minlength=self.num_worlds)
