@@ -21,7 +21,7 @@ fi
 .venv/bin/python -m pip install -q --disable-pip-version-check "torch==2.13.0"
 # benchmarl brings torchrl 0.11.x, which keeps torch==2.13.0 (a later torchrl may pull a
 # newer CUDA torch; the extras pin below 0.12): CI runs the TorchRL and BenchMARL tests too,
-# and builds the docs (the docs extra). export (onnx, onnxscript, onnxruntime) and tensorboard:
-# CI tests the exported policies and the event files; wandb stays optional (its test skips).
+# and builds the docs (the docs extra). export (onnx, onnxscript, onnxruntime), tensorboard
+# and wandb: CI tests the exported policies, the event files and a W&B run in offline mode.
 .venv/bin/python -m pip install -q --disable-pip-version-check \
-    -e ".[dev,benchmarl,docs,export,tensorboard]" "torch==2.13.0"
+    -e ".[dev,benchmarl,docs,export,tensorboard,wandb]" "torch==2.13.0"

@@ -3,8 +3,10 @@ scalar, read back with tensorboard's own event reader; a resumed run logs no ste
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
+import os
 
 import pytest
 
@@ -133,7 +135,10 @@ def test_scalars_flatten_nested_fields_and_lists():
 
 
 def test_wandb_offline_logs_the_rows(tmp_path, monkeypatch):
-    wandb = pytest.importorskip("wandb")
+    if importlib.util.find_spec("wandb") is None and not os.environ.get("CI"):  # CI has it
+        pytest.skip("needs the wandb extra: pip install -e '.[wandb]'")
+    import wandb
+
     from training.loggers import WandbSink
 
     monkeypatch.setenv("WANDB_MODE", "offline")
@@ -145,3 +150,21 @@ def test_wandb_offline_logs_the_rows(tmp_path, monkeypatch):
     offline = list((run / "wandb").glob(f"offline-run-*-{run_id}"))
     assert offline and list(offline[0].glob("*.wandb")), list((run / "wandb").iterdir())
     assert wandb.run is None  # finished
+
+    class Spy(WandbSink):  # the steps the resumed run hands to W&B, per stream
+        def open(self, run, rows):
+            super().open(run, rows)
+            log, self.steps = self.wandb_run.log, []
+
+            def spy(values, step):
+                self.steps.append(step)
+                log(values, step=step)
+
+            self.wandb_run.log = spy
+
+    resumed = Spy(cfg.to_dict())
+    more = tiny(eval_every=0, steps=3 * ITERATION)
+    train_cli.train(more, run, progress=False, resume=True, metric_sinks=[resumed])
+    assert (run / "wandb-id").read_text().strip() == run_id  # the same W&B run goes on
+    assert resumed.steps == [2 * ITERATION, 3 * ITERATION]  # no step twice
+    assert len(list((run / "wandb").glob(f"offline-run-*-{run_id}"))) == 2

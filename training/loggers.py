@@ -156,12 +156,10 @@ class WandbSink:
         """The last step W&B holds of each stream (a resume skips what it has)."""
 
     def open(self, run: Path, rows: Rows) -> None:
+        # a new run takes the id W&B gives it (wandb.util.generate_id is gone in 0.31);
+        # a resumed one asks for the id it kept
         id_file = run / "wandb-id"
-        if id_file.is_file():
-            run_id = id_file.read_text().strip()
-        else:
-            run_id = self.wandb.util.generate_id()
-            id_file.write_text(run_id)
+        run_id = id_file.read_text().strip() if id_file.is_file() else None
         self.wandb_run = self.wandb.init(
             project=self.project,
             id=run_id,
@@ -170,6 +168,8 @@ class WandbSink:
             name=run.name,
             config=self.config,
         )
+        if run_id is None:
+            id_file.write_text(self.wandb_run.id)
         for stream, stream_rows in rows.items():
             self.logged[stream] = max((int(r.get("step", 0)) for r in stream_rows), default=-1)
 
