@@ -195,7 +195,7 @@ class SwarmEnv:
         return self.config.n_agents
 
     @functools.cached_property
-    def single_observation_space(self) -> gym.spaces.Box:
+    def single_observation_space(self) -> gym.spaces.Box | gym.spaces.Dict:
         """One world's observation, ``[n_agents, obs_dim]`` (``observation_space`` is one
         agent's, as documented); of a mixed team, a Dict of group -> ``[n_in_group, obs_dim]``."""
         if self.mixed:
@@ -315,8 +315,10 @@ class SwarmEnv:
         self._reset_worlds(np.asarray(ids, dtype=np.int64).reshape(-1))
         return self._observe()
 
-    def step(self, actions: np.ndarray):
-        """One control step of every world; see the module docstring for autoreset."""
+    def step(self, actions: np.ndarray | dict[str, np.ndarray]):
+        """One control step of every world; see the module docstring for autoreset.
+        ``actions``: ``[num_envs, n_agents, act_dim]`` (``[num_envs, n_agents]`` discrete);
+        of a mixed team, a dict group -> ``[num_envs, n_in_group, ...]``."""
         if self._needs_reset:
             raise ResetNeededError("call reset() before step()")
         sim = self.sim
