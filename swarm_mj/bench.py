@@ -15,7 +15,9 @@ import platform
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -71,8 +73,11 @@ EPISODE_STEPS = 200
 Every round runs at least this many steps, so each round pays for one reset of every world:
 at 1024 worlds a time limit alone would end a round before any episode did."""
 
+Stepper = Callable[[], object]
+"""One call steps some worlds once (its result is ignored)."""
 
-def _timed(step, min_seconds: float, min_steps: int) -> tuple[int, float]:
+
+def _timed(step: Stepper, min_seconds: float, min_steps: int) -> tuple[int, float]:
     """Call ``step`` until both minimums are met; return (calls, seconds)."""
     calls, start = 0, time.perf_counter()
     while True:
@@ -84,7 +89,7 @@ def _timed(step, min_seconds: float, min_steps: int) -> tuple[int, float]:
 
 
 def measure(
-    steppers: dict[str, tuple[int, object]],
+    steppers: dict[str, tuple[int, Stepper]],
     min_seconds: float = 1.5,
     min_steps: int = EPISODE_STEPS,
     rounds: int = ROUNDS,
@@ -105,7 +110,7 @@ def measure(
 
 def env_steppers(
     task: str, num_envs: int, n_agents: int, robot: str = "disc"
-) -> dict[str, tuple[int, object]]:
+) -> dict[str, tuple[int, Stepper]]:
     """``env`` (end to end) and ``physics`` (the same compiled model through
     ``mujoco.batch`` with random controls only) steppers, each on its own worlds."""
     from swarm_mj import make_env
@@ -125,6 +130,7 @@ def env_steppers(
     ceiling = make_env(task, num_envs=num_envs, n_agents=n_agents, robot=robot, seed=0)
     ceiling.reset()  # physics only: no observation, reward or reset work
     sim, substeps = ceiling.sim, ceiling.config.substeps
+    assert sim.agent_ctrl is not None  # one robot kind: every agent has the same actuators
     ctrl_cols = sim.agent_ctrl.reshape(-1)
     flat = pool.reshape(len(pool), num_envs, -1)
     physics_counter = iter(range(10**12))
@@ -136,7 +142,7 @@ def env_steppers(
     return {"env": (num_envs, env_step), "physics": (num_envs, physics_step)}
 
 
-def _team_steppers(task: str, num_envs: int, env, rng) -> dict[str, tuple[int, object]]:
+def _team_steppers(task: str, num_envs: int, env, rng) -> dict[str, tuple[int, Stepper]]:
     """``env_steppers`` of a mixed team: per-group action dicts, drawn beforehand."""
     from swarm_mj import make_env
 
@@ -201,7 +207,7 @@ def vmas_available() -> bool:
 
 def vmas_stepper(
     scenario: str, num_envs: int, n_agents: int, max_steps: int = EPISODE_STEPS
-) -> tuple[int, object]:
+) -> tuple[int, Stepper]:
     """A VMAS stepper on the CPU: random continuous actions, done worlds reset (all at once
     with the batched ``reset`` when all are done, as TorchRL's VMAS wrapper does)."""
     import torch
@@ -306,7 +312,7 @@ def scaling_summary(rows: list[Row]) -> str:
 
 def _mixed_rows(
     tasks: list[str],
-    teams: list[str],
+    teams: Sequence[str],
     num_envs: int,
     per_robot: list[Row],
     min_seconds: float,
@@ -353,7 +359,7 @@ def run(
     json_path: str | None,
     memory: bool,
     out=print,
-    teams: list[str] = (),
+    teams: Sequence[str] = (),
 ) -> dict:
     """Measure everything asked for, print it, and return the JSON-ready result."""
     if vs_vmas and not vmas_available():
@@ -390,7 +396,7 @@ def run(
                 )
             )
     mixed = _mixed_rows(tasks, teams, robot_envs, per_robot, min_seconds, out)
-    result = {
+    result: dict[str, Any] = {
         "machine": machine(),
         "robot": robot,
         "throughput": [r.to_dict() for r in throughput],
