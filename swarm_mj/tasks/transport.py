@@ -282,12 +282,13 @@ def push_test(
 
     env = make_env("transport", n_agents=n_agents, robot=robot, seed=0, nthread=1)
     env.reset()
-    model, half = env.scene.model, env.task.config.payload_half_size
+    sim, task = env.sim, env.task
+    assert isinstance(task, Transport) and sim.agent_ctrl is not None  # one robot kind
+    model, half = env.scene.model, task.config.payload_half_size
     data = mujoco.MjData(model)
     data.qpos[:] = env.sim.qpos[0]
     data.qvel[:] = 0.0
     data.mocap_pos[:] = env.sim.mocap_pos[0]
-    sim, task = env.sim, env.task
     data.qpos[task._payload_qpos] = [start_x, 0.0, 0.0]
     data.mocap_pos[task._goal_mocap, :2] = [-0.7, 0.7]
     r = env.robot.radius
