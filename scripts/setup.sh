@@ -23,5 +23,7 @@ fi
 # newer CUDA torch; the extras pin below 0.12): CI runs the TorchRL and BenchMARL tests too,
 # and builds the docs (the docs extra). export (onnx, onnxscript, onnxruntime), tensorboard
 # and wandb: CI tests the exported policies, the event files and a W&B run in offline mode.
+# warp (MuJoCo Warp, pinned): CI tests the Warp backend on Warp's CPU device, as Warp's own
+# CI does (tests/test_warp_backend.py; without the extra those tests skip).
 .venv/bin/python -m pip install -q --disable-pip-version-check \
-    -e ".[dev,benchmarl,docs,export,tensorboard,wandb]" "torch==2.13.0"
+    -e ".[dev,benchmarl,docs,export,tensorboard,wandb,warp]" "torch==2.13.0"

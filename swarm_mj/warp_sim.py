@@ -117,6 +117,27 @@ def warp_model(model: mujoco.MjModel) -> mujoco.MjModel:
     return out
 
 
+CONTACTS_PER_BODY = 8
+"""Contacts a moving body (a robot, the evader, the payload) is given room for per world: a
+wheeled robot's wheels and casters on the floor and its touches with walls, obstacles and
+other robots. The most seen in the built-in tasks: 28 contacts, 97 constraint rows in a
+world of 5 diffdrive robots (pursuit, 64 worlds x 60 random steps, C engine)."""
+
+
+def buffer_sizes(scene: Scene) -> tuple[int, int]:
+    """``(nconmax, njmax)`` per world for ``mujoco_warp.make_data``: MuJoCo Warp keeps fixed
+    contact and constraint buffers, and a world that overflows them is reported diverged
+    (``WarpSim.step``) rather than stepped wrongly. Room for ``CONTACTS_PER_BODY`` contacts
+    per moving body, each of the scene's widest constraint (its cone and largest condim)."""
+    model = scene.model
+    moving = scene.n_agents + int(scene.props.evader) + int(scene.props.payload is not None)
+    nconmax = max(48, CONTACTS_PER_BODY * moving)
+    condim = int(max(model.geom_condim.max(initial=1), model.pair_dim.max(initial=1)))
+    pyramidal = model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    rows = 2 * (condim - 1) if pyramidal and condim > 1 else condim
+    return nconmax, max(64, rows * nconmax)
+
+
 class WarpSim(SimViews):
     """``num_worlds`` copies of a compiled scene on a Warp device, with ``BatchSim``'s
     named views, state arrays and methods (``step``, ``reset``, ``lidar``, ``physics``)."""
@@ -137,7 +158,8 @@ class WarpSim(SimViews):
         self.on_host = self.device.is_cpu
         with wp.ScopedDevice(self.device):
             self.wmodel = mjw.put_model(warp_model(self.model))
-            self.data = mjw.make_data(self.model, nworld=num_worlds)
+            nconmax, njmax = buffer_sizes(scene)
+            self.data = mjw.make_data(self.model, nworld=num_worlds, nconmax=nconmax, njmax=njmax)
             self._reset_mask = wp.zeros(num_worlds, dtype=bool)
             size = mujoco.mj_stateSize(self.model, STATE_SIG)
             self._state = wp.zeros((num_worlds, size), dtype=float)
@@ -315,5 +337,6 @@ class WarpSim(SimViews):
         d = self.data
         nacon = min(int(d.nacon.numpy()[0]), d.naconmax)
         worlds = d.contact.worldid.numpy()[:nacon]
-        solver = (d.contact.type.numpy()[:nacon] & int(self._mjw.ContactType.CONSTRAINT)) != 0
+        constraint = int(self._mjw._src.types.ContactType.CONSTRAINT)
+        solver = (d.contact.type.numpy()[:nacon] & constraint) != 0
         return np.bincount(worlds[solver], minlength=self.num_worlds)
