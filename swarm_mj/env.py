@@ -19,6 +19,7 @@ import functools
 import hashlib
 import json
 import numbers
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -33,6 +34,14 @@ from swarm_mj.scene import ARENA_HALF, WALL_HALF_THICKNESS, build_scene
 from swarm_mj.sim import BatchSim, SimViews, lidar_directions
 from swarm_mj.tasks import get_task
 from swarm_mj.team import Team, TeamError, canonical_team, is_team, load_team, team_spec
+
+Observation = np.ndarray | dict[str, np.ndarray]
+"""Every world's observation: ``[num_envs, n_agents, obs_dim]``; of a mixed team, a dict
+group -> ``[num_envs, n_in_group, obs_dim]``."""
+ActionSpace = gym.spaces.Box | gym.spaces.Discrete
+"""One agent's action space: forces, or the discrete choices."""
+Bounds = tuple[np.ndarray, np.ndarray]
+"""(low, high) of every observation component."""
 
 OUTSIDE_ARENA = ARENA_HALF + 2 * WALL_HALF_THICKNESS
 """A robot centre beyond the walls' outer faces has passed through a wall: its world
@@ -134,6 +143,10 @@ class SwarmEnv:
     """A batch of ``num_envs`` worlds of one task, each with ``n_agents`` robots."""
 
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+    observation_space: gym.spaces.Box | gym.spaces.Dict
+    """One agent's observation; of a mixed team, a Dict of group -> its kind's."""
+    action_space: ActionSpace | gym.spaces.Dict
+    """One agent's action; of a mixed team, a Dict of group -> its kind's."""
 
     def __init__(self, config: EnvConfig, task_config: dict[str, Any] | None = None):
         self.config = config
@@ -178,8 +191,11 @@ class SwarmEnv:
             self.obs_fields = self._obs_layout(self.robot)[0]
             self.obs_dim = self._obs_layout(self.robot)[1]
             self.act_dim = 1 if config.discrete_actions else self.robot.act_dim
-            self.observation_space = gym.spaces.Box(*self._space_bounds(), dtype=np.float32)
-            self.action_space = self._kind_action_space(self.robot)
+            box = gym.spaces.Box(*self._space_bounds(), dtype=np.float32)
+            act = self._kind_action_space(self.robot)
+            self.observation_space, self.action_space = box, act
+            self._group_obs_spaces: dict[str, gym.spaces.Box] = {self.robot.name: box}
+            self._group_act_spaces: dict[str, ActionSpace] = {self.robot.name: act}
         self._rng = np.random.default_rng(config.seed)
         self._step = np.zeros(config.num_envs, dtype=np.int64)
         self._return = np.zeros(config.num_envs, dtype=np.float64)
@@ -200,7 +216,7 @@ class SwarmEnv:
         agent's, as documented); of a mixed team, a Dict of group -> ``[n_in_group, obs_dim]``."""
         if self.mixed:
             return self._group_batch_spaces(self.group_observation_spaces)
-        space = self.observation_space
+        space = self._group_obs_spaces[self.robot.name]
         n = self.n_agents
         return gym.spaces.Box(
             np.broadcast_to(space.low, (n, *space.shape)),
@@ -215,7 +231,7 @@ class SwarmEnv:
         group -> that group's."""
         if self.mixed:
             return self._group_batch_spaces(self.group_action_spaces)
-        space, n = self.action_space, self.n_agents
+        space, n = self._group_act_spaces[self.robot.name], self.n_agents
         if isinstance(space, gym.spaces.Discrete):
             return gym.spaces.MultiDiscrete(np.full(n, space.n))
         return gym.spaces.Box(
@@ -244,7 +260,7 @@ class SwarmEnv:
         model = self.scene.model
         damping = model.dof_damping[self.sim.agent_dof[0, 0]]
         bound = np.maximum(np.abs(self.robot.ctrl_low), np.abs(self.robot.ctrl_high))
-        force = np.max(np.abs(model.actuator_gear[self.sim.agent_ctrl[0], 0]) * bound)
+        force = np.max(np.abs(model.actuator_gear[self.sim.agent_ctrl_of[0], 0]) * bound)
         return float(force / damping) if damping > 0 else float("inf")
 
     @property
@@ -272,7 +288,7 @@ class SwarmEnv:
         return low, high
 
     @property
-    def obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+    def obs_bounds(self) -> Bounds | dict[str, Bounds]:
         """Real bounds of every observation component, for uniform reward-free sampling.
 
         Like the observation space, but velocities are bounded by the top speed. Of a mixed
@@ -297,7 +313,7 @@ class SwarmEnv:
         }
 
     # --- the API --------------------------------------------------------------------------
-    def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(self, seed: int | None = None) -> tuple[Observation, dict[str, Any]]:
         """Reset every world; ``seed`` (None or an integer >= 0) reseeds the env's generator."""
         if seed is not None:
             self._rng = np.random.default_rng(check_seed(seed))
@@ -306,7 +322,7 @@ class SwarmEnv:
         self._needs_reset = False
         return self._observe(), {}
 
-    def reset_worlds(self, ids: np.ndarray) -> np.ndarray:
+    def reset_worlds(self, ids: np.ndarray) -> Observation:
         """Start a new episode in the worlds ``ids`` only (the others run on); returns the
         observation of every world. For APIs that reset worlds by mask (TorchRL's
         ``"_reset"``); ``step`` already starts ended worlds over by itself."""
@@ -327,6 +343,7 @@ class SwarmEnv:
             sim.ctrl[:, columns] = values
         else:
             forces = self._forces(actions)
+            assert sim.agent_ctrl is not None  # one robot kind: the same actuators each
             sim.ctrl[:, sim.agent_ctrl.reshape(-1)] = forces.reshape(self.num_envs, -1)
         self.task.control(self._step, self._rng)
         diverged = sim.step(self.config.substeps) | self._impossible()
@@ -358,10 +375,10 @@ class SwarmEnv:
             ids = np.nonzero(done)[0]
             self._reset_worlds(ids)
             fresh = self._observe()
-            if self.mixed:
+            if isinstance(obs, dict) and isinstance(fresh, dict):  # a mixed team
                 for group in obs:
                     obs[group][ids] = fresh[group][ids]
-            else:
+            elif isinstance(obs, np.ndarray) and isinstance(fresh, np.ndarray):
                 obs[ids] = fresh[ids]
         rewards = np.repeat(reward[:, None], self.n_agents, axis=1)
         return obs, rewards, terminated, truncated, info
@@ -469,16 +486,12 @@ class SwarmEnv:
     @functools.cached_property
     def group_observation_spaces(self) -> dict[str, gym.spaces.Box]:
         """One agent's observation space, by group."""
-        if self.mixed:
-            return dict(self.observation_space.spaces)
-        return {self.robot.name: self.observation_space}
+        return dict(self._group_obs_spaces)
 
     @functools.cached_property
-    def group_action_spaces(self) -> dict[str, gym.spaces.Space]:
+    def group_action_spaces(self) -> dict[str, ActionSpace]:
         """One agent's action space, by group."""
-        if self.mixed:
-            return dict(self.action_space.spaces)
-        return {self.robot.name: self.action_space}
+        return dict(self._group_act_spaces)
 
     @functools.cached_property
     def group_obs_fields(self) -> dict[str, dict[str, slice]]:
@@ -619,7 +632,7 @@ class SwarmEnv:
             dim += 2
         return fields, dim
 
-    def _kind_action_space(self, kind) -> gym.spaces.Space:
+    def _kind_action_space(self, kind) -> ActionSpace:
         if self.config.discrete_actions:
             return gym.spaces.Discrete(len(DISCRETE_FORCES))
         return gym.spaces.Box(
@@ -630,7 +643,8 @@ class SwarmEnv:
         """Per-group layouts and spaces of a mixed team (a one-kind team keeps the plain
         attributes ``obs_dim``, ``act_dim``, ``obs_fields`` and Box spaces)."""
         self._group_fields, self._group_obs_dims, self._group_act_dims = {}, {}, {}
-        obs_spaces, act_spaces = {}, {}
+        obs_spaces: dict[str, gym.spaces.Box] = {}
+        act_spaces: dict[str, ActionSpace] = {}
         for group in self.groups:
             kind = self.team.kind(group)
             fields, dim = self._obs_layout(kind)
@@ -641,6 +655,7 @@ class SwarmEnv:
         self.obs_fields = {k: v for k, v in fields.items() if k != "heading"}
         """The layout every kind shares (a kind's own: ``group_obs_fields``)."""
         # an OrderedDict keeps the team's group order (Gymnasium sorts a plain dict's keys)
+        self._group_obs_spaces, self._group_act_spaces = obs_spaces, act_spaces
         self.observation_space = gym.spaces.Dict(collections.OrderedDict(obs_spaces))
         self.action_space = gym.spaces.Dict(collections.OrderedDict(act_spaces))
         self._ctrl_columns = {
@@ -648,8 +663,9 @@ class SwarmEnv:
         }
         self._heading_yaw = any(self.team.kind(g).observe_heading for g in self.groups)
 
-    def _group_batch_spaces(self, spaces: dict[str, gym.spaces.Space]) -> gym.spaces.Dict:
-        out = {}
+    def _group_batch_spaces(self, spaces: Mapping[str, ActionSpace]) -> gym.spaces.Dict:
+        """Group -> its agents' spaces stacked: ``[n_in_group, ...]`` (Box or MultiDiscrete)."""
+        out: dict[str, gym.spaces.Space] = {}
         for group, space in spaces.items():
             n = len(self.groups[group])
             if isinstance(space, gym.spaces.Discrete):
@@ -662,7 +678,7 @@ class SwarmEnv:
                 )
         return gym.spaces.Dict(collections.OrderedDict(out))
 
-    def _group_obs_bounds(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    def _group_obs_bounds(self) -> dict[str, Bounds]:
         out = {}
         for group, fields in self._group_fields.items():
             low, high = self._space_bounds(fields, self._group_obs_dims[group])
@@ -756,6 +772,7 @@ class SwarmEnv:
             obs[..., : shared.shape[-1]] = shared[:, idx]
             fields = self._group_fields[group]
             if "heading" in fields:
+                assert yaw is not None  # a kind that observes its heading sets _heading_yaw
                 y = yaw[:, idx]
                 obs[..., fields["heading"]] = np.stack([np.cos(y), np.sin(y)], axis=-1)
             out[group] = obs
@@ -817,8 +834,10 @@ class SwarmEnv:
         dof = [sim.agent_dof.ravel()] + ([sim.evader_dof] if evader else [])
         return np.concatenate(qpos), np.concatenate(dof)
 
-    def _forces(self, actions: np.ndarray) -> np.ndarray:
+    def _forces(self, actions: Any) -> np.ndarray:
+        """A one-kind team's actions, checked, -> forces [num_envs, n_agents, ctrl]."""
         actions = np.asarray(actions)
+        want: tuple[int, ...]
         if self.config.discrete_actions:
             want = (self.num_envs, self.n_agents)
             if actions.shape[-1:] == (1,) and actions.ndim == 3:
@@ -851,7 +870,7 @@ class SwarmEnv:
         self._step[ids] = 0
         self._return[ids] = 0.0
 
-    def _observe(self) -> np.ndarray:
+    def _observe(self) -> Observation:
         if self.mixed:
             return self._observe_groups()
         sim = self.sim

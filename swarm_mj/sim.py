@@ -112,6 +112,34 @@ class SimViews:
         """[W, 2] the flocking target's centre (a mocap body)."""
         return self.mocap_pos[:, self.flock_target_mocap, :2].copy()
 
+    # --- what a backend implements (the env calls these) ----------------------------------
+    @property
+    def physics(self) -> np.ndarray:
+        """[W, state size] float64: every world's physics state row."""
+        raise NotImplementedError
+
+    def set_physics(self, state: np.ndarray) -> None:
+        """Write every world's state row (``physics``' shape)."""
+        raise NotImplementedError
+
+    def step(self, nstep: int) -> np.ndarray:
+        """Advance every world by ``nstep`` substeps; return a [W] mask of diverged worlds."""
+        raise NotImplementedError
+
+    def reset(self, ids: np.ndarray) -> None:
+        """Worlds ``ids`` back to the model's defaults; callers then write the positions."""
+        raise NotImplementedError
+
+    def lidar(
+        self,
+        origins: np.ndarray,
+        directions: np.ndarray,
+        geomgroup: np.ndarray,
+        max_range: float,
+    ) -> np.ndarray:
+        """Planar ray cast of every world and robot: float32 [W, N, R] hit distances."""
+        raise NotImplementedError
+
 
 class BatchSim(SimViews):
     """``num_worlds`` copies of a compiled scene, with named views the tasks use."""

@@ -51,7 +51,7 @@ except ImportError as err:  # pragma: no cover - exercised only without the extr
         "pip install -e '.[torchrl]' (keeps torch==2.13.0)"
     ) from err
 
-from swarm_mj.env import SwarmEnv, make_env
+from swarm_mj.env import Observation, SwarmEnv, make_env
 
 GROUP = "agents"
 """The one agent group, named as TorchRL's VMAS wrapper names it."""
@@ -97,7 +97,7 @@ class SwarmTorchRLEnv(EnvBase):
         self._seed: int | None = None
         # worlds that SwarmEnv already started over, and the observation of every world now
         self._restarted = np.zeros(num_envs, dtype=bool)
-        self._obs: np.ndarray | None = None
+        self._obs: Observation | None = None
 
     # --- specs ----------------------------------------------------------------------------
     @property

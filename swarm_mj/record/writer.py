@@ -625,7 +625,7 @@ class EpisodeWriter:
     # --- logging --------------------------------------------------------------------------
     def write_reset(
         self,
-        obs: np.ndarray,
+        obs: np.ndarray | dict[str, np.ndarray],
         *,
         seed: int | None = None,
         label: str | None = None,
@@ -664,7 +664,7 @@ class EpisodeWriter:
     def write_step(
         self,
         actions: Any,
-        obs: np.ndarray,
+        obs: np.ndarray | dict[str, np.ndarray],
         rewards: np.ndarray,
         terminated: np.ndarray,
         truncated: np.ndarray,

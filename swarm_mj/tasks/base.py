@@ -1,7 +1,7 @@
 """The task contract: what a task file defines, and the placement every task shares.
 
-A task sees the batched physics (``BatchSim``) and works on whole ``[W, ...]`` arrays.
-The env calls, per control step::
+A task sees the batched physics (``SimViews``: ``BatchSim``, or ``WarpSim`` on MuJoCo Warp)
+and works on whole ``[W, ...]`` arrays. The env calls, per control step::
 
     task.control(t, rng)       # scripted props (evader, flocking target): state change
     sim.step(...)              # physics
@@ -29,7 +29,7 @@ from swarm_mj.scene import (
     GROUP_WALL,
     SceneProps,
 )
-from swarm_mj.sim import BatchSim, group_mask
+from swarm_mj.sim import SimViews, group_mask
 from swarm_mj.spawn import check_fits, grid_spawn
 
 LIDAR_GROUPS = {
@@ -116,7 +116,7 @@ class Task:
     """The robot model of every agent, set by the env before ``props``: for a task whose
     props depend on the robots (Transport's payload mass)."""
 
-    sim: BatchSim
+    sim: SimViews
     """The compiled batch of worlds the task acts in (``bind``)."""
 
     def __init__(self, config: TaskConfig, n_agents: int, robot_radius: float | np.ndarray):
@@ -146,7 +146,7 @@ class Task:
         before it compiles the scene (seconds for a large team), ``bind`` once more."""
         check_fits(np.concatenate([np.full(n, r) for _, n, r in self._spawn_kinds(props)]))
 
-    def bind(self, sim: BatchSim) -> None:
+    def bind(self, sim: SimViews) -> None:
         """Attach to the compiled batch; allocate per-world task state. A config whose
         robots and props cannot all be placed fails here, when the env is built."""
         self.sim = sim
