@@ -25,8 +25,20 @@ permutation invariant, so the order messages arrive in does not matter.
 
 Mixed teams (one policy per robot kind, ``env.groups``) extend the format without
 changing it for one kind: the metadata's ``groups`` maps each group to the names of its
-inputs and output in the one graph (one kind: the names above, under the robot's name);
-a per-kind export adds one subgraph per group with inputs named ``GROUP/obs`` and so on.
+inputs and output in the one graph (one kind: the names above, under the robot's name).
+A mixed team's file (metadata ``"mixed": true``, ``ExportedTeamPolicy``) is one graph
+holding the team's one codec and every kind's network::
+
+    sets             float32 [K, S, message_dim]  received sets of messages (agnostic /
+    set_mask         bool    [K, S]               specific comms), ``env.messages``' layout
+    GROUP/obs        float32 [M_g, obs_dim_g]     each robot of the group, its own obs
+    GROUP/set_of     int64   [M_g]                the set each of them encodes
+    GROUP/agent_index int64  [M_g]                its index within the group (agent ids)
+    -> GROUP/action  float32 [M_g, act_dim_g] (continuous) or int64 [M_g] (discrete)
+
+A message is a robot's shared observation fields followed by its kind's features, the
+same for every kind (``metadata["messages"]``: the layout and every agent's features), so
+a robot builds the messages it sends from its own observation (``message``).
 
 Nothing here imports torch; ``onnxruntime`` comes with the ``deploy`` extra
 (``pip install 'swarm-mj[deploy]'``).
@@ -196,10 +208,11 @@ class ExportedPolicy:
     def random_actions(self, shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
         """Uniform random actions over the action space (the random baseline), drawn as the
         trainer's action heads draw them."""
-        if self.discrete:
-            return rng.integers(0, int(self.metadata["action"]["n"]), size=shape, dtype=np.int64)
-        size = (*shape, self.action_low.size)
-        return rng.uniform(self.action_low, self.action_high, size=size).astype(np.float32)
+        return _random_actions(self.metadata["action"], shape, rng)
+
+    def random_env_actions(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """``random_actions`` for ``obs [B, N, obs_dim]`` (``ExportedTeamPolicy``'s form)."""
+        return self.random_actions(np.asarray(obs).shape[:2], rng)
 
     # --------------------------------------------------------------- checking
     def differences(self, env: Any) -> list[str]:
@@ -243,16 +256,229 @@ class ExportedPolicy:
             )
 
 
+class ExportedTeamPolicy:
+    """A mixed team's exported policies on onnxruntime, one network per robot kind in one
+    graph: ``act`` takes and returns dicts group -> ``[B, n_group, ...]`` as the env does;
+    ``act_one`` acts for one robot of a group from its observation and the messages it
+    received. ``groups`` maps each group to its agent indices."""
+
+    def __init__(self, session: Any, metadata: dict[str, Any], path: str = "policy"):
+        self.session, self.metadata, self.path = session, metadata, path
+        self.inputs = [i.name for i in session.get_inputs()]
+        self.comms: str = metadata["comms"]["kind"]
+        self.links: dict[str, Any] = dict(metadata["links"])
+        self.n_agents: int = int(metadata["n_agents"])
+        groups = metadata["groups"]
+        self.groups = {g: np.asarray(e["agents"], dtype=np.intp) for g, e in groups.items()}
+        self.obs_dims = {g: int(e["obs_dim"]) for g, e in groups.items()}
+        self.outputs = [str(e["output"]) for e in groups.values()]
+        fields = metadata["messages"]["fields"]
+        self.shared = int(fields["lidar"][1])  # a message's shared fields: obs[..., :shared]
+        self.message_dim = int(fields["kind"][1])
+        self.kind_features = np.asarray(metadata["messages"]["kind_features"], dtype=np.float32)
+
+    # --------------------------------------------------------------- acting
+    def messages(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        """``[B, n_agents, message_dim]``: every robot's message, in agent order, from the
+        groups' ``obs`` (what ``env.messages`` computes)."""
+        first = next(iter(obs.values()))
+        out = np.empty((first.shape[0], self.n_agents, self.message_dim), np.float32)
+        for group, idx in self.groups.items():
+            out[:, idx, : self.shared] = obs[group][..., : self.shared]
+        out[..., self.shared :] = self.kind_features
+        return out
+
+    def message(self, group: str, obs: np.ndarray, index: int = 0) -> np.ndarray:
+        """The message ``[message_dim]`` robot ``index`` of ``group`` sends, from its
+        observation ``[obs_dim]``."""
+        own = np.asarray(obs, dtype=np.float32).reshape(-1)
+        agent = int(self.groups[group][index])
+        return np.concatenate([own[: self.shared], self.kind_features[agent]])
+
+    def run(self, feeds: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The graph on ``feeds``: group -> its action rows."""
+        missing = [name for name in self.inputs if name not in feeds]
+        if missing:
+            raise ExportedPolicyError(f"{self.path} needs the inputs {', '.join(missing)}")
+        out = self.session.run(self.outputs, {name: feeds[name] for name in self.inputs})
+        return {g: np.asarray(a) for g, a in zip(self.groups, out, strict=True)}
+
+    def act(
+        self,
+        obs: Mapping[str, np.ndarray],
+        positions: np.ndarray | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> dict[str, np.ndarray]:
+        """Deterministic actions group -> ``[B, n_group, act_dim]`` (discrete: ``[B,
+        n_group]``) from ``obs`` group -> ``[B, n_group, obs_dim]`` and ``positions [B,
+        n_agents, 2]`` in agent order (needed under a limited range)."""
+        if not isinstance(obs, Mapping) or set(obs) != set(self.groups):
+            given = sorted(obs) if isinstance(obs, Mapping) else type(obs).__name__
+            raise ExportedPolicyError(
+                f"expected obs as a dict of the groups {list(self.groups)}, got {given}"
+            )
+        arrays = {g: np.asarray(obs[g], dtype=np.float32) for g in self.groups}
+        B = next(iter(arrays.values())).shape[0]
+        for group, array in arrays.items():
+            want = (B, len(self.groups[group]), self.obs_dims[group])
+            if array.shape != want:
+                raise ExportedPolicyError(
+                    f"expected obs[{group!r}] of shape {list(want)}, got {list(array.shape)}"
+                )
+        feeds: dict[str, np.ndarray] = {}
+        set_of = None
+        if "sets" in self.inputs:
+            sets, mask, set_of = neighbour_sets(
+                self.messages(arrays),
+                positions,
+                self.links["comm_range"],
+                self.links["comm_dropout"],
+                rng,
+            )
+            feeds.update(sets=np.ascontiguousarray(sets), set_mask=mask)
+            set_of = set_of.reshape(B, self.n_agents)
+        for group, idx in self.groups.items():
+            n = len(idx)
+            feeds[f"{group}/obs"] = arrays[group].reshape(B * n, -1)
+            if set_of is not None:
+                feeds[f"{group}/set_of"] = np.ascontiguousarray(set_of[:, idx].reshape(-1))
+            feeds[f"{group}/agent_index"] = np.tile(np.arange(n, dtype=np.int64), B)
+        actions = self.run(feeds)
+        return {g: a.reshape(B, len(self.groups[g]), *a.shape[1:]) for g, a in actions.items()}
+
+    def act_one(
+        self,
+        group: str,
+        obs: np.ndarray,
+        received: np.ndarray | Sequence[np.ndarray] = (),
+        index: int = 0,
+    ) -> np.ndarray:
+        """The deterministic action of robot ``index`` of ``group`` (its index within the
+        group) from its own observation ``[obs_dim]`` and the messages it ``received``
+        ``[K, message_dim]`` (``message`` of each sender); its set is its own message and
+        those."""
+        if group not in self.groups:
+            raise ExportedPolicyError(f"no group {group!r}: the groups are {list(self.groups)}")
+        if not 0 <= index < len(self.groups[group]):
+            raise ExportedPolicyError(
+                f"group {group!r} has {len(self.groups[group])} robots: give index in "
+                f"0..{len(self.groups[group]) - 1}"
+            )
+        own = np.asarray(obs, dtype=np.float32).reshape(1, -1)
+        if own.shape[1] != self.obs_dims[group]:
+            raise ExportedPolicyError(
+                f"expected obs [{self.obs_dims[group]}] of {group!r}, got shape {own.shape}"
+            )
+        feeds: dict[str, np.ndarray] = {}
+        if "sets" in self.inputs:
+            others = np.asarray(received, dtype=np.float32).reshape(-1, self.message_dim)
+            sets = np.concatenate([self.message(group, own, index)[None], others])[None]
+            feeds.update(sets=sets, set_mask=np.ones(sets.shape[:2], dtype=bool))
+        for g in self.groups:  # the other groups act for no robot here
+            rows = 1 if g == group else 0
+            feeds[f"{g}/obs"] = own if g == group else np.zeros((0, self.obs_dims[g]), np.float32)
+            feeds[f"{g}/set_of"] = np.zeros(rows, dtype=np.int64)
+            feeds[f"{g}/agent_index"] = np.full(rows, index, dtype=np.int64)
+        return self.run(feeds)[group][0]
+
+    def deterministic_act(self, seed: int = 0) -> Callable[[Any, np.ndarray], Any]:
+        """An ``act(obs, positions)`` for ``swarm_mj.episodes.run_episodes``; message dropout
+        draws from a numpy generator seeded by ``seed``."""
+        rng = np.random.default_rng(seed)
+        return lambda obs, positions: self.act(obs, positions, rng)
+
+    def random_env_actions(
+        self, obs: Mapping[str, np.ndarray], rng: np.random.Generator
+    ) -> dict[str, np.ndarray]:
+        """Uniform random actions of every group, drawn group by group as the trainer's
+        heads draw them (the random baseline)."""
+        out = {}
+        for group, entry in self.metadata["groups"].items():
+            shape = (np.asarray(obs[group]).shape[0], len(self.groups[group]))
+            out[group] = _random_actions(entry["action"], shape, rng)
+        return out
+
+    # --------------------------------------------------------------- checking
+    def differences(self, env: Any) -> list[str]:
+        """What differs between the team this policy was trained for and ``env``."""
+        meta, out = self.metadata, []
+        task, version = env.config.task, env.task.version
+        if task != meta["task"]:
+            out.append(f"task {meta['task']!r} (policy) vs {task!r} (env)")
+        elif version != meta.get("task_version", version):
+            out.append(f"task version {meta['task_version']!r} (policy) vs {version!r} (env)")
+        ours = {g: len(idx) for g, idx in self.groups.items()}
+        theirs = {g: len(idx) for g, idx in getattr(env, "groups", {}).items()}
+        if not getattr(env, "mixed", False) or list(ours.items()) != list(theirs.items()):
+            have = ", ".join(f"{g} x{n}" for g, n in theirs.items()) or "one robot kind"
+            want = ", ".join(f"{g} x{n}" for g, n in ours.items())
+            return [*out, f"team {want} (policy) vs {have} (env)"]
+        kinds = env.team_dict()
+        for group, entry in meta["groups"].items():
+            if kinds[group]["agents"] != entry["agents"]:
+                out.append(
+                    f"{group}'s agents {entry['agents']} (policy) vs {kinds[group]['agents']} (env)"
+                )
+            sha = entry["robot"].get("sha256")
+            if sha and kinds[group]["sha256"] != sha:
+                out.append(
+                    f"robot file of {group!r} ({kinds[group]['file']}) changed since the policy "
+                    "was trained (sha256 differs)"
+                )
+            if int(env.obs_dims[group]) != self.obs_dims[group]:
+                out.append(
+                    f"{group} obs_dim {self.obs_dims[group]} (policy) vs {env.obs_dims[group]} "
+                    "(env)"
+                )
+            fields = _fields(env.group_obs_fields[group])
+            if fields != entry["obs_fields"]:
+                out.append(f"{group} obs layout {entry['obs_fields']} (policy) vs {fields} (env)")
+            action = _action_layout(env.group_action_spaces[group])
+            if action != entry["action"]:
+                out.append(
+                    f"{group} action {_describe(entry['action'])} (policy) vs "
+                    f"{_describe(action)} (env)"
+                )
+        if _fields(env.message_fields) != meta["messages"]["fields"] or not np.array_equal(
+            env.kind_features, self.kind_features
+        ):
+            out.append("the message layout or the kinds' features differ")
+        return out
+
+    def check(self, env: Any) -> None:
+        """Raise ``PolicyMismatchError`` naming every difference if the team's policies
+        cannot act in ``env``."""
+        differs = self.differences(env)
+        if differs:
+            raise PolicyMismatchError(
+                f"{self.path} cannot act in this env: {'; '.join(differs)}; make the env the "
+                f"policy was trained for (task {self.metadata['task']!r}, robots "
+                f"{self.metadata['robot']['robot']!r})"
+            )
+
+
+def _random_actions(
+    action: Mapping[str, Any], shape: tuple[int, ...], rng: np.random.Generator
+) -> np.ndarray:
+    """Uniform random actions of one action layout (``_action_layout``)."""
+    if action["discrete"]:
+        return rng.integers(0, int(action["n"]), size=shape, dtype=np.int64)
+    low = np.asarray(action["low"], dtype=np.float32)
+    high = np.asarray(action["high"], dtype=np.float32)
+    return rng.uniform(low, high, size=(*shape, low.size)).astype(np.float32)
+
+
 def load(
     path: str | Path,
     env: Any = None,
     *,
     links: Mapping[str, Any] | None = None,
     threads: int | None = None,
-) -> ExportedPolicy:
+) -> ExportedPolicy | ExportedTeamPolicy:
     """An exported policy (``swarm-mj export``) on onnxruntime, checked against ``env`` if
-    given. ``links`` (``{"comm_range": metres or None, "comm_dropout": p}``, either key)
-    replaces the trained links; ``threads`` caps onnxruntime's intra-op threads."""
+    given (a mixed team's: an ``ExportedTeamPolicy``). ``links`` (``{"comm_range": metres
+    or None, "comm_dropout": p}``, either key) replaces the trained links; ``threads`` caps
+    onnxruntime's intra-op threads."""
     try:
         import onnxruntime as ort
     except ImportError as exc:
@@ -286,7 +512,8 @@ def load(
             f"{path} is not a swarm-mj policy of format {FORMAT} (found {found!r}); export it "
             "with this version's swarm-mj export"
         )
-    policy = ExportedPolicy(session, metadata, str(path))
+    kind = ExportedTeamPolicy if metadata.get("mixed") else ExportedPolicy
+    policy: ExportedPolicy | ExportedTeamPolicy = kind(session, metadata, str(path))
     if links:
         if policy.comms == "none":
             raise ExportedPolicyError(

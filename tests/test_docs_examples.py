@@ -165,7 +165,27 @@ def _policy_onnx(tmp_path: Path, monkeypatch) -> None:
     assert main(["export", run, "--out", str(tmp_path / "policy.onnx")]) == 0
 
 
-FIXTURES = {"my_bot.xml": _my_bot, "p.mcap": _p_mcap, "rally": _rally, "policy.onnx": _policy_onnx}
+def _team_onnx(tmp_path: Path, monkeypatch) -> None:
+    """`swarm-mj export RUN --out team.onnx` of a tiny mixed-team (2 disc + 2 diffdrive) run."""
+    for module in ("onnx", "onnxscript", "onnxruntime"):
+        pytest.importorskip(module, reason=f"needs {module}, an optional extra")
+    from swarm_mj.cli import main
+
+    run = str(tmp_path / "team-run")
+    tiny = "--num-envs 2 --max-steps 16 --rollout-steps 16 --width 16 --num-epochs 1"
+    tiny += " --minibatch-size 64 --eval-every 0 --steps 32 --threads 1 --quiet --no-tensorboard"
+    argv = ["train", "--task", "discovery", "--robot", "disc:2,diffdrive:2", *tiny.split()]
+    assert main([*argv, "--out", run]) == 0
+    assert main(["export", run, "--out", str(tmp_path / "team.onnx")]) == 0
+
+
+FIXTURES = {
+    "my_bot.xml": _my_bot,
+    "p.mcap": _p_mcap,
+    "rally": _rally,
+    "policy.onnx": _policy_onnx,
+    "team.onnx": _team_onnx,
+}
 
 
 def _missing(name: str | None) -> str | None:

@@ -17,7 +17,6 @@ from swarm_mj.errors import UserError
 from training import evaluate as evaluate_cli
 from training import train as train_cli
 from training.config import TrainConfig
-from training.export import export_run
 from training.policy import TeamPolicy, load_policy
 
 TEAM = "disc:2,diffdrive:2"
@@ -153,8 +152,6 @@ def test_a_policy_or_codec_of_another_team_is_refused(tmp_path, capsys):
     assert "disc: 4 (policy) vs 2 (env)" in capsys.readouterr().err
     with pytest.raises(UserError, match="team 'disc:2,diffdrive:2'.*cannot run 6"):
         evaluate_cli.evaluate_checkpoint(run, episodes=2, n_agents=6)
-    with pytest.raises(UserError, match="mixed team's run"):  # not exported yet (#35)
-        export_run(run, tmp_path / "policy.onnx")
     # a codec of one kind (its own observations), or of another team's messages
     one_kind = {"pos": [0, 2], "vel": [2, 4], "slot": [4, 6], "lidar": [6, 18]}
     for robot, fields in (("disc", one_kind), ("disc:3,diffdrive:1", MESSAGE_FIELDS)):

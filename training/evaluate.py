@@ -121,6 +121,11 @@ def evaluate_exported(
             f"this policy was trained with agent ids for {cfg.n_agents} agents; "
             "it cannot run other counts"
         )
+    if n_agents is not None and meta.get("mixed") and n_agents != cfg.n_agents:
+        raise UserError(
+            f"this policy was exported for the team {cfg.robot!r}, one policy per kind for its "
+            f"{cfg.n_agents} agents; it cannot run {n_agents}"
+        )
     env = build_env(make_env, cfg, episodes, cfg.eval_seed, n_agents)
     policy = deploy.load(path, env, links=links or None, threads=cfg.threads)
     seed = cfg.eval_seed if seed is None else seed
@@ -130,7 +135,7 @@ def evaluate_exported(
         env, policy.deterministic_act(seed), seed, cfg.max_steps, sink, iteration=iteration
     )
     rng = np.random.default_rng(seed)
-    random_act = lambda obs, pos: policy.random_actions(obs.shape[:2], rng)  # noqa: E731
+    random_act = lambda obs, pos: policy.random_env_actions(obs, rng)  # noqa: E731
     random_returns, _ = run_episodes(
         env, random_act, seed, cfg.max_steps, sink, label="random", iteration=iteration
     )

@@ -10,8 +10,9 @@ file ``swarm_mj.json``), for C++ deployments with libtorch.
 
 The torch policy's own deterministic action is the reference: ``ActingGraph`` computes the
 same function from the same modules (tests compare both within 1e-5 on every task, robot
-and comms variant). Mixed teams: one ``ActingGraph`` per group, named by the group, is the
-extension point (``swarm_mj.deploy``'s ``groups``).
+and comms variant). A mixed team's run is one file too: ``TeamActingGraph``, one graph
+with the team's one codec and each group's network, inputs ``GROUP/obs`` and outputs
+``GROUP/action`` (``swarm_mj.deploy`` documents them).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from swarm_mj.errors import EXIT_USER_ERROR, UserError
 from swarm_mj.outputs import atomic_write, check_new
 from training.checkpoint import resolve_checkpoint
 from training.config import TrainConfig
-from training.policy import Policy, load_policy
+from training.policy import Policy, TeamPolicy, load_policy
 
 FORMATS = ("onnx", "torchscript")
 OPSET = 18
@@ -45,11 +46,12 @@ class ActingGraph(nn.Module):
     """A ``Policy``'s deterministic action as one graph over the inputs ``swarm_mj.deploy``
     documents; ``input_names`` are those this policy uses."""
 
-    def __init__(self, policy: Policy):
+    def __init__(self, policy: Policy, codec: bool = True):
         super().__init__()
         comms, head = policy.comms, policy.head
-        # copies, frozen: exporting leaves the policy (and its gradients) as it was
-        self.codec = copy.deepcopy(comms.codec)
+        # copies, frozen: exporting leaves the policy (and its gradients) as it was; a
+        # team's groups share one codec (``TeamActingGraph``), so theirs hold none
+        self.codec = copy.deepcopy(comms.codec) if codec else None
         self.standardise = bool(comms.standardise)
         self.latent_dim = int(comms.latent_dim)
         self.actor = copy.deepcopy(policy.agent.actor)
@@ -68,16 +70,7 @@ class ActingGraph(nn.Module):
         self.requires_grad_(False)
 
     def latents(self, sets: torch.Tensor, set_mask: torch.Tensor) -> torch.Tensor:
-        """``SetAutoencoder.encode`` without its input checks (a graph cannot raise) and with
-        an unstable sort: elements tie only when identical, and then contribute alike."""
-        codec = self.codec
-        xn = codec.normalise(torch.where(set_mask.unsqueeze(-1), sets, codec.obs_mean))
-        rank = (xn * codec.rank.weight[0]).sum(-1) + codec.rank.bias[0]
-        order = torch.argsort(torch.where(set_mask, rank, torch.inf), dim=1)
-        xs = torch.gather(xn, 1, order.unsqueeze(-1).expand_as(xn))
-        ms = torch.gather(set_mask, 1, order)
-        z = codec._encode_sorted(xs, ms, torch.gather(rank, 1, order))
-        return (z - codec.latent_mean) / codec.latent_std if self.standardise else z
+        return encode_sets(self.codec, self.standardise, sets, set_mask)
 
     def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
         given = dict(zip(self.input_names, inputs, strict=True))
@@ -86,9 +79,16 @@ class ActingGraph(nn.Module):
             z = obs.new_zeros((obs.shape[0], self.latent_dim))
         else:
             z = self.latents(given["sets"], given["set_mask"])[given["set_of"]]
+        return self.act(z, obs, given.get("agent_index"))
+
+    def act(
+        self, z: torch.Tensor, obs: torch.Tensor, agent_index: torch.Tensor | None
+    ) -> torch.Tensor:
+        """The deterministic action of rows ``[latent, obs(, one-hot id)]``."""
         parts = [z, obs]
         if self.agent_id:
-            ids = nn.functional.one_hot(given["agent_index"], self.n_agents)
+            assert agent_index is not None
+            ids = nn.functional.one_hot(agent_index, self.n_agents)
             parts.append(ids.to(obs.dtype))
         out = self.actor(torch.cat(parts, dim=-1))
         if self.discrete:
@@ -104,6 +104,78 @@ class ActingGraph(nn.Module):
             "set_of": torch.arange(rows),
             "agent_index": torch.arange(rows) % self.n_agents,
         }
+        return tuple(example[name] for name in self.input_names)
+
+
+def encode_sets(codec, standardise: bool, sets: torch.Tensor, set_mask: torch.Tensor):
+    """``SetAutoencoder.encode`` without its input checks (a graph cannot raise) and with
+    an unstable sort: elements tie only when identical, and then contribute alike."""
+    xn = codec.normalise(torch.where(set_mask.unsqueeze(-1), sets, codec.obs_mean))
+    rank = (xn * codec.rank.weight[0]).sum(-1) + codec.rank.bias[0]
+    order = torch.argsort(torch.where(set_mask, rank, torch.inf), dim=1)
+    xs = torch.gather(xn, 1, order.unsqueeze(-1).expand_as(xn))
+    ms = torch.gather(set_mask, 1, order)
+    z = codec._encode_sorted(xs, ms, torch.gather(rank, 1, order))
+    return (z - codec.latent_mean) / codec.latent_std if standardise else z
+
+
+class TeamActingGraph(nn.Module):
+    """A mixed team's deterministic actions as one graph: the team's one codec encodes the
+    received sets of messages (``sets``, ``set_mask``: ``env.messages``' layout) once, and
+    each group's network acts on its rows, with inputs ``GROUP/obs`` (``GROUP/set_of``,
+    ``GROUP/agent_index``) and output ``GROUP/action`` (``swarm_mj.deploy``)."""
+
+    def __init__(self, team: TeamPolicy):
+        super().__init__()
+        comms = team.comms
+        self.codec = copy.deepcopy(comms.codec)
+        self.standardise = bool(comms.standardise)
+        self.latent_dim = int(comms.latent_dim)
+        self.groups = list(team.policies)
+        self.parts = nn.ModuleList(
+            [ActingGraph(policy, codec=False) for policy in team.policies.values()]
+        )
+        self.message_dim = int(team.element_dim)
+        self.input_names = ["sets", "set_mask"] if self.codec is not None else []
+        self.group_inputs: dict[str, list[str]] = {}
+        for group, part in zip(self.groups, self.parts, strict=True):
+            names = [f"{group}/obs"]
+            if self.codec is not None:
+                names.append(f"{group}/set_of")
+            if part.agent_id:
+                names.append(f"{group}/agent_index")
+            self.group_inputs[group] = names
+            self.input_names += names
+        self.output_names = [f"{group}/{OUTPUT}" for group in self.groups]
+        self.requires_grad_(False)
+
+    def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        given = dict(zip(self.input_names, inputs, strict=True))
+        latents = None
+        if self.codec is not None:
+            latents = encode_sets(self.codec, self.standardise, given["sets"], given["set_mask"])
+        out = []
+        for group, part in zip(self.groups, self.parts, strict=True):
+            obs = given[f"{group}/obs"]
+            if latents is None:
+                z = obs.new_zeros((obs.shape[0], self.latent_dim))
+            else:
+                z = latents[given[f"{group}/set_of"]]
+            out.append(part.act(z, obs, given.get(f"{group}/agent_index")))
+        return tuple(out)
+
+    def example_inputs(self, obs_dims: dict[str, int], slots: int = 3) -> tuple:
+        """Inputs for tracing: group k has k + 2 robots (sizes differ, so none is fixed to
+        another's), all of them in one set of ``slots``."""
+        example = {
+            "sets": torch.zeros(1, slots, self.message_dim),
+            "set_mask": torch.ones(1, slots, dtype=torch.bool),
+        }
+        for k, (group, part) in enumerate(zip(self.groups, self.parts, strict=True)):
+            rows = k + 2
+            example[f"{group}/obs"] = torch.zeros(rows, obs_dims[group])
+            example[f"{group}/set_of"] = torch.zeros(rows, dtype=torch.int64)
+            example[f"{group}/agent_index"] = torch.arange(rows) % part.n_agents
         return tuple(example[name] for name in self.input_names)
 
 
@@ -151,6 +223,68 @@ def policy_metadata(
     }
 
 
+def team_metadata(
+    cfg: TrainConfig, env: Any, team: TeamPolicy, source: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """What the exported file records of a mixed team's policies: the team's robot record
+    (each kind's file and sha256), the message layout and every agent's kind features
+    (``swarm_mj.deploy`` builds the messages from them), and per group its agents, robot,
+    observation and action layouts and its inputs and output in the one graph."""
+    from training.checkpoint import robot_record
+
+    comms, codec = team.comms, team.comms.codec
+    robot = (source or {}).get("robot")
+    if not (robot and robot.get("kinds")):  # a run from before each kind was recorded
+        robot = robot_record(cfg)
+    graph = TeamActingGraph(team)
+    kinds = env.team_dict()
+    groups = {}
+    for group, policy in team.policies.items():
+        groups[group] = {
+            "agents": kinds[group]["agents"],
+            "robot": {"robot": kinds[group]["robot"], "sha256": kinds[group]["sha256"]},
+            "agent_id": bool(policy.agent_id),
+            "obs_dim": int(env.obs_dims[group]),
+            "obs_fields": _fields(env.group_obs_fields[group]),
+            "action": _action_layout(env.group_action_spaces[group]),
+            "inputs": graph.group_inputs[group],
+            "output": f"{group}/{OUTPUT}",
+        }
+    return {
+        "format": FORMAT,
+        "mixed": True,
+        "task": cfg.task,
+        "task_version": env.task.version,
+        "robot": robot,
+        "n_agents": int(env.n_agents),
+        "agent_id": bool(cfg.agent_id),
+        "messages": {
+            "fields": _fields(env.message_fields),
+            "kind_features": env.kind_features.tolist(),
+        },
+        "comms": {
+            "kind": cfg.comms,
+            "latent_dim": int(comms.latent_dim),
+            "standardised": bool(comms.standardise),
+            "max_set_size": None if codec is None else int(codec.max_set_size),
+            "codec": None if codec is None else {**codec.config, **_codec_source(codec)},
+        },
+        "links": comms.links.to_dict(),
+        "inputs": graph.input_names,
+        "outputs": graph.output_names,
+        "groups": groups,
+        "train": cfg.to_dict(),
+        "env": env.config_dict(),
+        "source": {k: v for k, v in (source or {}).items() if k != "robot"},
+        "versions": {
+            "swarm_mj": swarm_mj.__version__,
+            "torch": torch.__version__,
+            "numpy": np.__version__,
+            "opset": OPSET,
+        },
+    }
+
+
 def _codec_source(codec) -> dict[str, Any]:
     meta = getattr(codec, "metadata", {}) or {}
     return {k: meta[k] for k in ("path", "kind", "task", "robot") if meta.get(k) is not None}
@@ -164,8 +298,16 @@ def export_policy(
     if fmt not in FORMATS:
         raise UserError(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     out = Path(out)
-    graph = ActingGraph(policy).eval()
-    example = graph.example_inputs(int(metadata["obs_dim"]))
+    graph: ActingGraph | TeamActingGraph
+    if isinstance(policy, TeamPolicy):  # a mixed team: one graph, each group's outputs
+        graph = TeamActingGraph(policy).eval()
+        dims = {group: int(entry["obs_dim"]) for group, entry in metadata["groups"].items()}
+        example = graph.example_inputs(dims)
+        outputs = graph.output_names
+    else:
+        graph = ActingGraph(policy).eval()
+        example = graph.example_inputs(int(metadata["obs_dim"]))
+        outputs = [OUTPUT]
     text = json.dumps(metadata)
     if fmt == "torchscript":
         with torch.no_grad(), warnings.catch_warnings():
@@ -179,11 +321,17 @@ def export_policy(
 
         atomic_write(out, save)
         return out
-    atomic_write(out, lambda tmp: _write_onnx(graph, example, text, tmp))
+    atomic_write(out, lambda tmp: _write_onnx(graph, example, text, tmp, outputs))
     return out
 
 
-def _write_onnx(graph: ActingGraph, example: tuple, text: str, path: Path) -> None:
+def _write_onnx(
+    graph: ActingGraph | TeamActingGraph,
+    example: tuple,
+    text: str,
+    path: Path,
+    outputs: list[str],
+) -> None:
     import onnx
     from torch.export import Dim
 
@@ -195,13 +343,17 @@ def _write_onnx(graph: ActingGraph, example: tuple, text: str, path: Path) -> No
         "set_of": {0: rows},
         "agent_index": {0: rows},
     }
+    for k, group in enumerate(getattr(graph, "groups", [])):  # a team: each group's rows
+        group_rows = Dim(f"robots_{k}")
+        for name in ("obs", "set_of", "agent_index"):
+            axes[f"{group}/{name}"] = {0: group_rows}
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         program = torch.onnx.export(
             graph,
             example,
             input_names=graph.input_names,
-            output_names=[OUTPUT],
+            output_names=outputs,
             dynamic_shapes=(tuple(axes[name] for name in graph.input_names),),  # *inputs
             opset_version=OPSET,
             dynamo=True,
@@ -221,19 +373,16 @@ def export_run(
     check_new(out, force=force, what="exported policy")
     checkpoint = resolve_checkpoint(Path(run))
     cfg, env, policy, ckpt = load_policy(checkpoint)
-    if getattr(policy, "mixed", False):  # a TeamPolicy: one policy per robot kind
-        raise UserError(
-            f"{checkpoint} is a mixed team's run ({cfg.robot!r}, one policy per kind); export "
-            "takes one-kind runs so far (the format's groups name one graph per group: "
-            "swarm_mj/deploy.py)"
-        )
     source = {
         "checkpoint": str(checkpoint),
         "iteration": int(ckpt["iteration"]),
         "global_step": int(ckpt["global_step"]),
         "robot": ckpt.get("robot"),
     }
-    metadata = policy_metadata(cfg, env, policy, source)
+    if isinstance(policy, TeamPolicy):  # a mixed team: one policy per robot kind
+        metadata = team_metadata(cfg, env, policy, source)
+    else:
+        metadata = policy_metadata(cfg, env, policy, source)
     export_policy(policy, metadata, out, fmt)
     return metadata
 
@@ -269,10 +418,16 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(EXIT_USER_ERROR) from None
     links = meta["links"]
     reach = "full" if links["comm_range"] is None else f"{links['comm_range']:g} m"
+    if meta.get("mixed"):
+        sizes = ", ".join(f"{g} obs {e['obs_dim']}" for g, e in meta["groups"].items())
+        what = f"team {meta['robot']['robot']}, comms"
+        shape = f"{sizes}, outputs {', '.join(meta['outputs'])}"
+    else:
+        what = f"robot {meta['robot']['robot']}, comms"
+        shape = f"obs {meta['obs_dim']}, inputs {', '.join(meta['inputs'])}"
     print(
-        f"{args.out}: task {meta['task']}, robot {meta['robot']['robot']}, comms "
-        f"{meta['comms']['kind']} (links {reach}, dropout {links['comm_dropout']:g}), "
-        f"obs {meta['obs_dim']}, inputs {', '.join(meta['inputs'])}"
+        f"{args.out}: task {meta['task']}, {what} {meta['comms']['kind']} (links {reach}, "
+        f"dropout {links['comm_dropout']:g}), {shape}"
     )
     return 0
 
