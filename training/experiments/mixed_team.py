@@ -80,17 +80,20 @@ def random(budget: Budget, team: str) -> Job:
 
 
 SEED_MAJOR = False
-"""Team-major order: every seed of the mixed team (the check itself) before the kinds alone,
-so that a time box ends with the mixed team's rows whole; the order changes no result."""
+"""Team-major order: the mixed team (the check itself) before the kinds alone, and within a
+team the first seed of both comms, then the no-comms seeds (no codec to wait for), then the
+other codecs and agnostic runs; the order changes no result, only what a time box ends with."""
 
 
 def jobs(budget: Budget, seeds: tuple[int, ...]) -> list[Job]:
     out = []
     for team in TEAMS:
-        out.append(random(budget, team))
-        for seed in seeds:
-            out.append(codec(budget, team, seed))
-            out += [run(budget, team, comms, seed) for comms in COMMS]
+        first, *rest = seeds
+        out += [random(budget, team), codec(budget, team, first)]
+        out += [run(budget, team, "none", first), run(budget, team, "agnostic", first)]
+        out += [run(budget, team, "none", seed) for seed in rest]
+        for seed in rest:
+            out += [codec(budget, team, seed), run(budget, team, "agnostic", seed)]
     return out
 
 
