@@ -23,7 +23,7 @@ import copy
 import os
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any
+from typing import Any, no_type_check
 
 import mujoco
 import numpy as np
@@ -115,6 +115,147 @@ def warp_model(model: mujoco.MjModel) -> mujoco.MjModel:
     out.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_MIDPHASE)
     out.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)
     return out
+
+
+# --- a planar lidar kernel --------------------------------------------------------------------
+PLANAR_GEOMS = (
+    int(mujoco.mjtGeom.mjGEOM_PLANE),
+    int(mujoco.mjtGeom.mjGEOM_SPHERE),
+    int(mujoco.mjtGeom.mjGEOM_CYLINDER),
+    int(mujoco.mjtGeom.mjGEOM_BOX),
+)
+"""Geom types ``planar_lidar`` casts against; a lidar that sees any other type (a mesh, a
+capsule, ...) uses ``mujoco_warp.rays``, which knows every type."""
+
+
+def lidar_geoms(model: mujoco.MjModel, geomgroup: np.ndarray) -> np.ndarray | None:
+    """The geoms a ray of ``geomgroup`` can hit, by ``mj_ray``'s own rules (its group is
+    seen, it is not transparent, static geoms included), or None when one of them is of a
+    type ``planar_lidar`` does not cast against."""
+    group = np.clip(model.geom_group, 0, mujoco.mjNGROUP - 1)
+    seen = np.asarray(geomgroup, dtype=bool)[group]
+    matid = model.geom_matid
+    alpha = model.geom_rgba[:, 3].copy()
+    material = matid >= 0
+    alpha[material] = model.mat_rgba[matid[material], 3]
+    ids = np.nonzero(seen & (alpha != 0))[0]
+    if not np.isin(model.geom_type[ids], PLANAR_GEOMS).all():
+        return None
+    return ids.astype(np.int32)
+
+
+_KERNELS: dict[str, Any] = {}
+
+
+def planar_lidar_kernel(wp: Any) -> Any:
+    """A Warp kernel casting each (world, ray) against a short list of geoms, with
+    ``mj_ray``'s formulas for planes, spheres, cylinders and boxes (the nearest hit at a
+    distance >= 0, a ray from inside a geom hitting its far side): ``mujoco_warp.rays``
+    loops over every geom of the model through its general per-type dispatch, which on
+    Warp's CPU device costs four times the C engine's cast."""
+    if "planar" in _KERNELS:
+        return _KERNELS["planar"]
+
+    @wp.func
+    def quad(a: float, b: float, c: float) -> float:
+        # the smallest x >= 0 of a x^2 + 2 b x + c = 0, or -1
+        det = b * b - a * c
+        if det < 1.0e-15 or a < 1.0e-15:
+            return -1.0
+        det = wp.sqrt(det)
+        x0 = (-b - det) / a
+        if x0 >= 0.0:
+            return x0
+        x1 = (-b + det) / a
+        if x1 >= 0.0:
+            return x1
+        return -1.0
+
+    @wp.func
+    def nearer(best: float, x: float) -> float:
+        if x >= 0.0 and (best < 0.0 or x < best):
+            return x
+        return best
+
+    @wp.func
+    def cast(kind: int, size: wp.vec3, p: wp.vec3, v: wp.vec3) -> float:
+        # p, v: the ray in the geom's frame
+        best = float(-1.0)  # noqa: UP018 (Warp: a variable, not a constant)
+        if kind == 0:  # plane: hit from its front side only, within its size if given
+            if v[2] > -1.0e-15:
+                return -1.0
+            x = -p[2] / v[2]
+            hx = p[0] + x * v[0]
+            hy = p[1] + x * v[1]
+            if (size[0] <= 0.0 or wp.abs(hx) <= size[0]) and (
+                size[1] <= 0.0 or wp.abs(hy) <= size[1]
+            ):
+                best = x
+        elif kind == 2:  # sphere
+            best = quad(wp.dot(v, v), wp.dot(p, v), wp.dot(p, p) - size[0] * size[0])
+        elif kind == 5:  # cylinder: the side, then both caps
+            a = v[0] * v[0] + v[1] * v[1]
+            b = v[0] * p[0] + v[1] * p[1]
+            c = p[0] * p[0] + p[1] * p[1] - size[0] * size[0]
+            x = quad(a, b, c)
+            if x >= 0.0 and wp.abs(p[2] + x * v[2]) <= size[1]:
+                best = nearer(best, x)
+            if wp.abs(v[2]) >= 1.0e-15:
+                for side in range(2):
+                    h = size[1] * (2.0 * float(side) - 1.0)
+                    x = (h - p[2]) / v[2]
+                    hx = p[0] + x * v[0]
+                    hy = p[1] + x * v[1]
+                    if x >= 0.0 and hx * hx + hy * hy <= size[0] * size[0]:
+                        best = nearer(best, x)
+        elif kind == 6:  # box: each face
+            for i in range(3):
+                if wp.abs(v[i]) >= 1.0e-15:
+                    for side in range(2):
+                        x = (size[i] * (2.0 * float(side) - 1.0) - p[i]) / v[i]
+                        inside = x >= 0.0
+                        for j in range(3):
+                            if j != i and wp.abs(p[j] + x * v[j]) > size[j]:
+                                inside = False
+                        if inside:
+                            best = nearer(best, x)
+        return best
+
+    @wp.func
+    def unrotate(q: wp.quat, v: wp.vec3) -> wp.vec3:
+        # v in the frame of the MuJoCo-ordered (w, x, y, z) quaternion q, as MuJoCo Warp
+        # stores them (Warp's own quat order is x, y, z, w)
+        s = q[0]
+        u = wp.vec3(-q[1], -q[2], -q[3])
+        return 2.0 * wp.dot(u, v) * u + (s * s - wp.dot(u, u)) * v + 2.0 * s * wp.cross(u, v)
+
+    @wp.kernel
+    @no_type_check  # Warp reads the annotations; mypy cannot (wp is a module at run time)
+    def planar_lidar(
+        geoms: wp.array(dtype=int),
+        geom_type: wp.array(dtype=int),
+        geom_size: wp.array2d(dtype=wp.vec3),
+        geom_xpos: wp.array2d(dtype=wp.vec3),
+        geom_xquat: wp.array2d(dtype=wp.quat),
+        pnt: wp.array2d(dtype=wp.vec3),
+        vec: wp.array2d(dtype=wp.vec3),
+        dist: wp.array2d(dtype=float),
+    ):
+        world, ray = wp.tid()
+        origin = pnt[world, ray]
+        direction = vec[world, ray]
+        best = float(-1.0)  # noqa: UP018 (Warp: a variable, not a constant)
+        for k in range(geoms.shape[0]):
+            g = geoms[k]
+            q = geom_xquat[world, g]
+            p = unrotate(q, origin - geom_xpos[world, g])
+            v = unrotate(q, direction)
+            size = geom_size[world % geom_size.shape[0], g]
+            best = nearer(best, cast(geom_type[g], size, p, v))
+        dist[world, ray] = best
+
+    _KERNELS["planar"] = planar_lidar
+    return planar_lidar
 
 
 CONTACTS_PER_BODY = 8
@@ -311,11 +452,18 @@ class WarpSim(SimViews):
             geomid = wp.zeros((w, n * r), dtype=int)
             normal = wp.zeros((w, n * r), dtype=wp.vec3)
 
+            geoms = lidar_geoms(self.model, geomgroup)
+            planar = planar_lidar_kernel(wp)
+            ids = wp.array(geoms if geoms is not None else np.zeros(0, np.int32), dtype=int)
+            m, d = self.wmodel, self.data
+
             def cast() -> None:
-                mjw.kinematics(self.wmodel, self.data)
-                mjw.rays(
-                    self.wmodel, self.data, pnt, vec_d, groups, True, exclude, dist, geomid, normal
-                )
+                mjw.kinematics(m, d)
+                if geoms is None:  # a geom type the planar kernel lacks: the general rays
+                    mjw.rays(m, d, pnt, vec_d, groups, True, exclude, dist, geomid, normal)
+                    return
+                inputs = [ids, m.geom_type, m.geom_size, d.geom_xpos, d.geom_xquat, pnt, vec_d]
+                wp.launch(planar, dim=(w, n * r), inputs=inputs, outputs=[dist])
 
             cast()  # compiles and loads the kernels, which a capture cannot
             with wp.ScopedCapture(device=self.device) as capture:
@@ -327,7 +475,7 @@ class WarpSim(SimViews):
             "dist": dist,
             "geomid": geomid,
             "graph": capture.graph,
-            "keep": (vec_d, exclude, normal),  # the graph reads them
+            "keep": (vec_d, exclude, normal, ids),  # the graph reads them
         }
         return self._rays
 

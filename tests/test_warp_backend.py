@@ -192,3 +192,35 @@ def test_a_warp_recording_replays_and_verifies_on_warp(tmp_path):
     report = verify(rec)
     assert report.steps == 30 and report.segments == 3
     assert report.exact, {k: v for k, v in report.deviations.items() if v}
+
+
+@needs_warp
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_lidar_matches_the_c_engine(task):
+    """The planar lidar kernel against ``mujoco.batch``'s rays, in the same state: every
+    robot (boxes, cylinders, spheres; the evader and the payload seen where tasks see them)."""
+    for robot in ROBOTS:
+        c, w = _pair(task, robot, num_envs=8)
+        c.reset()
+        w.reset()
+        rng = np.random.default_rng(2)
+        for _ in range(8):
+            c.step(random_actions(c, rng))
+        w.set_state(c.get_state())
+        pos = c.sim.agent_pos()
+        seen_c = c.sim.lidar(pos, c._rays, c._lidar_mask, c.config.lidar_range)
+        seen_w = w.sim.lidar(pos, w._rays, w._lidar_mask, w.config.lidar_range)
+        assert (seen_c < c.config.lidar_range).any()  # something in range to agree on
+        np.testing.assert_allclose(seen_w, seen_c, atol=1e-5)
+
+
+def test_lidar_falls_back_to_general_rays_for_other_geoms():
+    import mujoco
+
+    spec = mujoco.MjSpec()
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[1, 1, 1])
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.1, 0.2, 0], group=2)
+    model = spec.compile()
+    only_box = np.array([1, 0, 0, 0, 0, 0], np.uint8)
+    assert warp_sim.lidar_geoms(model, only_box).tolist() == [0]
+    assert warp_sim.lidar_geoms(model, np.array([1, 0, 1, 0, 0, 0], np.uint8)) is None
