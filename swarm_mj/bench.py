@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from swarm_mj.errors import ConfigError
+
 VMAS_PEERS = {"discovery": "discovery", "flocking": "flocking", "transport": "transport"}
 """swarm-mj task -> VMAS scenario; Pursuit-Evasion has no VMAS scenario. VMAS's
 ``transport`` (one package, drag but no static friction) is Transport's peer."""
@@ -371,14 +373,23 @@ def run(
             row = measure_row(task, n, 4, robot, vs_vmas, min_seconds)
             throughput.append(row)
             out(format_rows([row]).splitlines()[-1])
-    scaling = [
-        measure_row(task, 64, k, robot, vs_vmas, min_seconds) for task in tasks for k in agents
-    ]
+    scaling: list[Row] = []
+    skipped: list[str] = []
+    for task in tasks:
+        for k in agents:
+            try:
+                scaling.append(measure_row(task, 64, k, robot, vs_vmas, min_seconds))
+            except ConfigError as exc:  # more robots than the task can place (Transport: 15)
+                skipped.append(f"{task} n_agents {k} skipped: {exc}")
     out("\nthroughput, 4 agents:\n" + format_rows(throughput))
     if scaling:
         out("\nscaling over n_agents at num_envs 64:\n" + format_rows(scaling))
         for task in tasks:
-            out(f"{task}:\n" + scaling_summary([r for r in scaling if r.task == task]))
+            rows = [r for r in scaling if r.task == task]
+            if rows:
+                out(f"{task}:\n" + scaling_summary(rows))
+    for line in skipped:
+        out(line)
     per_robot: list[Row] = []
     robot_envs = 256 if 256 in num_envs else max(num_envs)
     for task in tasks if robots else []:
@@ -405,6 +416,8 @@ def run(
     }
     if mixed:
         result["mixed_teams"] = mixed
+    if skipped:
+        result["skipped"] = skipped
     if memory:
         biggest = max(num_envs)
         mem = {t: peak_memory_mib(t, biggest, 4, robot) for t in tasks}

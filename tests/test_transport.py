@@ -170,3 +170,15 @@ def test_the_bench_measures_transport_against_vmas_transport():
     assert bench.VMAS_PEERS["transport"] == "transport"
     row = bench.measure_row("transport", 2, 4, "disc", True, min_seconds=0.0)
     assert row.task == "transport" and row.vmas_steps_per_s > 0 and row.steps_per_s > 0
+
+
+def test_the_bench_skips_agent_counts_transport_cannot_place():
+    from swarm_mj import bench
+
+    lines: list[str] = []
+    result = bench.run(
+        ["transport"], [2], [2, 16], "disc", [], False, 0.0, None, False, lines.append
+    )
+    assert [r["n_agents"] for r in result["scaling"]] == [2]
+    assert result["skipped"] == [line for line in lines if "skipped" in line]
+    assert "transport n_agents 16 skipped: cannot place 17 entities" in result["skipped"][0]
