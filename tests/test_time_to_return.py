@@ -12,7 +12,6 @@ from training.experiments import common
 
 DEFAULTS_0AC2D38 = dict(
     threads=2,
-    overlap=False,  # its loop: the rollout, then the update
     num_envs=64,
     rollout_steps=200,
     max_steps=200,

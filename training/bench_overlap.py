@@ -7,7 +7,9 @@ iteration stale; PPO's ratio stays correct, as the stored log-probabilities are 
 behaviour policy's). Both halves release the GIL in their C parts (``mujoco.batch``'s step
 and rays, torch's kernels), so on two cores they could run side by side. This measures the
 env-steps/s of the trainer's default preset both ways, alternating, on the same process and
-states, before anyone builds it into ``train``: it keeps only what pays.
+states. Commit 3555d12 built it into ``train`` (``TrainConfig.overlap``); it ran 1.2-1.4x
+the env-steps/s with the physics on one thread but needed about 3x the env steps to the
+agnostic threshold (docs/speed.md), so the next commit took it out again.
 """
 
 from __future__ import annotations

@@ -70,13 +70,6 @@ class TrainConfig:
     physics threads need (on 2 cores of an AMD EPYC a rollout beside other work took 8x
     longer with two torch threads; alone, one thread gave the faster iteration). The suite
     ran with 2 (``--preset decisive``)."""
-    overlap: bool = False
-    """Collect each iteration's rollout while the previous iteration's update runs in a
-    second thread: the rollout acts with the policy one update behind the trained one (PPO's
-    ratio stays right, as the stored log-probabilities are the behaviour policy's), and the
-    physics runs on one thread so the update has the other core. Deterministic for a seed,
-    and a resume collects the pending rollout again, so it continues bit for bit
-    (``python -m training.bench_overlap`` measures what it buys on this machine)."""
 
     # ------------------------------------------------------------------ communication
     comms: str = "none"
@@ -313,7 +306,6 @@ update moves the policy by more than 2 x kl_target."""
 
 DECISIVE: dict[str, Any] = {
     "threads": 2,
-    "overlap": False,
     "num_envs": 64,
     "rollout_steps": 200,
     "max_steps": 200,

@@ -20,12 +20,8 @@ def default_make_env(
     nthread: int | None = None,
 ):
     """The real batched MuJoCo env for ``cfg``; ``nthread`` physics threads (None: every
-    core, or one where ``cfg.overlap`` runs the update beside the rollout), so that parallel
-    jobs need not oversubscribe the cores."""
+    core), so that parallel jobs need not oversubscribe the cores."""
     import swarm_mj
-
-    if nthread is None and cfg.overlap:
-        nthread = 1
 
     return swarm_mj.make_env(
         cfg.task,

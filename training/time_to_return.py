@@ -98,9 +98,8 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "d-w128": {"preset": "default", "width": 128},
     "d-w128-lr2e-3": {"preset": "default", "width": 128, "lr": 2e-3},
     "d-lr2e-3": {"preset": "default", "lr": 2e-3},
-    # the rollout and the update overlapped (``TrainConfig.overlap``, physics on one thread)
-    "d-overlap": {"preset": "default", "overlap": True},
-    "d-lr2e-3-overlap": {"preset": "default", "lr": 2e-3, "overlap": True},
+    # measured and dropped: "d-lr2e-3-overlap", the rollout overlapped with the update one
+    # iteration stale (commit 3555d12's TrainConfig.overlap), ~3x the steps (docs/speed.md)
     # seconds long, for the tests: checks the plumbing, learns nothing
     "smoke": {
         "preset": "decisive",

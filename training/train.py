@@ -24,14 +24,12 @@ resume needs; no simulator state is saved.
 from __future__ import annotations
 
 import argparse
-import copy
 import dataclasses
 import math
 import sys
 import time
 from collections import defaultdict
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -149,24 +147,14 @@ def _train(
     log = RunLog(run, metric_sinks)  # the files (cut to the checkpoint), then the sinks
     storages = team.storages(T, B)  # group -> RolloutStorage
 
-    # overlap: two rollout buffers, and the behaviour policy one update behind the trained one
-    rollouts = [storages, team.storages(T, B)] if cfg.overlap else [storages]
-    # (its own networks; the env it reads, e.g. a mixed team's messages, stays the one env)
-    actor = copy.deepcopy(team, memo={id(env): env}) if cfg.overlap else team
-    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="update") if cfg.overlap else None
-    behaviour = _behaviour_state(actor) if cfg.overlap else None
-    """What the next rollout acts with, saved with a checkpoint so a resume collects it again
-    (the behaviour policy and the action generator's state before that rollout)."""
-    trained_on = storages  # the rollout of the last update (the specific codec ships its sets)
-
     def save_checkpoint(iterations_done: int) -> None:
         if comms.trained:  # the task-specific codec, loadable frozen by another run
             meta = {"task": cfg.task, "robot": cfg.robot}
             fields = env.message_fields if team.mixed else getattr(env, "obs_fields", None)
             meta["obs_fields"] = fields
             meta.update(iteration=iterations_done, global_step=global_step)
-            set_x = torch.cat([s.set_x for s in trained_on.values()], dim=2)  # every agent's
-            set_mask = torch.cat([s.set_mask for s in trained_on.values()], dim=2)
+            set_x = torch.cat([s.set_x for s in storages.values()], dim=2)  # every agent's
+            set_mask = torch.cat([s.set_mask for s in storages.values()], dim=2)
             files.ship_specific_codec(run, comms.codec, set_x, set_mask, meta)
         files.save_checkpoint(
             run,
@@ -182,25 +170,30 @@ def _train(
                 "config": cfg.to_dict(),
                 "robot": robot,  # what decides the run travels with its weights
                 **({"policies": team.record()} if team.mixed else {}),
-                **({"behaviour": behaviour} if cfg.overlap else {}),
             },
         )
 
-    def collect(iteration: int) -> tuple[dict, dict, Any, float]:
-        """The rollout of ``iteration``: T steps of all B worlds from a reset seeded by
-        (seed, iteration), acted by ``actor``; (storages, episodes, bootstrap, seconds)."""
+    bar = tqdm(
+        total=cfg.num_iterations * cfg.batch_env_steps,
+        initial=global_step,
+        unit="step",
+        unit_scale=True,
+        disable=not progress,
+        dynamic_ncols=True,
+    )
+    row: dict[str, Any] = {}
+    for iteration in range(start, cfg.num_iterations):
+        # --- rollout: T steps of all B worlds from a reset seeded by (seed, iteration)
         t_start = time.perf_counter()
-        part = rollouts[iteration % len(rollouts)]
         reset_seed = _seed(cfg.seed, STREAM_RESET, iteration)
-        episodes, bootstrap = collect_rollout(env, actor, part, generator, reset_seed, cfg)
-        return part, episodes, bootstrap, time.perf_counter() - t_start
+        episodes, bootstrap = collect_rollout(env, team, storages, generator, reset_seed, cfg)
+        rollout_time = time.perf_counter() - t_start
 
-    def update(part: dict, bootstrap: Any) -> tuple[dict[str, dict[str, float]], float]:
-        """Group by group: values in one batched pass, GAE, then the PPO epochs."""
-        t_start = time.perf_counter()
+        # --- update, group by group: values in one batched pass, GAE, then the PPO epochs
+        t_update = time.perf_counter()
         stats: dict[str, dict[str, float]] = {}
         for group, policy in team.policies.items():
-            storage, kl_used = part[group], kl_coeffs[group]
+            storage, kl_used = storages[group], kl_coeffs[group]
             fill_values(policy, storage, *bootstrap[group])
             storage.compute_returns(cfg.gamma, cfg.gae_lambda)
             losses = ppo_update(policy, optimizer, policy.parameters(), storage, cfg, kl_used, rng)
@@ -211,47 +204,11 @@ def _train(
                 "kl_coeff_next": kl_coeffs[group],
                 "explained_variance": _explained_variance(storage),
             }
-        return stats, time.perf_counter() - t_start
-
-    if ckpt is not None and cfg.overlap:  # the rollout the run had collected next, again
-        if "behaviour" not in ckpt:
-            raise UserError(
-                f"cannot resume {run} with overlap: its checkpoint was written by a run "
-                "without it; resume with the run's own config (no --overlap)"
-            )
-        _load_behaviour(actor, ckpt["behaviour"])
-        generator.set_state(ckpt["behaviour"]["torch_rng"])
-    bar = tqdm(
-        total=cfg.num_iterations * cfg.batch_env_steps,
-        initial=global_step,
-        unit="step",
-        unit_scale=True,
-        disable=not progress,
-        dynamic_ncols=True,
-    )
-    row: dict[str, Any] = {}
-    t_iteration = time.perf_counter()
-    pending = None
-    if cfg.overlap and start < cfg.num_iterations:
-        pending = collect(start)
-        _load_behaviour(actor, _behaviour_state(team))  # the next rollout's: one behind
-    for iteration in range(start, cfg.num_iterations):
-        if pool is None:  # rollout, then update
-            trained_on, episodes, bootstrap, rollout_time = collect(iteration)
-            stats, update_time = update(trained_on, bootstrap)
-        else:  # the update in its thread while the next rollout acts one update behind
-            trained_on, episodes, bootstrap, rollout_time = pending
-            updating = pool.submit(update, trained_on, bootstrap)
-            behaviour = _behaviour_state(actor, generator)
-            if iteration + 1 < cfg.num_iterations:
-                pending = collect(iteration + 1)
-            stats, update_time = updating.result()
-            _load_behaviour(actor, _behaviour_state(team))
+        update_time = time.perf_counter() - t_update
         global_step += B * T
-        iteration_time, t_iteration = time.perf_counter() - t_iteration, time.perf_counter()
 
         # --- log, evaluate, checkpoint
-        rewards = torch.cat([s.rewards.reshape(-1) for s in trained_on.values()])
+        rewards = torch.cat([s.rewards.reshape(-1) for s in storages.values()])
         row = {
             "iteration": iteration + 1,
             "step": global_step,
@@ -260,7 +217,7 @@ def _train(
             **_group_stats(team, stats),
             "rollout_sps": B * T / rollout_time,
             "update_sps": B * T / update_time,
-            "sps": B * T / (iteration_time if pool is not None else rollout_time + update_time),
+            "sps": B * T / (rollout_time + update_time),
         }
         log.write("metrics", row)
         last = iteration + 1 == cfg.num_iterations or bool(stop_after and stop_after(row))
@@ -288,32 +245,11 @@ def _train(
         bar.set_postfix(ret=f"{row['episode_return']:.2f}", sps=f"{row['sps']:.0f}", refresh=False)
         if last:
             break
-        t_iteration = time.perf_counter()  # evaluation and checkpoint are not the iteration's
     bar.close()
-    if pool is not None:
-        pool.shutdown()
     log.close()
     if episode_sink is not None:
         episode_sink.close()
     return row
-
-
-def _behaviour_state(team: TeamPolicy, generator: torch.Generator | None = None) -> dict:
-    """A copy of what ``team`` acts with (its agents, a trained codec) and, given, the action
-    generator's state: the behaviour policy of an overlapped run's next rollout."""
-    comms = team.comms
-    state = {
-        "agent": team.agent_state(),
-        "codec": comms.codec.state_dict() if comms.trained else None,
-        "torch_rng": None if generator is None else generator.get_state(),
-    }
-    return copy.deepcopy(state)
-
-
-def _load_behaviour(actor: TeamPolicy, state: dict) -> None:
-    actor.load_agent_state(state["agent"])
-    if state["codec"] is not None:
-        actor.comms.codec.load_state_dict(state["codec"])
 
 
 # ---------------------------------------------------------------------- the phases
