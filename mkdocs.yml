@@ -73,6 +73,7 @@ nav:
   - Training: training.md
   - Export and deploy: deploy.md
   - Speed: speed.md
+  - The Warp backend (GPU): warp.md
   - Experiments:
       - Running the experiments: experiments.md
       - Results: results.md

@@ -60,10 +60,11 @@ def check_versions() -> None:
     have = {k: _version(k) for k in PINS}
     missing = [k for k in ("mujoco-warp", "warp-lang") if have[k] is None]
     if missing:
+        module = "mujoco_warp" if "mujoco-warp" in missing else "warp"
         raise WarpBackendError(
             f"backend='warp' needs {' and '.join(missing)}, which are not installed: "
             f"{INSTALL_HINT} (tested with {pins})"
-        )
+        ) from ModuleNotFoundError(f"No module named {module!r}", name=module)
     if have["mujoco-warp"] != have["mujoco"]:
         raise WarpBackendError(
             f"backend='warp' needs mujoco-warp of the same release as mujoco, but mujoco is "

@@ -4,13 +4,14 @@ Without the ``warp`` extra every test that steps a Warp env skips (``needs_warp`
 error tests run everywhere. The first run on a machine compiles MuJoCo Warp's kernels (a
 few minutes on two cores, once: they are kept in ``swarm_mj.warp_sim.kernel_cache_dir()``).
 
-Agreement tolerance (``POSITION_TOLERANCE``): the C engine steps in float64, MuJoCo Warp in
-float32, whose rounding (about 6e-8 of a 1 m coordinate per operation) contacts and the
-solver amplify. Over ``HORIZON`` control steps of random actions the robots' positions of
-the disc and square robots stay within 3e-5 m of the C engine's (measured: docs/warp.md);
-the test allows 1e-4 m, a thousandth of a robot's diameter. Wheeled robots (diffdrive) are
-looser (``WHEELED_TOLERANCE``): stick-slip at the wheels amplifies the same rounding to
-millimetres over a few seconds of random wheel commands.
+Agreement tolerance (``TOLERANCE``, metres of robot position over ``HORIZON`` control steps
+of random actions): the C engine steps in float64, MuJoCo Warp in float32, whose rounding
+(about 6e-8 of a 1 m coordinate per operation) contacts and the solver amplify. Measured
+(docs/warp.md, ``python -m swarm_mj.warp_bench --agreement``): disc robots within 7e-6 m;
+square robots mostly within 4e-6 m, but a box-box contact that opens one substep apart can
+set a world a few millimetres off (4.1e-3 m, pursuit, one of 8 worlds); wheeled robots
+(diffdrive) drift by 1-3 cm, stick-slip at the wheels amplifying the same rounding. The
+test allows 1e-4 m (disc), 1e-2 m (square) and 5e-2 m (diffdrive).
 """
 
 from __future__ import annotations
@@ -36,10 +37,8 @@ TASK_NAMES = sorted(TASKS)
 ROBOTS = builtin_robots()
 HORIZON = 40
 """Control steps (8 s simulated) of the agreement tests."""
-POSITION_TOLERANCE = 1e-4
-"""Metres: the largest robot-position gap allowed between the backends (disc, square)."""
-WHEELED_TOLERANCE = 5e-2
-"""Metres: the same for wheeled robots (diffdrive), over the same horizon."""
+TOLERANCE = {"disc": 1e-4, "square": 1e-2, "diffdrive": 5e-2}
+"""Metres: the largest robot-position gap allowed between the backends (module docstring)."""
 
 
 CONTACT_AGREEMENT = {"disc": 0.95, "square": 0.95, "diffdrive": 0.8}
@@ -49,7 +48,7 @@ disc and square, 87-97% for diffdrive)."""
 
 
 def _tolerance(robot: str) -> float:
-    return WHEELED_TOLERANCE if robot == "diffdrive" else POSITION_TOLERANCE
+    return TOLERANCE[robot]
 
 
 AGREEMENT_CASES = [
@@ -224,3 +223,14 @@ def test_lidar_falls_back_to_general_rays_for_other_geoms():
     only_box = np.array([1, 0, 0, 0, 0, 0], np.uint8)
     assert warp_sim.lidar_geoms(model, only_box).tolist() == [0]
     assert warp_sim.lidar_geoms(model, np.array([1, 0, 1, 0, 0, 0], np.uint8)) is None
+
+
+@needs_warp
+@pytest.mark.slow
+def test_the_gpu_scripts_sweep_runs_on_the_cpu_device(capsys):
+    """scripts/gpu_check.sh's code path (python -m swarm_mj.warp_bench --sweep), dry."""
+    from swarm_mj import warp_bench
+
+    assert warp_bench.main(["--sweep", "--sizes", "8", "--seconds", "0.05"]) == 0
+    out = capsys.readouterr().out
+    assert "| 8 |" in out and "Warp env steps/s" in out

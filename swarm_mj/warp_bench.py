@@ -1,0 +1,253 @@
+"""The Warp backend measured: agreement with the C engine, and speed on a CPU or a GPU.
+
+``python -m swarm_mj.warp_bench`` (``scripts/gpu_check.sh`` runs it on a GPU machine):
+
+- ``--agreement``: every task and robot, both backends from the same seed and actions for
+  ``--steps`` control steps: the largest robot-position gap (m) and the share of (world,
+  step) pairs whose contact counts are equal.
+- ``--device cpu`` (default): the control step of the C backend and of the Warp backend on
+  Warp's CPU device, at each ``--sizes`` world count, end to end (``env.step``) and physics
+  only, rounds interleaved (``bench.measure``: each figure the best of its rounds).
+- ``--device cuda`` (or ``--sweep``, which on the CPU device is the GPU run's dry run): the
+  Warp backend's env-steps/s at each size from 256 to 65,536 worlds,
+  end to end and physics only (the captured substeps replayed on the device, no host copy),
+  and VMAS's on the same GPU; it stops starting new sizes when ``--budget-s`` is spent.
+
+Every line is printed as it is measured, so a run cut short still reports what it did.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from swarm_mj.bench import EPISODE_STEPS, VMAS_PEERS, machine, measure
+
+Stepper = Callable[[], object]
+
+GPU_SIZES = (256, 1024, 4096, 16384, 65536)
+"""The world counts of a GPU run (the issue's 256 to 65,536)."""
+
+
+def _say(line: str) -> None:
+    print(line, flush=True)
+
+
+def env_stepper(env: Any, seed: int = 0) -> Stepper:
+    """``env.step`` with pre-drawn random actions (the figure is the env's cost)."""
+    rng = np.random.default_rng(seed)
+    pool = rng.uniform(-1, 1, (16, env.num_envs, env.n_agents, env.act_dim)).astype(np.float32)
+    counter = iter(range(10**12))
+    env.reset()
+
+    def step() -> None:
+        env.step(pool[next(counter) % len(pool)])
+
+    return step
+
+
+def physics_stepper(env: Any, seed: int = 0) -> Stepper:
+    """The env's physics alone, ``substeps`` per call, random controls: through
+    ``mujoco.batch`` (C) or the captured Warp graph, replayed with no host copy but the
+    controls' (Warp)."""
+    rng = np.random.default_rng(seed)
+    env.reset()
+    sim, substeps = env.sim, env.config.substeps
+    cols = sim.agent_ctrl.reshape(-1)
+    pool = rng.uniform(-1, 1, (16, env.num_envs, len(cols)))
+    counter = iter(range(10**12))
+    if env.config.backend == "c":
+
+        def c_step() -> None:
+            sim.ctrl[:, cols] = pool[next(counter) % len(pool)]
+            sim.batch.step(nstep=substeps)
+
+        return c_step
+    sim.ctrl[:, cols] = pool[0]
+    sim.step(substeps)  # compiles and captures the graph
+    wp, graph, device = sim._wp, sim._graphs[substeps], sim.device
+
+    def warp_step() -> None:
+        sim.ctrl[:, cols] = pool[next(counter) % len(pool)]  # robots that keep one command
+        sim._push("ctrl")  # pile up on a wall: more contacts than the env's random walk
+        wp.capture_launch(graph)
+        if not device.is_cpu:
+            wp.synchronize_device(device)
+
+    return warp_step
+
+
+def agreement(
+    task: str, robot: str, num_envs: int = 8, steps: int = 40, seed: int = 3
+) -> tuple[float, float]:
+    """(largest robot-position gap in m, share of equal contact counts) between the C and
+    Warp backends over ``steps`` control steps of the same random actions."""
+    import swarm_mj
+
+    kw: dict[str, Any] = dict(num_envs=num_envs, seed=seed, robot=robot, max_steps=10**6)
+    c: Any = swarm_mj.make_env(task, **kw)  # Any: BatchSim's batch and WarpSim's counts
+    w: Any = swarm_mj.make_env(task, backend="warp", **kw)
+    c.reset()
+    w.reset()
+    rng = np.random.default_rng(seed + 2)
+    gap, same = 0.0, 0
+    for _ in range(steps):
+        actions = rng.uniform(c.action_space.low, c.action_space.high, (num_envs, c.n_agents, 2))
+        c.step(actions.astype(np.float32))
+        w.step(actions.astype(np.float32))
+        gap = max(gap, float(np.abs(w.agent_positions() - c.agent_positions()).max()))
+        same += int((w.sim.contact_counts() == c.sim.batch.bind("ncon")).sum())
+    return gap, same / (steps * num_envs)
+
+
+def run_agreement(steps: int) -> None:
+    from swarm_mj.robots import builtin_robots
+    from swarm_mj.tasks import TASKS
+
+    _say(f"\nAgreement, Warp (CPU device, float32) vs C (float64), {steps} control steps:")
+    _say("| task | robot | max position gap (m) | equal contact counts |")
+    _say("|---|---|---:|---:|")
+    for task in sorted(TASKS):
+        for robot in builtin_robots():
+            gap, same = agreement(task, robot, steps=steps)
+            _say(f"| {task} | {robot} | {gap:.1e} | {same:.1%} |")
+
+
+def run_cpu(task: str, robot: str, sizes: list[int], seconds: float) -> None:
+    """C and Warp (CPU device) control steps at each size, interleaved rounds."""
+    import swarm_mj
+
+    _say(f"\nCPU: {machine()}; task {task}, robot {robot}, 4 agents")
+    _say("| worlds | C env ms/step | Warp env ms/step | ratio | C physics ms | Warp physics ms |")
+    _say("|---:|---:|---:|---:|---:|---:|")
+    for n in sizes:
+        envs = {
+            name: swarm_mj.make_env(task, num_envs=n, seed=0, robot=robot, backend=backend)
+            for name, backend in (("c", "c"), ("warp", "warp"), ("c_phys", "c"), ("w_phys", "warp"))
+        }
+        steppers = {
+            "c": (n, env_stepper(envs["c"])),
+            "warp": (n, env_stepper(envs["warp"])),
+            "c_phys": (n, physics_stepper(envs["c_phys"])),
+            "w_phys": (n, physics_stepper(envs["w_phys"])),
+        }
+        sps = measure(steppers, min_seconds=seconds, min_steps=20)
+        ms = {k: 1e3 * n / v for k, v in sps.items()}
+        _say(
+            f"| {n} | {ms['c']:.1f} | {ms['warp']:.1f} | {ms['warp'] / ms['c']:.2f}x | "
+            f"{ms['c_phys']:.1f} | {ms['w_phys']:.1f} |"
+        )
+
+
+def vmas_gpu_stepper(scenario: str, num_envs: int, device: str) -> Stepper | None:
+    """VMAS on ``device`` (random actions, every world reset when all are done, as they
+    end together at the time limit), or None when VMAS or a CUDA torch is missing."""
+    try:
+        import torch
+        import vmas
+    except ImportError:
+        return None
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        return None
+    env = vmas.make_env(
+        scenario,
+        num_envs=num_envs,
+        device=device,
+        continuous_actions=True,
+        seed=0,
+        n_agents=4,
+        max_steps=EPISODE_STEPS,
+    )
+    env.reset()
+    gen = torch.Generator(device=device).manual_seed(0)
+    shape = (num_envs, env.get_agent_action_size(env.agents[0]))
+    pool = [
+        [torch.rand(shape, generator=gen, device=device) * 2 - 1 for _ in env.agents]
+        for _ in range(16)
+    ]
+    counter = iter(range(10**12))
+
+    def step() -> None:
+        _, _, dones, _ = env.step(pool[next(counter) % len(pool)])
+        if bool(dones.all()):
+            env.reset()
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+
+    return step
+
+
+def run_gpu(task: str, robot: str, device: str, sizes: list[int], seconds: float, budget: float):
+    """Warp env and physics env-steps/s on ``device``, and VMAS on the same device."""
+    import swarm_mj
+    from swarm_mj.warp_sim import load_warp
+
+    wp, _ = load_warp()
+    start = time.perf_counter()
+    _say(f"\nGPU: {wp.get_device(device).name} ({device}); host {machine()}")
+    _say(
+        f"task {task}, robot {robot}, 4 agents. The env figure includes the stage-one host "
+        "copies (numpy observations); physics is the captured graph alone."
+    )
+    t = time.perf_counter()
+    warm = swarm_mj.make_env(task, num_envs=8, seed=0, robot=robot, backend="warp", device=device)
+    env_stepper(warm)()
+    _say(f"first build and step (kernel compile or cache load): {time.perf_counter() - t:.0f} s")
+    _say("| worlds | Warp env steps/s | Warp physics steps/s | VMAS steps/s | env / VMAS |")
+    _say("|---:|---:|---:|---:|---:|")
+    for n in sizes:
+        if time.perf_counter() - start > budget:
+            _say(f"| {n} | (not run: the {budget:.0f} s budget is spent) | | | |")
+            continue
+        kw: dict[str, Any] = dict(num_envs=n, seed=0, robot=robot, backend="warp", device=device)
+        steppers = {
+            "env": (n, env_stepper(swarm_mj.make_env(task, **kw))),
+            "physics": (n, physics_stepper(swarm_mj.make_env(task, **kw))),
+        }
+        vmas = vmas_gpu_stepper(VMAS_PEERS[task], n, device) if task in VMAS_PEERS else None
+        if vmas is not None:
+            steppers["vmas"] = (n, vmas)
+        # a quarter episode a round (no world resets on either side): 65,536 worlds fit
+        sps = measure(steppers, min_seconds=seconds, min_steps=EPISODE_STEPS // 4)
+        v = sps.get("vmas")
+        ratio = f"{sps['env'] / v:.2f}x" if v else "-"
+        v_text = f"{v:,.0f}" if v else "- (no VMAS or no CUDA torch)"
+        _say(f"| {n} | {sps['env']:,.0f} | {sps['physics']:,.0f} | {v_text} | {ratio} |")
+    _say(f"total {time.perf_counter() - start:.0f} s")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m swarm_mj.warp_bench", description=__doc__)
+    p.add_argument("--device", default="cpu", help="cpu (vs the C backend) or cuda[:N]")
+    p.add_argument("--task", default="discovery")
+    p.add_argument("--robot", default="disc")
+    p.add_argument(
+        "--sizes", type=int, nargs="+", help="world counts (default: 256; GPU 256..65536)"
+    )
+    p.add_argument("--seconds", type=float, default=1.5, help="timed seconds per figure")
+    p.add_argument("--budget-s", type=float, default=420.0, help="GPU: no new size after this")
+    p.add_argument("--agreement", action="store_true", help="also the agreement table (CPU)")
+    p.add_argument("--steps", type=int, default=40, help="control steps of the agreement")
+    p.add_argument(
+        "--sweep",
+        action="store_true",
+        help="the GPU run's sweep (Warp vs VMAS) on --device; with cpu, a dry run of it",
+    )
+    args = p.parse_args(argv)
+    if args.agreement:
+        run_agreement(args.steps)
+    if args.device == "cpu" and not args.sweep:
+        run_cpu(args.task, args.robot, args.sizes or [256], args.seconds)
+    else:
+        sizes = args.sizes or list(GPU_SIZES)
+        run_gpu(args.task, args.robot, args.device, sizes, args.seconds, args.budget_s)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
