@@ -316,24 +316,27 @@ def _mixed_rows(
     tasks: list[str],
     teams: Sequence[str],
     num_envs: int,
-    per_robot: list[Row],
     min_seconds: float,
     out,
 ) -> list[dict]:
-    """Mixed-team rows at ``num_envs``, each beside its kinds alone (from the per-robot
-    rows when they were measured at the same size, else measured here)."""
+    """Mixed-team rows at ``num_envs``, each beside its kinds alone (a one-kind team of the
+    same size), measured in the same interleaved rounds as the team (``measure``), so that
+    a drift of a shared machine's speed moves both sides of the ratio alike."""
     results, rows = [], []
     for task in tasks if teams else []:
         for team in teams:
             counts = team_counts(team)
             n = sum(counts.values())
-            row = measure_row(task, num_envs, n, team, False, min_seconds)
-            alone = {}
-            for kind in counts:
-                known = [r for r in per_robot if (r.task, r.robot, r.n_agents) == (task, kind, n)]
-                alone[kind] = (
-                    known[0] if known else measure_row(task, num_envs, n, kind, False, min_seconds)
-                )
+            steppers = {}
+            for name in (team, *counts):
+                for part, stepper in env_steppers(task, num_envs, n, name).items():
+                    steppers[f"{name}/{part}"] = stepper
+            sps = measure(steppers, min_seconds)
+            row, *kinds = (
+                Row(task, name, num_envs, n, sps[f"{name}/env"], sps[f"{name}/physics"])
+                for name in (team, *counts)
+            )
+            alone = dict(zip(counts, kinds, strict=True))
             rows.append(row)
             summary = team_summary(row, alone, counts)
             results.append(
@@ -406,7 +409,7 @@ def run(
                     for r in rows
                 )
             )
-    mixed = _mixed_rows(tasks, teams, robot_envs, per_robot, min_seconds, out)
+    mixed = _mixed_rows(tasks, teams, robot_envs, min_seconds, out)
     result: dict[str, Any] = {
         "machine": machine(),
         "robot": robot,
