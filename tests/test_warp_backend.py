@@ -234,3 +234,25 @@ def test_the_gpu_scripts_sweep_runs_on_the_cpu_device(capsys):
     assert warp_bench.main(["--sweep", "--sizes", "8", "--seconds", "0.05"]) == 0
     out = capsys.readouterr().out
     assert "| 8 |" in out and "Warp env steps/s" in out
+
+
+@needs_warp
+def test_a_mixed_team_on_warp_follows_the_c_engine():
+    kw = dict(num_envs=3, seed=3, robots={"disc": 2, "square": 2}, max_steps=500)
+    c = swarm_mj.make_env("pursuit", **kw)
+    w = swarm_mj.make_env("pursuit", backend="warp", **kw)
+    c.reset()
+    w.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        actions = {
+            g: rng.uniform(-1, 1, (3, len(idx), c.act_dims[g])).astype(np.float32)
+            for g, idx in c.groups.items()
+        }
+        obs_c, *_ = c.step(actions)
+        obs_w, *_ = w.step(actions)
+        assert np.abs(w.agent_positions() - c.agent_positions()).max() < TOLERANCE["square"]
+    assert obs_w.keys() == obs_c.keys()
+    for group in obs_c:
+        assert obs_w[group].shape == obs_c[group].shape and obs_w[group].dtype == np.float32
+        np.testing.assert_allclose(obs_w[group], obs_c[group], atol=10 * TOLERANCE["square"])
