@@ -114,21 +114,31 @@ def table(root: Path, budget: Budget) -> list[str]:
     from training.evaluate import mean_interval
 
     lines = [
-        "| team | comms | seeds | final eval return | 95% interval | random | train return |",
-        "|---|---|---:|---:|---|---:|---:|",
+        "| team | comms | seeds | final eval return | 95% interval | per seed | random | "
+        "train return |",
+        "|---|---|---:|---:|---|---|---:|---:|",
     ]
     for team in TEAMS:
         floor = read_done(root, random(budget, team).name)
         floor_text = f"{floor['result']['mean']:.2f}" if floor else "-"
         for comms in COMMS:
-            runs = [run(budget, team, comms, seed) for seed in budget.seeds]
+            done = [
+                seed
+                for seed in budget.seeds
+                if read_done(root, run(budget, team, comms, seed).name)
+            ]
+            runs = [run(budget, team, comms, seed) for seed in done]
             evals, trains = final_returns(root, runs)
             if not evals:
-                lines.append(f"| {team} | {comms} | 0 | - | - | {floor_text} | - |")
+                lines.append(f"| {team} | {comms} | 0 | - | - | - | {floor_text} | - |")
                 continue
             mean, low, high = mean_interval(evals)
+            interval = f"[{low:.2f}, {high:.2f}]" if len(evals) > 1 else "- (one seed)"
+            seeds = ", ".join(
+                f"s{seed} {value:.2f}" for seed, value in zip(done, evals, strict=True)
+            )
             lines.append(
-                f"| {team} | {comms} | {len(evals)} | {mean:.2f} | [{low:.2f}, {high:.2f}] | "
+                f"| {team} | {comms} | {len(evals)} | {mean:.2f} | {interval} | {seeds} | "
                 f"{floor_text} | {sum(trains) / len(trains):.2f} |"
             )
     return lines
