@@ -349,6 +349,17 @@ class WarpSim(SimViews):
         for name in names or tuple(self._fields):
             getattr(self, name)[...] = self._fields[name].numpy()
 
+    def torch_views(self) -> dict[str, Any]:
+        """``qpos``, ``qvel``, ``ctrl``, ``mocap_pos`` ([W, nmocap, 3]) and ``time`` as torch
+        tensors on the sim's device that share the Warp arrays' memory (``wp.to_torch``, no
+        copy): the first piece of a device-resident rollout. On a GPU they are the device
+        state, which the host mirrors (``qpos`` ...) only follow at a step, a reset or a
+        state write."""
+        wp = self._wp
+        out = {name: wp.to_torch(array) for name, array in self._fields.items()}
+        out["mocap_pos"] = out["mocap_pos"].reshape(self.num_worlds, -1, 3)
+        return out
+
     # --- the physics state of every world (env.get_state / set_state) ---------------------
     @property
     def physics(self) -> np.ndarray:

@@ -256,3 +256,17 @@ def test_a_mixed_team_on_warp_follows_the_c_engine():
     for group in obs_c:
         assert obs_w[group].shape == obs_c[group].shape and obs_w[group].dtype == np.float32
         np.testing.assert_allclose(obs_w[group], obs_c[group], atol=10 * TOLERANCE["square"])
+
+
+@needs_warp
+def test_torch_views_share_the_warp_state():
+    import torch
+
+    env = swarm_mj.make_env("discovery", num_envs=2, seed=0, backend="warp")
+    env.reset()
+    views = env.sim.torch_views()
+    assert views["qpos"].dtype == torch.float32 and views["mocap_pos"].shape[-1] == 3
+    views["qpos"][1, env.sim.agent_qpos[0, 0]] = 0.25  # written through torch ...
+    assert env.agent_positions()[1, 0, 0] == np.float32(0.25)  # ... read by the env
+    env.sim.ctrl[0, 0] = 0.5  # and the other way
+    assert views["ctrl"][0, 0].item() == 0.5
