@@ -7,6 +7,10 @@ so a change to shared code (the scene, the solver options, the env's observation
 moves an existing task by one bit fails here. MuJoCo's results are bit-identical on one
 build and machine, not across builds: the pins hold for the mujoco version below, and the
 test skips on another one (recompute the pins there with ``trajectory_hash``).
+
+Transport's v1 rules (``approach_weight`` 0, the overrides of ``Transport.former_versions``)
+are pinned from commit 580fe88, the last before ``transport-v2``: v2's shaping term must
+leave them alone.
 """
 
 from __future__ import annotations
@@ -31,11 +35,19 @@ PINS = {
     ("pursuit", "square"): "976bcfb265e485fe",
     ("pursuit", "diffdrive"): "a9b83cd2b5f2fbee",
 }
+TRANSPORT_V1_PINS = {
+    "disc": "f7fb4d72fe7d9119",
+    "square": "1dea834a021a8061",
+    "diffdrive": "deb106791ed00533",
+}
 
 
-def trajectory_hash(task: str, robot: str) -> str:
-    """The first 16 hex digits of the sha256 of a homogeneous team's trajectory."""
-    env = make_env(task, num_envs=3, n_agents=4, robot=robot, seed=7, max_steps=25, nthread=1)
+def trajectory_hash(task: str, robot: str, **overrides) -> str:
+    """The first 16 hex digits of the sha256 of a homogeneous team's trajectory
+    (``overrides``: task config fields)."""
+    env = make_env(
+        task, num_envs=3, n_agents=4, robot=robot, seed=7, max_steps=25, nthread=1, **overrides
+    )
     rng = np.random.default_rng(1)
     digest = hashlib.sha256()
     obs, _ = env.reset()
@@ -57,3 +69,14 @@ def trajectory_hash(task: str, robot: str) -> str:
 @pytest.mark.parametrize(("task", "robot"), sorted(PINS))
 def test_builtin_task_trajectory_unchanged(task, robot):
     assert trajectory_hash(task, robot) == PINS[task, robot]
+
+
+@pytest.mark.skipif(
+    mujoco.__version__ != PINNED_MUJOCO, reason=f"pins computed with mujoco {PINNED_MUJOCO}"
+)
+@pytest.mark.parametrize("robot", sorted(TRANSPORT_V1_PINS))
+def test_transport_v1_rules_trajectory_unchanged(robot):
+    from swarm_mj.tasks.transport import Transport
+
+    rules = Transport.former_versions[1]
+    assert trajectory_hash("transport", robot, **rules) == TRANSPORT_V1_PINS[robot]

@@ -10,6 +10,7 @@ from swarm_mj.tasks.transport import (
     FLOOR_FRICTION,
     GRAVITY,
     STRENGTH,
+    Transport,
     push_force,
     push_test,
 )
@@ -104,7 +105,7 @@ def test_progress_and_success_terms_and_termination():
     task, sim = env.task, env.sim
     still = np.zeros((1, env.n_agents, env.act_dim), np.float32)
     _, rew, term, _, info = env.step(still)
-    assert set(info["reward_terms"]) == {"progress", "success"}
+    assert set(info["reward_terms"]) == {"progress", "success", "approach"}
     assert abs(rew[0, 0]) < 1e-3 and not term[0]
     # the goal moved onto the payload: the payload is in the goal, a success ends the episode
     before = np.linalg.norm(task.payload_xy() - task.goal_xy(), axis=-1)[0]
@@ -113,6 +114,61 @@ def test_progress_and_success_terms_and_termination():
     assert term[0] and info["events"]["successes"][0] == 1
     assert info["reward_terms"]["success"][0] == 1.0
     assert info["reward_terms"]["progress"][0] == pytest.approx(before, abs=1e-3)
+
+
+def test_v1_rules_have_no_approach_term():
+    env = swarm_mj.make_env("transport", num_envs=1, seed=4, **Transport.former_versions[1])
+    env.reset()
+    _, _, _, _, info = env.step(np.zeros((1, env.n_agents, env.act_dim), np.float32))
+    assert set(info["reward_terms"]) == {"progress", "success"}
+    assert Transport.version == "transport-v2" and Transport.former_versions == {
+        1: {"approach_weight": 0.0}
+    }
+
+
+def _place_payload(env, centre, goal):
+    task, sim = env.task, env.sim
+    sim.qpos[0, task._payload_qpos] = [*centre, 0.0]
+    sim.mocap_pos[0, task._goal_mocap, :2] = goal
+
+
+def test_push_gap_is_the_distance_to_the_face_away_from_the_goal():
+    env = swarm_mj.make_env("transport", num_envs=1, n_agents=4, seed=8)
+    env.reset()
+    task, sim = env.task, env.sim
+    h, r = task.config.payload_half_size, env.robot.radius
+    _place_payload(env, (0.0, 0.0), (0.6, 0.0))  # the goal east: the push face is west
+    places = [(-h - r, 0.0), (-h - r, h), (-h - r - 0.3, 0.0), (-h - r, h + 0.2)]
+    for k, xy in enumerate(places):
+        sim.qpos[0, sim.agent_qpos[k]] = xy
+    np.testing.assert_allclose(task.push_gaps()[0], [0.0, 0.0, 0.3, 0.2], atol=1e-12)
+    # a robot on the goal side is the payload's length and its own diameter away
+    sim.qpos[0, sim.agent_qpos[0]] = (h + r, 0.0)
+    assert task.push_gaps()[0, 0] == pytest.approx(2 * (h + r))
+
+
+def test_approach_rewards_closing_on_the_push_face_and_telescopes():
+    env = swarm_mj.make_env("transport", num_envs=1, n_agents=2, seed=9)
+    env.reset()
+    task, sim = env.task, env.sim
+    gap0 = task.push_gaps()[0].copy()
+    assert task._prev_gap[0] == pytest.approx(gap0)  # the reset took the distances
+    total = 0.0
+    for _ in range(20):
+        # each robot drives at its own point of the push face
+        h, centre = task.config.payload_half_size, task.payload_xy()[0]
+        ahead = task.goal_xy()[0] - centre
+        ahead /= np.linalg.norm(ahead)
+        target = centre - (h + env.robot.radius + 0.1) * ahead
+        force = target - sim.agent_pos()[0]
+        force /= np.abs(force).max(axis=-1, keepdims=True)
+        _, _, _, _, info = env.step(force[None].astype(np.float32))
+        total += float(info["reward_terms"]["approach"][0])
+    closed = gap0 - task.push_gaps()[0]
+    assert closed.sum() > 0.1
+    weight = task.config.approach_weight
+    assert weight == 0.25
+    assert total == pytest.approx(weight * closed.sum(), abs=1e-5)
 
 
 def test_state_round_trip_replays_exactly():

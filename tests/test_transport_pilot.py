@@ -4,6 +4,7 @@ forces do not, the committed references rebuild their table, the pilot runs at s
 import json
 
 import numpy as np
+import pytest
 
 from training.experiments import CHECKS, transport_pilot, transport_scripted
 from training.experiments.__main__ import main
@@ -16,6 +17,18 @@ def test_the_scripted_pusher_succeeds_far_more_often_than_random():
     committed = json.loads(transport_scripted.REFERENCES.read_text())["successes"]
     np.testing.assert_array_equal(push, committed["push"])  # the committed results are these
     np.testing.assert_array_equal(random, committed["random"])
+    # v2 added only a reward term: v1's committed references are the same episodes'
+    v1 = json.loads(transport_scripted.references_path(1).read_text())
+    assert v1["task"] == "transport-v1" and v1["successes"] == committed
+
+
+def test_the_pilot_refuses_another_versions_folder(tmp_path):
+    from training.experiments.common import BUDGETS, ExperimentError
+
+    budget = BUDGETS["default"]
+    transport_pilot.check(tmp_path / "transport-v2" / "default", budget)
+    with pytest.raises(ExperimentError, match="transport-v1"):
+        transport_pilot.check(tmp_path / "transport-v1" / "default", budget)
 
 
 def test_the_references_table_is_rebuilt_from_the_committed_file():

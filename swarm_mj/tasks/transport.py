@@ -1,4 +1,4 @@
-"""Transport (``transport-v1``): push a heavy box into a goal region together.
+"""Transport (``transport-v2``): push a heavy box into a goal region together.
 
 A contact-rich task that the physics makes cooperative: the payload rests on the floor
 under gravity and Coulomb friction holds it, so that one robot at full force cannot move it
@@ -37,6 +37,19 @@ Reward (global)    ``progress``: 1 (``progress_weight``) times the previous minu
                    current distance from the payload's centre to the goal's
                    ``success``: +1 (``success_reward``) on the step the payload's
                    centre comes within the goal radius
+                   ``approach``: 0.25 (``approach_weight``) times, summed over the
+                   robots, the previous minus the current distance from the robot's
+                   centre to the push face (v1: none). The push face is the segment
+                   where a robot's centre touches the payload from the side away
+                   from the goal, with the payload's footprint turned square to the
+                   goal direction: the points c - (h + r) u + s u_perp, s in [-h, h]
+                   (c the payload's centre, u the unit vector from it to the goal's
+                   centre, h the payload's half size, r the robot's footprint
+                   radius). Both distances are taken after the step, so the face
+                   moves with the payload and the goal; distances are taken after a
+                   reset, which earns nothing. The term telescopes: its episode sum
+                   is 0.25 times the robots' summed distances at the start minus at
+                   the end, at most 0.25 times their starting sum
 Termination        success; otherwise the time limit
 =================  ============================================================
 
@@ -53,7 +66,27 @@ and turning about a corner takes less force than sliding it.
 Starting point: VMAS ``transport`` (agents push a package of 50 times their mass to a
 goal); VMAS has drag but no static friction, so one agent alone can creep its package.
 
-Version history: v1, the first.
+Version history (each version is piloted with no comms, seeds 0 and 1, the ``default``
+budget, results in ``results/pilot/<version>/``; ``training.experiments.transport_pilot``):
+
+- v1, the first. Its pilot failed: over the 100 evaluation episodes the no-comms policies
+  succeeded in 0.00 and 0.04 of them, the random policy in 0.00, short of the +0.25 the
+  pass rule asks; a scripted pusher succeeds in 0.60. The only dense reward was the
+  payload's progress, and one robot cannot move the payload, so nothing rewarded a robot
+  until two pushed together.
+- v2: the ``approach`` shaping term, weight 0.25, beside ``progress`` and ``success``
+  (as Pursuit's ``approach`` came in ``pursuit-v6``), so that each robot is rewarded for
+  closing on the payload's push face before any pushing pays. Its weight keeps the team's
+  whole approach (0.25 times the summed starting distances to the push face) below what
+  progress and success pay for a delivery (0.45 of progress from 0.6 to the goal's edge,
+  and 1): on the pilot's 100 evaluation episodes 4 disc robots start 4.33 m from the push
+  face in sum on average (at most 1.08 of approach), and the scripted pusher earns 1.02 of
+  approach, 0.33 of progress and 0.60 of success per episode. Once robots sit on the face
+  their approach stays near 0 while progress pays 1 per metre the payload moves, four
+  times what one robot's metre of approach pays. The physics, the observation and every
+  other rule are v1's; v1 stays available
+  (``make_env("transport", approach_weight=0.0)``, ``swarm_mj/Transport-v1``). The
+  pilot measures successes (the ``success`` term's episode sums), not the return.
 """
 
 from __future__ import annotations
@@ -81,6 +114,7 @@ GOAL_BOUND = 0.7
 GOAL_CANDIDATES = 16
 PROGRESS_WEIGHT = 1.0
 SUCCESS_REWARD = 1.0
+APPROACH_WEIGHT = 0.25
 GRAVITY = 9.81
 SETTLE_SECONDS = 0.5
 """``push_test`` lets the payload settle onto the floor this long before it pushes."""
@@ -115,6 +149,9 @@ class TransportConfig(TaskConfig):
     """Weight of the ``progress`` term (metres of approach to the goal)."""
     success_reward: float = SUCCESS_REWARD
     """The ``success`` term on the step of a success."""
+    approach_weight: float = APPROACH_WEIGHT
+    """Weight of the ``approach`` shaping term (metres each robot closes on the payload's
+    push face; v1: 0, no such term)."""
 
     field_ranges: ClassVar[dict[str, Range]] = {
         "payload_half_size": between(0.02, 0.5),
@@ -127,6 +164,7 @@ class TransportConfig(TaskConfig):
         "goal_distance": between(0.0, 2 * GOAL_BOUND),
         "progress_weight": non_negative,
         "success_reward": non_negative,
+        "approach_weight": non_negative,
     }
 
 
@@ -147,10 +185,12 @@ def push_force(robot: RobotModel) -> float:
 @register_task
 class Transport(Task):
     name = "transport"
-    version = "transport-v1"
+    version = "transport-v2"
+    former_versions = {1: {"approach_weight": 0.0}}
+    """v1's rules: no ``approach`` term (v2 changed nothing else)."""
     Config = TransportConfig
     config: TransportConfig
-    state_attrs = ("_prev_dist",)
+    state_attrs = ("_prev_dist", "_prev_gap")
     extra_fields = {"goal": 2}
 
     @property
@@ -195,6 +235,7 @@ class Transport(Task):
         )
         self._goal_mocap = int(m.body("goal").mocapid[0])
         self._prev_dist = np.zeros(sim.num_worlds)
+        self._prev_gap = np.zeros((sim.num_worlds, self.n_agents))
 
     # --- state views ----------------------------------------------------------------------
     def payload_xy(self) -> np.ndarray:
@@ -211,6 +252,19 @@ class Transport(Task):
 
     def _distance(self) -> np.ndarray:
         return np.linalg.norm(self.payload_xy() - self.goal_xy(), axis=-1)
+
+    def push_gaps(self) -> np.ndarray:
+        """[W, N] each robot's centre distance to the payload's push face (the segment
+        where its centre touches the payload from the side away from the goal, the
+        footprint square to the goal direction)."""
+        h, centre = self.config.payload_half_size, self.payload_xy()
+        ahead = self.goal_xy() - centre
+        ahead /= np.maximum(np.linalg.norm(ahead, axis=-1, keepdims=True), 1e-9)
+        across = np.stack([-ahead[:, 1], ahead[:, 0]], -1)
+        rel = self.sim.agent_pos() - centre[:, None]  # [W, N, 2]
+        along = (rel * ahead[:, None]).sum(-1) + h + self.agent_radii
+        side = np.maximum(np.abs((rel * across[:, None]).sum(-1)) - h, 0.0)
+        return np.hypot(along, side)
 
     # --- hooks ----------------------------------------------------------------------------
     def reset(self, ids, rng):
@@ -229,6 +283,7 @@ class Transport(Task):
         goal = np.clip(candidates[np.arange(len(ids)), pick], -GOAL_BOUND, GOAL_BOUND)
         sim.mocap_pos[ids, self._goal_mocap, :2] = goal
         self._prev_dist[ids] = self._distance()[ids]
+        self._prev_gap[ids] = self.push_gaps()[ids]
 
     def reward(self):
         c, dist = self.config, self._distance()
@@ -237,10 +292,18 @@ class Transport(Task):
             "progress": (c.progress_weight * (self._prev_dist - dist)).astype(np.float32),
             "success": (c.success_reward * success).astype(np.float32),
         }
-        return terms, {"successes": success.astype(np.int64), "_dist": dist}
+        events = {"successes": success.astype(np.int64), "_dist": dist}
+        if c.approach_weight > 0:
+            gap = self.push_gaps()
+            closer = (self._prev_gap - gap).sum(axis=1)
+            terms["approach"] = (c.approach_weight * closer).astype(np.float32)
+            events["_gap"] = gap
+        return terms, events
 
     def update(self, events, rng):
         self._prev_dist = events["_dist"]
+        if "_gap" in events:
+            self._prev_gap = events["_gap"]
 
     def terminated(self):
         return self._distance() <= self.config.goal_radius
@@ -332,7 +395,7 @@ def push_table(seconds: float = 5.0) -> list[str]:
     """The one-robot-cannot figures (the README's table): the payload's displacement after
     ``seconds`` of full-force pushing from rest, by robot and team size."""
     lines = [
-        f"Payload moved by {seconds:g} s of full-force pushing from rest (transport-v1, "
+        f"Payload moved by {seconds:g} s of full-force pushing from rest ({Transport.version}, "
         f"mujoco {mujoco.__version__})",
         "",
         "| robot | payload mass | 1 robot | 2 robots | 3 robots | 1 / 3 |",

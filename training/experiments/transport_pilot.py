@@ -1,4 +1,4 @@
-"""The Transport learnability pilot: does today's IPPO learn transport-v1 with no comms?
+"""The Transport learnability pilot: does today's IPPO learn Transport with no comms?
 
 Pursuit's pilot design (``pursuit_pilot``): no comms, seeds 0 and 1, the ``default`` budget
 (2M env steps with the trainer's default preset, the time-to-result default), the 100 final
@@ -11,9 +11,18 @@ difference (policy - random) lies above 0. The pilot passes when both seeds pass
 scripted pusher (``transport_scripted``, 0.60 on these episodes) is a second reference,
 not part of the rule.
 
+Each task version is piloted once, in its own folder, under this same rule:
+``transport-v1`` (failed: 0.00 and 0.04 against random's 0.00) and ``transport-v2`` (the
+``approach`` shaping term; the rule, unchanged from v1's, written down for v2 on
+2026-12-20 before any v2 run). The measure is successes, never the return, so the
+shaping does not count towards it. The code runs only its own version's pilot: ``check``
+refuses a folder named for another version, and a former version's table is rebuilt from
+its stored results alone.
+
 ``python -m training.experiments transport-pilot --budget default --seeds 0,1 --out
-results/pilot/transport-v1`` runs it (resumable); ``--table`` prints each seed's figures
-and the verdict from the stored results alone.
+results/pilot/transport-v2 --jobs 2 --commit`` runs it (resumable; v1's was the same with
+``--out results/pilot/transport-v1``); ``--table`` prints each seed's figures and the
+verdict from the stored results alone.
 """
 
 from __future__ import annotations

@@ -2,10 +2,13 @@
 physics figure behind the task.
 
 ``python -m training.experiments.transport_scripted references`` plays the pilot's 100
-evaluation episodes (``eval_seed`` 12345, 4 disc robots, one world each, transport-v1's
-rules) with two policies and writes each episode's success (the payload's centre reached
-the goal) to ``results/pilot/transport-v1/references.json``; ``table`` rebuilds the
-README's table from that file alone:
+evaluation episodes (``eval_seed`` 12345, 4 disc robots, one world each, the current
+version's rules) with two policies and writes each episode's success (the payload's centre
+reached the goal) to ``results/pilot/<version>/references.json``; ``table`` rebuilds the
+README's table from that file alone. ``--rules N`` plays former version N's rules (its
+``former_versions`` overrides) and reads or writes that version's file. The reward terms
+do not change what a scripted policy does (v2 added only a reward term), so every version's
+successes are the same episodes':
 
 - ``random``: uniform-random forces, the pilot's random reference;
 - ``push``: every robot drives round the payload to a point behind it (as seen from the
@@ -29,8 +32,30 @@ from training.config import TrainConfig
 EVAL_SEED = TrainConfig.eval_seed
 EPISODES = 100
 POLICIES = ("random", "push")
-RESULTS = Path(__file__).resolve().parents[2] / "results" / "pilot" / "transport-v1"
-REFERENCES = RESULTS / "references.json"
+PILOTS = Path(__file__).resolve().parents[2] / "results" / "pilot"
+
+
+def version_name(rules_version: int | None = None) -> str:
+    """``transport-vN`` of former version N, or of this code's version (None)."""
+    from swarm_mj.tasks.transport import Transport
+
+    return f"transport-v{rules_version}" if rules_version else Transport.version
+
+
+def references_path(rules_version: int | None = None) -> Path:
+    """A version's ``references.json`` (``results/pilot/<version>/``)."""
+    return PILOTS / version_name(rules_version) / "references.json"
+
+
+def version_rules(rules_version: int | None = None) -> dict:
+    """The config overrides that give former version N's rules ({} for this code's)."""
+    from swarm_mj.tasks.transport import Transport
+
+    return dict(Transport.former_versions[rules_version]) if rules_version else {}
+
+
+REFERENCES = references_path()
+"""This code's version's references."""
 
 
 def push_actions(env, obs: np.ndarray) -> np.ndarray:
@@ -67,14 +92,19 @@ def push_actions(env, obs: np.ndarray) -> np.ndarray:
     return _differential(direction.reshape(-1, 2), yaw.reshape(-1)).reshape(w, k, 2)
 
 
-def successes(policy: str, seed: int = EVAL_SEED, robot: str = "disc") -> np.ndarray:
+def successes(
+    policy: str, seed: int = EVAL_SEED, robot: str = "disc", rules: dict | None = None
+) -> np.ndarray:
     """Whether each of the ``EPISODES`` first episodes (one per world) played by the
-    scripted ``policy`` ended in a success (1) or at the time limit (0)."""
+    scripted ``policy`` ended in a success (1) or at the time limit (0); ``rules``: task
+    config overrides (a former version's)."""
     import swarm_mj
 
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}: choose one of {', '.join(POLICIES)}")
-    env = swarm_mj.make_env("transport", num_envs=EPISODES, n_agents=4, robot=robot)
+    env = swarm_mj.make_env(
+        "transport", num_envs=EPISODES, n_agents=4, robot=robot, **(rules or {})
+    )
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     success = np.zeros(EPISODES)
@@ -90,20 +120,20 @@ def successes(policy: str, seed: int = EVAL_SEED, robot: str = "disc") -> np.nda
     return success
 
 
-def references() -> dict:
-    """Both policies' per-episode successes, as ``references.json`` holds them."""
+def references(rules_version: int | None = None) -> dict:
+    """Both policies' per-episode successes under a version's rules (None: this code's),
+    as ``references.json`` holds them."""
     import mujoco
 
-    from swarm_mj.tasks.transport import Transport
-
+    rules = version_rules(rules_version)
     return {
-        "task": Transport.version,
+        "task": version_name(rules_version),
         "episodes": EPISODES,
         "eval_seed": EVAL_SEED,
         "n_agents": 4,
         "robot": "disc",
         "mujoco": mujoco.__version__,
-        "successes": {p: successes(p).astype(int).tolist() for p in POLICIES},
+        "successes": {p: successes(p, rules=rules).astype(int).tolist() for p in POLICIES},
     }
 
 
@@ -126,19 +156,30 @@ def table(path: Path = REFERENCES) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from swarm_mj.tasks.transport import Transport
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("command", choices=["references", "table", "physics"])
-    parser.add_argument("--out", type=Path, default=REFERENCES, help="references.json")
+    parser.add_argument(
+        "--rules",
+        type=int,
+        choices=sorted(Transport.former_versions),
+        help="play former version N's rules (and read or write its references.json)",
+    )
+    parser.add_argument(
+        "--out", type=Path, default=None, help="references.json (default: the version's)"
+    )
     args = parser.parse_args(argv)
+    out = args.out or references_path(args.rules)
     if args.command == "physics":
         from swarm_mj.tasks.transport import push_table
 
         print("\n".join(push_table()))
         return 0
     if args.command == "references":
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(references(), indent=1) + "\n")
-    print("\n".join(table(args.out)))
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(references(args.rules), indent=1) + "\n")
+    print("\n".join(table(out)))
     return 0
 
 
