@@ -102,7 +102,7 @@ def test_a_job_runs_in_its_own_process_and_the_table_comes_from_the_files(tmp_pa
             path.write_text(json.dumps(fake(config, seed, seconds)))
     screen = fake("zz-screen", 0, 5)  # a screen of 2 jobs at once, sorted last
     screen["parallel_jobs"] = 2
-    path = ttr.result_path(tmp_path, cpu, ttr.SpeedJob("zz-screen", "none", 0, "threshold"))
+    path = ttr.result_path(tmp_path, cpu, ttr.SpeedJob("zz-screen", "none", 0, "threshold"), 2)
     path.write_text(json.dumps(screen))
     rows = {line.split("|")[1].strip(): line for line in ttr.table(tmp_path).splitlines()[3:]}
     assert "| threshold, 2 at once |" in rows["zz-screen"] and "| n/c |" in rows["zz-screen"]

@@ -233,8 +233,11 @@ def cpu_key(info: dict[str, Any]) -> str:
     return "unknown"
 
 
-def result_path(root: Path, cpu: str, job: SpeedJob) -> Path:
-    return root / cpu / f"{job.name}.json"
+def result_path(root: Path, cpu: str, job: SpeedJob, parallel: int = 1) -> Path:
+    """A lone job's file, or a screen's (``parallel`` jobs at once), which stands beside it:
+    a configuration screened first can still be timed alone."""
+    screen = f"-{parallel}-at-once" if parallel > 1 else ""
+    return root / cpu / f"{job.name}{screen}.json"
 
 
 def spawn(job: SpeedJob, parallel: int = 1) -> dict[str, Any]:
@@ -349,7 +352,7 @@ def measure(
                 print(f"{job.name}: skipped, no lone threshold jobs on {cpu} yet", flush=True)
                 return
             job = SpeedJob(job.config, job.comms, job.seed, job.until, *bought)
-        path = result_path(root, cpu, job)
+        path = result_path(root, cpu, job, parallel)
         if path.is_file():
             print(f"{job.name}: done before ({path})", flush=True)
             return
