@@ -6,7 +6,7 @@ command), so the help and the code cannot drift apart. ``--preset paper`` is the
 VMAS table (facts.md section 5); ``--preset decisive`` is what the pre-registered suite ran
 with (the defaults until the time-to-result change); the default is what reaches a learnt
 Discovery policy soonest in wall-clock time on 2 cores (``python -m training.bench_train
---time-to-return``; width 64, minibatch 6400, lr 4e-3, one torch thread). Why each
+--time-to-return``; width 64, minibatch 6400, lr 2e-3, one torch thread). Why each
 default differs from the paper is written next to the field and collected in ``PAPER``.
 """
 
@@ -117,11 +117,13 @@ class TrainConfig:
     config names what ran. Acting (rollouts, evaluation) and the codec run in fp32."""
 
     # ------------------------------------------------------------------ PPO
-    lr: float = 4e-3
+    lr: float = 2e-3
     """Adam step size. Paper: 5e-5, which had not left the random policy's return after
     0.64M Discovery steps here (see PAPER); the suite's 1e-3 (``--preset decisive``) at
-    width 256 and minibatch 1600; at width 64 and minibatch 6400, 4e-3 reached the
-    threshold return sooner than 2e-3, 3e-3 or 6e-3 (results/speed/)."""
+    width 256 and minibatch 1600. At width 64 and minibatch 6400, 2e-3 reached the
+    threshold return in 0.32x (no comms) and 0.37x (frozen agnostic codec) of the suite's
+    wall time, where 4e-3, the first default of this width, took 0.45x and 0.77x
+    (``d-lr2e-3`` in results/speed/, docs/speed.md)."""
     adam_eps: float = 1e-5
     """Adam epsilon (CleanRL's value; RLlib's torch default is 1e-8)."""
     gamma: float = 0.99
@@ -145,7 +147,8 @@ class TrainConfig:
     """Agent samples per gradient step (8 per epoch of the default 51,200). Paper: 4096 out
     of 240k; the suite's 1600 (32 per epoch). At width 64 the update's cost is that of its
     steps, not of its samples: 6400 with lr 4e-3 reached the threshold return in about as
-    many env steps as 1600 with lr 2e-3, at half the update time (results/speed/)."""
+    many env steps as 1600 with lr 2e-3, at half the update time, and 6400 with 2e-3 in
+    fewer still (results/speed/)."""
     max_grad_norm: float = 0.5
     """Clip the global gradient norm to this; 0 disables it (RLlib's default, the paper's
     preset)."""
@@ -281,7 +284,7 @@ PAPER: dict[str, Any] = {
 }
 """The paper's VMAS table (TAC, RLlib) where it differs from the suite's settings (DECISIVE,
 the defaults when these measurements were made; today's default then moved to width 64,
-minibatch 6400, lr 4e-3 and one torch thread for time to result). Shared: gamma 0.99,
+minibatch 6400, lr 2e-3 and one torch thread for time to result). Shared: gamma 0.99,
 lambda 0.9, clip 0.2, KL 0.01/0.01, vf 1, entropy 0, width 256 x 2 Tanh.
 
 Why the suite's settings differ:

@@ -68,8 +68,17 @@ longer beside other work with 2 torch threads than with 1, AMD EPYC f25 m17)."""
 CONFIGS: dict[str, dict[str, Any]] = {
     # the settings of commit 0ac2d38, today's default until this sweep
     REFERENCE: {"preset": "decisive"},
-    # the trainer's default preset as it is in this checkout
+    # the trainer's default preset as it is in this checkout (its stored jobs: the rows of
+    # "d-lr2e-3", which it became; the first default of this change is "w64-lr4e-3")
     "default": {"preset": "default"},
+    # the first default of this change (its runs were stored as "default", renamed to this)
+    "w64-lr4e-3": {
+        **ONE_THREAD,
+        "precision": "auto",
+        "width": 64,
+        "minibatch_size": 6400,
+        "lr": 4e-3,
+    },
     # the default of commit 449af19 (its runs were stored as "default" and renamed to this)
     "t1-w64-lr2e-3-auto": {"preset": "decisive", "threads": 1, "width": 64, "lr": 2e-3},
     # candidates: the reference with one torch thread, fp32, and the changes named
@@ -93,11 +102,22 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "t1-w64-mb6400-lr3e-3": {**ONE_THREAD, "width": 64, "minibatch_size": 6400, "lr": 3e-3},
     "t1-w64-mb6400-lr4e-3": {**ONE_THREAD, "width": 64, "minibatch_size": 6400, "lr": 4e-3},
     "t1-w64-mb6400-lr6e-3": {**ONE_THREAD, "width": 64, "minibatch_size": 6400, "lr": 6e-3},
-    # the default (width 64, minibatch 6400, lr 4e-3, one thread, precision auto) with one
-    # change, screened on agnostic comms, where the default needs 1.44x the reference's steps
-    "d-w128": {"preset": "default", "width": 128},
-    "d-w128-lr2e-3": {"preset": "default", "width": 128, "lr": 2e-3},
-    "d-lr2e-3": {"preset": "default", "lr": 2e-3},
+    # "w64-lr4e-3" with one change, screened on agnostic comms, where it needed 1.44x the
+    # reference's steps; d-lr2e-3 became the default
+    "d-w128-lr2e-3": {
+        **ONE_THREAD,
+        "precision": "auto",
+        "width": 128,
+        "minibatch_size": 6400,
+        "lr": 2e-3,
+    },
+    "d-lr2e-3": {
+        **ONE_THREAD,
+        "precision": "auto",
+        "width": 64,
+        "minibatch_size": 6400,
+        "lr": 2e-3,
+    },
     # measured and dropped: "d-lr2e-3-overlap", the rollout overlapped with the update one
     # iteration stale (commit 3555d12's TrainConfig.overlap), ~3x the steps (docs/speed.md)
     # seconds long, for the tests: checks the plumbing, learns nothing

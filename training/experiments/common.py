@@ -166,13 +166,19 @@ BUDGETS: dict[str, Budget] = {
         cap=6_000_000,
     ),
     # the learning checks of new capabilities (Transport's pilot, mixed teams), trained with
-    # the trainer's default preset (the time-to-result default), 2M steps
+    # the trainer's default preset (the time-to-result default), 2M steps. The fields that
+    # time to result chose are written out, so that a later change of the default refuses a
+    # folder trained under this one ("another configuration") instead of mixing the two.
     "default": Budget(
         "default",
         seeds=(0, 1, 2),
         steps=2_000_000,
         train=dict(
             preset="default",
+            width=64,
+            minibatch_size=6400,
+            lr=2e-3,
+            threads=1,
             eval_every=39,
             eval_episodes=100,
             checkpoint_every=10,
