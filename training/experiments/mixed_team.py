@@ -48,12 +48,6 @@ def label(team: str) -> str:
     return team.replace(":", "").replace(",", "-")
 
 
-LATER_FIELDS: dict[str, Any] = {"overlap": False}
-"""TrainConfig fields added after this check's first results were stored, each with the
-value that trains as the trainer did before it: a job leaves such a field out while the
-default is that value (so those results stay valid), and writes it out once it is not."""
-
-
 def default_preset(budget: Budget) -> dict[str, Any]:
     """The trainer's default settings, every field written out, but those a job sets and
     those the budget sets (its evaluation cadence, or the smoke budget's sizes). Writing
@@ -61,11 +55,8 @@ def default_preset(budget: Budget) -> dict[str, Any]:
     folder of an older default instead of mixing it with the new one."""
     defaults = {}
     for f in dataclasses.fields(TrainConfig):
-        if f.name in IDENTITY or f.name in budget.train:
-            continue
-        if f.name in LATER_FIELDS and LATER_FIELDS[f.name] == f.default:
-            continue
-        defaults[f.name] = f.default
+        if f.name not in IDENTITY and f.name not in budget.train:
+            defaults[f.name] = f.default
     return defaults
 
 
