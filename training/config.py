@@ -15,13 +15,18 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import re
 from dataclasses import dataclass
 from typing import Any
 
 from swarm_mj import flags
+from swarm_mj.env import BACKENDS
 from swarm_mj.errors import ConfigError
 
 COMMS = ("none", "agnostic", "specific")
+DEVICE = re.compile(r"cuda(:\d+)?")
+"""A Warp GPU device name (``cpu`` is the other); whether it exists is checked when the env
+is built."""
 PRECISIONS = ("fp32", "bf16")
 AUTO = "auto"
 
@@ -53,6 +58,15 @@ class TrainConfig:
     """Use the 5-way discrete action set (no-op, -x, +x, -y, +y) instead of a 2-D force."""
     max_steps: int = 200
     """Episode length; episodes end by time-limit truncation, bootstrapped with the value."""
+    backend: str = "c"
+    """Physics engine of the env: c (MuJoCo's C engine, mujoco.batch) or warp (MuJoCo Warp,
+    float32; the warp extra, docs/warp.md). The policy and the PPO update run on the CPU
+    with either: a rollout resident on a GPU is not built yet."""
+    device: str = "cpu"
+    """Warp device of --backend warp: cpu (Warp's CPU device), or cuda / cuda:N, where the
+    env steps on the GPU and is copied to the host each step for the policy, which stays on
+    the CPU (slower than a device-resident rollout would be; not built yet). The c backend
+    runs on the cpu only."""
     num_envs: int = 64
     """Worlds simulated in parallel. Paper: 300 (60000 frames / 200 steps), see PAPER."""
     rollout_steps: int = 200
@@ -180,6 +194,18 @@ class TrainConfig:
                 raise ConfigError(f"{f.name} must be {kind.__name__}, got {value!r}")
         checks = [
             (self.comms in COMMS, f"comms must be one of {', '.join(COMMS)}, got {self.comms!r}"),
+            (
+                self.backend in BACKENDS,
+                f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}",
+            ),
+            (
+                self.device == "cpu" or DEVICE.fullmatch(self.device) is not None,
+                f"device must be cpu, cuda or cuda:N, got {self.device!r}",
+            ),
+            (
+                self.backend == "warp" or self.device == "cpu",
+                f"--device {self.device} needs --backend warp (the c backend runs on the cpu)",
+            ),
             (
                 self.precision in PRECISIONS,
                 f"precision must be fp32, bf16 or auto, got {self.precision!r}",
@@ -312,6 +338,8 @@ DECISIVE: dict[str, Any] = {
     "num_envs": 64,
     "rollout_steps": 200,
     "max_steps": 200,
+    "backend": "c",
+    "device": "cpu",
     "steps": 2_000_000,
     "latent_dim": 72,
     "max_set_size": 32,
@@ -367,8 +395,8 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
         parser,
         TrainConfig,
         title="config (TrainConfig fields)",
-        choices={"comms": COMMS, "precision": (*PRECISIONS, AUTO)},
-        metavars={"codec": "PATH"},
+        choices={"comms": COMMS, "precision": (*PRECISIONS, AUTO), "backend": BACKENDS},
+        metavars={"codec": "PATH", "device": "{cpu,cuda,cuda:N}"},
     )
 
 

@@ -19,8 +19,9 @@ def default_make_env(
     *,
     nthread: int | None = None,
 ):
-    """The real batched MuJoCo env for ``cfg``; ``nthread`` physics threads (None: every
-    core), so that parallel jobs need not oversubscribe the cores."""
+    """The real batched MuJoCo env for ``cfg``, on ``cfg.backend`` and ``cfg.device``;
+    ``nthread`` physics threads of the C backend (None: every core), so that parallel jobs
+    need not oversubscribe the cores."""
     import swarm_mj
 
     return swarm_mj.make_env(
@@ -32,6 +33,8 @@ def default_make_env(
         discrete_actions=cfg.discrete_actions,
         max_steps=cfg.max_steps,
         nthread=None if nthread is None else min(nthread, num_envs),
+        backend=cfg.backend,
+        device=cfg.device,
     )
 
 

@@ -41,6 +41,10 @@ TEAMS = ("disc:2,diffdrive:2", "disc", "diffdrive")
 COMMS = ("none", "agnostic")
 IDENTITY = ("task", "robot", "n_agents", "comms", "codec", "seed", "steps", "threads")
 """TrainConfig fields a job sets itself, not taken from the default preset."""
+ENGINE = ("backend", "device")
+"""TrainConfig fields of the physics engine (issue #36), not written out: the jobs run on the
+default, the C engine on the CPU, as they did before these fields existed, so their stored
+results keep their spec."""
 
 
 def label(team: str) -> str:
@@ -55,7 +59,7 @@ def default_preset(budget: Budget) -> dict[str, Any]:
     folder of an older default instead of mixing it with the new one."""
     defaults = {}
     for f in dataclasses.fields(TrainConfig):
-        if f.name not in IDENTITY and f.name not in budget.train:
+        if f.name not in (*IDENTITY, *ENGINE) and f.name not in budget.train:
             defaults[f.name] = f.default
     return defaults
 
