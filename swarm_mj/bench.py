@@ -5,6 +5,11 @@ actions: actions in, physics, lidar, observations, rewards, resets and respawns 
 physics-only ceiling steps the same compiled model through ``mujoco.batch`` with random
 controls and nothing else, so ``ceiling fraction`` is the share of time left to physics.
 Each figure is the best of interleaved rounds (``ROUNDS``).
+
+``backend`` and ``device`` pick the physics as ``make_env`` does: the C engine (the default)
+or MuJoCo Warp on Warp's CPU device or a GPU (docs/warp.md), where the physics-only ceiling
+replays the captured Warp graph of a control step's substeps with the controls pushed to the
+device, and VMAS runs on the same device.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm_mj.errors import ConfigError
+from swarm_mj.errors import ConfigError, UserError
 
 VMAS_PEERS = {"discovery": "discovery", "flocking": "flocking", "transport": "transport"}
 """swarm-mj task -> VMAS scenario; Pursuit-Evasion has no VMAS scenario. VMAS's
@@ -110,15 +115,41 @@ def measure(
     return best
 
 
+def physics_call(env: Any) -> Stepper:
+    """One control step of ``env``'s physics alone, with whatever controls ``env.sim.ctrl``
+    holds: ``mujoco.batch`` (C), or the captured Warp graph with the controls pushed to the
+    device, waited for on a GPU (Warp)."""
+    sim, substeps = env.sim, env.config.substeps
+    if env.config.backend == "c":
+        return lambda: sim.batch.step(nstep=substeps)
+    sim.step(substeps)  # compiles and captures the graph
+    wp, graph, device = sim._wp, sim._graphs[substeps], sim.device
+
+    def warp_step() -> None:
+        sim._push("ctrl")
+        wp.capture_launch(graph)
+        if not device.is_cpu:
+            wp.synchronize_device(device)
+
+    return warp_step
+
+
 def env_steppers(
-    task: str, num_envs: int, n_agents: int, robot: str = "disc"
+    task: str,
+    num_envs: int,
+    n_agents: int,
+    robot: str = "disc",
+    backend: str = "c",
+    device: str = "cpu",
 ) -> dict[str, tuple[int, Stepper]]:
     """``env`` (end to end) and ``physics`` (the same compiled model through
-    ``mujoco.batch`` with random controls only) steppers, each on its own worlds."""
+    ``mujoco.batch``, or Warp's captured graph, with random controls only) steppers, each on
+    its own worlds."""
     from swarm_mj import make_env
 
     rng = np.random.default_rng(0)
-    env = make_env(task, num_envs=num_envs, n_agents=n_agents, robot=robot, seed=0)
+    engine = dict(backend=backend, device=device)
+    env = make_env(task, num_envs=num_envs, n_agents=n_agents, robot=robot, seed=0, **engine)
     env.reset()
     if env.mixed:
         return _team_steppers(task, num_envs, env, rng)
@@ -129,9 +160,9 @@ def env_steppers(
     def env_step():
         env.step(pool[next(env_counter) % len(pool)])
 
-    ceiling = make_env(task, num_envs=num_envs, n_agents=n_agents, robot=robot, seed=0)
+    ceiling = make_env(task, num_envs=num_envs, n_agents=n_agents, robot=robot, seed=0, **engine)
     ceiling.reset()  # physics only: no observation, reward or reset work
-    sim, substeps = ceiling.sim, ceiling.config.substeps
+    sim, physics = ceiling.sim, physics_call(ceiling)
     assert sim.agent_ctrl is not None  # one robot kind: every agent has the same actuators
     ctrl_cols = sim.agent_ctrl.reshape(-1)
     flat = pool.reshape(len(pool), num_envs, -1)
@@ -139,7 +170,7 @@ def env_steppers(
 
     def physics_step():
         sim.ctrl[:, ctrl_cols] = flat[next(physics_counter) % len(flat)]
-        sim.batch.step(nstep=substeps)
+        physics()
 
     return {"env": (num_envs, env_step), "physics": (num_envs, physics_step)}
 
@@ -160,16 +191,17 @@ def _team_steppers(task: str, num_envs: int, env, rng) -> dict[str, tuple[int, S
     def env_step():
         env.step(pool[next(env_counter) % len(pool)])
 
-    ceiling = make_env(task, num_envs=num_envs, robot=env.config.robot, seed=0)
+    engine = dict(backend=env.config.backend, device=env.config.device)
+    ceiling = make_env(task, num_envs=num_envs, robot=env.config.robot, seed=0, **engine)
     ceiling.reset()
-    sim, substeps = ceiling.sim, ceiling.config.substeps
+    sim, physics = ceiling.sim, physics_call(ceiling)
     cols = np.concatenate([sim.agent_ctrl_of[k] for idx in env.groups.values() for k in idx])
     flat = [np.concatenate([a[g].reshape(num_envs, -1) for g in env.groups], 1) for a in pool]
     physics_counter = iter(range(10**12))
 
     def physics_step():
         sim.ctrl[:, cols] = flat[next(physics_counter) % len(flat)]
-        sim.batch.step(nstep=substeps)
+        physics()
 
     return {"env": (num_envs, env_step), "physics": (num_envs, physics_step)}
 
@@ -208,26 +240,40 @@ def vmas_available() -> bool:
 
 
 def vmas_stepper(
-    scenario: str, num_envs: int, n_agents: int, max_steps: int = EPISODE_STEPS
+    scenario: str,
+    num_envs: int,
+    n_agents: int,
+    max_steps: int = EPISODE_STEPS,
+    device: str = "cpu",
 ) -> tuple[int, Stepper]:
-    """A VMAS stepper on the CPU: random continuous actions, done worlds reset (all at once
-    with the batched ``reset`` when all are done, as TorchRL's VMAS wrapper does)."""
+    """A VMAS stepper on ``device`` (the CPU, or the GPU the Warp backend runs on): random
+    continuous actions, done worlds reset (all at once with the batched ``reset`` when all
+    are done, as TorchRL's VMAS wrapper does)."""
     import torch
     import vmas
 
+    gpu = device != "cpu"
+    if gpu and not torch.cuda.is_available():
+        raise UserError(
+            f"--vs-vmas on --device {device} needs a CUDA build of torch; this torch "
+            f"({torch.__version__}) has no CUDA device"
+        )
     env = vmas.make_env(
         scenario,
         num_envs=num_envs,
-        device="cpu",
+        device=device,
         continuous_actions=True,
         seed=0,
         n_agents=n_agents,
         max_steps=max_steps,
     )
     env.reset()
-    gen = torch.Generator().manual_seed(0)
+    gen = torch.Generator(device=device).manual_seed(0)
     shape = (num_envs, env.get_agent_action_size(env.agents[0]))
-    pool = [[torch.rand(shape, generator=gen) * 2 - 1 for _ in env.agents] for _ in range(16)]
+    pool = [
+        [torch.rand(shape, generator=gen, device=device) * 2 - 1 for _ in env.agents]
+        for _ in range(16)
+    ]
     counter = iter(range(10**12))
 
     def step():
@@ -237,29 +283,46 @@ def vmas_stepper(
         elif dones.any():
             for i in torch.nonzero(dones).flatten().tolist():
                 env.reset_at(i)
+        if gpu:
+            torch.cuda.synchronize(device)
 
     return num_envs, step
 
 
 def measure_row(
-    task: str, num_envs: int, n_agents: int, robot: str, vs_vmas: bool, min_seconds: float
+    task: str,
+    num_envs: int,
+    n_agents: int,
+    robot: str,
+    vs_vmas: bool,
+    min_seconds: float,
+    backend: str = "c",
+    device: str = "cpu",
 ) -> Row:
-    """One row: swarm-mj, its ceiling and (for tasks VMAS has) VMAS, rounds interleaved."""
-    steppers = env_steppers(task, num_envs, n_agents, robot)
+    """One row: swarm-mj, its ceiling and (for tasks VMAS has) VMAS on the same device,
+    rounds interleaved."""
+    steppers = env_steppers(task, num_envs, n_agents, robot, backend, device)
     if vs_vmas and task in VMAS_PEERS:
-        steppers["vmas"] = vmas_stepper(VMAS_PEERS[task], num_envs, n_agents)
+        steppers["vmas"] = vmas_stepper(VMAS_PEERS[task], num_envs, n_agents, device=device)
     sps = measure(steppers, min_seconds)
     return Row(task, robot, num_envs, n_agents, sps["env"], sps["physics"], sps.get("vmas"))
 
 
 def peak_memory_mib(
-    task: str, num_envs: int, n_agents: int, robot: str = "disc", steps: int = 100
+    task: str,
+    num_envs: int,
+    n_agents: int,
+    robot: str = "disc",
+    steps: int = 100,
+    backend: str = "c",
+    device: str = "cpu",
 ) -> float:
-    """Peak resident memory (MiB) of a fresh process that builds and steps one env."""
+    """Peak resident memory (MiB) of a fresh process that builds and steps one env (host
+    memory only: a GPU's own memory is not counted)."""
     code = (
         "import resource, numpy as np, swarm_mj\n"
         f"env = swarm_mj.make_env({task!r}, num_envs={num_envs}, n_agents={n_agents}, "
-        f"robot={robot!r}, seed=0)\n"
+        f"robot={robot!r}, seed=0, backend={backend!r}, device={device!r})\n"
         "env.reset(); rng = np.random.default_rng(0)\n"
         f"for _ in range({steps}):\n"
         f"    env.step(rng.uniform(-1, 1, ({num_envs}, {n_agents}, env.act_dim)))\n"
@@ -318,6 +381,7 @@ def _mixed_rows(
     num_envs: int,
     min_seconds: float,
     out,
+    engine: dict[str, str],
 ) -> list[dict]:
     """Mixed-team rows at ``num_envs``, each beside its kinds alone (a one-kind team of the
     same size), measured in the same interleaved rounds as the team (``measure``), so that
@@ -329,7 +393,7 @@ def _mixed_rows(
             n = sum(counts.values())
             steppers = {}
             for name in (team, *counts):
-                for part, stepper in env_steppers(task, num_envs, n, name).items():
+                for part, stepper in env_steppers(task, num_envs, n, name, **engine).items():
                     steppers[f"{name}/{part}"] = stepper
             sps = measure(steppers, min_seconds)
             row, *kinds = (
@@ -365,15 +429,21 @@ def run(
     memory: bool,
     out=print,
     teams: Sequence[str] = (),
+    backend: str = "c",
+    device: str = "cpu",
 ) -> dict:
-    """Measure everything asked for, print it, and return the JSON-ready result."""
+    """Measure everything asked for, print it, and return the JSON-ready result; every env
+    on ``backend`` and ``device`` (``make_env``'s)."""
     if vs_vmas and not vmas_available():
         raise RuntimeError("--vs-vmas needs VMAS: pip install -e '.[bench]'")
+    engine = dict(backend=backend, device=device)
     out(f"machine: {machine()}")
+    if backend != "c":
+        out(f"backend: {backend} on device {device} (docs/warp.md)")
     throughput: list[Row] = []
     for task in tasks:
         for n in num_envs:
-            row = measure_row(task, n, 4, robot, vs_vmas, min_seconds)
+            row = measure_row(task, n, 4, robot, vs_vmas, min_seconds, **engine)
             throughput.append(row)
             out(format_rows([row]).splitlines()[-1])
     scaling: list[Row] = []
@@ -381,7 +451,7 @@ def run(
     for task in tasks:
         for k in agents:
             try:
-                scaling.append(measure_row(task, 64, k, robot, vs_vmas, min_seconds))
+                scaling.append(measure_row(task, 64, k, robot, vs_vmas, min_seconds, **engine))
             except ConfigError as exc:  # more robots than the task can place (Transport: 15)
                 skipped.append(f"{task} n_agents {k} skipped: {exc}")
     out("\nthroughput, 4 agents:\n" + format_rows(throughput))
@@ -397,7 +467,7 @@ def run(
     robot_envs = 256 if 256 in num_envs else max(num_envs)
     for task in tasks if robots else []:
         for name in robots:
-            per_robot.append(measure_row(task, robot_envs, 4, name, False, min_seconds))
+            per_robot.append(measure_row(task, robot_envs, 4, name, False, min_seconds, **engine))
     if per_robot:
         out(f"\nper robot model at num_envs {robot_envs}, 4 agents:\n" + format_rows(per_robot))
         for task in tasks:
@@ -409,9 +479,11 @@ def run(
                     for r in rows
                 )
             )
-    mixed = _mixed_rows(tasks, teams, robot_envs, min_seconds, out)
+    mixed = _mixed_rows(tasks, teams, robot_envs, min_seconds, out, engine)
     result: dict[str, Any] = {
         "machine": machine(),
+        "backend": backend,
+        "device": device,
         "robot": robot,
         "throughput": [r.to_dict() for r in throughput],
         "scaling": [r.to_dict() for r in scaling],
@@ -423,7 +495,9 @@ def run(
         result["skipped"] = skipped
     if memory:
         biggest = max(num_envs)
-        mem = {t: peak_memory_mib(t, biggest, 4, robot) for t in tasks}
+        mem = {
+            t: peak_memory_mib(t, biggest, 4, robot, backend=backend, device=device) for t in tasks
+        }
         out(
             f"\npeak resident memory at num_envs {biggest}, 4 agents: "
             + ", ".join(f"{t} {m:.0f} MiB" for t, m in mem.items())

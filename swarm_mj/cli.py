@@ -16,6 +16,7 @@ import sys
 
 import numpy as np
 
+from swarm_mj import flags
 from swarm_mj.errors import UserError, run_reporting
 
 # command -> "module[:function]" whose function(argv) (default main) runs it
@@ -122,6 +123,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     if args.vs_vmas and not bench.vmas_available():
         raise UserError("--vs-vmas needs VMAS, an optional extra: pip install -e '.[bench]'")
+    if args.backend == "c" and args.device != "cpu":
+        raise UserError(
+            f"--device {args.device} needs --backend warp: the C engine runs on the CPU"
+        )
     if args.json is not None:  # before the minutes of measuring, not after
         from swarm_mj.outputs import check_writable
 
@@ -138,6 +143,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         args.json,
         memory=not args.no_memory,
         teams=[t for t in args.teams.split(";") if t],
+        backend=args.backend,
+        device=args.device,
     )
     return 0
 
@@ -189,6 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--vs-vmas", action="store_true", help="measure VMAS in the same run")
     bench.add_argument("--json", default=None, metavar="PATH", help="write the rows as JSON")
     bench.add_argument("--no-memory", action="store_true", help="skip the peak-memory probe")
+    flags.add_engine_flags(bench)
     bench.set_defaults(fn=cmd_bench)
     for name, module in DELEGATED.items():
         sub.add_parser(name, add_help=False, help=f"see `swarm-mj {name} --help` ({module})")

@@ -159,3 +159,25 @@ def given_fields(namespace: argparse.Namespace, cls: type) -> dict[str, Any]:
     """The fields of ``cls`` given on the command line."""
     names = {f.name for f in dataclasses.fields(cls)}
     return {k: v for k, v in vars(namespace).items() if k in names}
+
+
+def add_engine_flags(parser: argparse.ArgumentParser, *, run_default: bool = False) -> None:
+    """``--backend`` and ``--device`` of a command that builds envs, named and documented as
+    ``EnvConfig``'s fields (docs/warp.md). Defaults ``c`` and ``cpu``; with ``run_default``
+    None, for a command that rebuilds a run's env and keeps its engine unless told."""
+    from swarm_mj.env import BACKENDS, EnvConfig  # env imports the library; flags does not
+
+    docs = {k: v.replace("``", "") for k, v in field_docs(EnvConfig).items()}
+    after = " (default: the run's own)" if run_default else ""
+    parser.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default=None if run_default else "c",
+        help=f"{docs['backend']}{after or ' (default: c)'}",
+    )
+    parser.add_argument(
+        "--device",
+        default=None if run_default else "cpu",
+        metavar="{cpu,cuda,cuda:N}",
+        help=f"{docs['device']}{after or ' (default: cpu)'}",
+    )

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm_mj import flags
 from swarm_mj.episodes import PolicyLoader
 from swarm_mj.errors import UserError
 from swarm_mj.record.reader import Recording, RecordingError, read_recording
@@ -66,6 +67,7 @@ def record_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--no-scene", action="store_true", help="leave out the Foxglove scene (smaller, faster)"
     )
+    flags.add_engine_flags(parser)  # the recording names them; replay rebuilds the same
     return parser
 
 
@@ -107,7 +109,7 @@ def main_record(argv: list[str] | None = None, load_policy: PolicyLoader | None 
         if args.episodes < 1:
             raise UsageError(f"--episodes must be at least 1, not {args.episodes}")
         check_output(args.out, args.force)  # before any work: a file we may and can write
-        settings = _settings(args.set)
+        settings = {"backend": args.backend, "device": args.device, **_settings(args.set)}
         if args.max_steps is not None:
             settings["max_steps"] = args.max_steps
         env = swarm_mj.make_env(
