@@ -9,10 +9,15 @@ __version__ = "0.1.0"
 if not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
-from swarm_mj.env import SwarmEnv, make_env  # noqa: E402
-from swarm_mj.gym_register import register_envs  # noqa: E402
+from swarm_mj.errors import ctrl_c_never_lost  # noqa: E402
 
-register_envs()  # gymnasium.make_vec("swarm_mj/Discovery-v1", num_envs=...)
+# the seconds of imports below (mujoco, gymnasium) end every module's import in a callback
+# where Python drops a KeyboardInterrupt: a Ctrl-C then would be lost (the command runs on)
+with ctrl_c_never_lost():
+    from swarm_mj.env import SwarmEnv, make_env
+    from swarm_mj.gym_register import register_envs
+
+    register_envs()  # gymnasium.make_vec("swarm_mj/Discovery-v1", num_envs=...)
 
 
 def __getattr__(name: str):

@@ -207,9 +207,13 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] in DELEGATED:
         module_name, _, function = DELEGATED[argv[0]].partition(":")
-        entry = getattr(importlib.import_module(module_name), function or "main")
+
+        def delegated() -> int:  # its import too: a Ctrl-C during it is one line
+            entry = getattr(importlib.import_module(module_name), function or "main")
+            return entry(argv[1:])
+
         # what the command did not report itself
-        return run_reporting(f"swarm-mj {argv[0]}", lambda: entry(argv[1:]))
+        return run_reporting(f"swarm-mj {argv[0]}", delegated)
     args = build_parser().parse_args(argv)
     # bad input (unknown task, robot, config key): one line, no traceback
     return run_reporting(

@@ -11,7 +11,13 @@ It subclasses ``ValueError`` so that code and tests written against the older
 
 from __future__ import annotations
 
+import _thread
+import contextlib
 import errno
+import sys
+import time
+from collections.abc import Iterator
+from typing import Any
 
 
 class UserError(ValueError):
@@ -65,15 +71,56 @@ class WriteError(UserError):
         super().__init__(machine_message(err, f"{doing} {path}"))
 
 
+def _interrupt_main_soon(pending: list[int]) -> None:
+    time.sleep(0.001)  # the main thread is out of the hook by then, in the code it ran
+    pending.pop()
+    _thread.interrupt_main()  # SIGINT again, raised in the main thread
+
+
+@contextlib.contextmanager
+def ctrl_c_never_lost() -> Iterator[None]:
+    """While the block runs, a Ctrl-C is never lost: Python raises ``KeyboardInterrupt``
+    wherever the main thread happens to be, and when that is a weakref callback, a
+    ``__del__`` or a garbage-collector callback (importlib runs one at the end of every
+    import) it only prints "Exception ignored in ..." and drops it; the program goes on
+    as if no Ctrl-C had come (a ``record --episodes 9999`` records them all). This hook
+    raises a dropped ``KeyboardInterrupt`` again in the main thread, once, from a thread
+    of its own (raised in the hook it would be dropped again), and prints nothing; every
+    other unraisable exception goes to the hook that was there. One still on its way
+    when the block ends is waited for, so it is raised inside the block."""
+    previous = sys.unraisablehook
+    pending: list[int] = []
+
+    def hook(unraisable: Any) -> None:
+        if isinstance(unraisable.exc_type, type) and issubclass(
+            unraisable.exc_type, KeyboardInterrupt
+        ):
+            pending.append(1)
+            _thread.start_new_thread(_interrupt_main_soon, (pending,))
+        else:
+            previous(unraisable)
+
+    sys.unraisablehook = hook
+    try:
+        yield
+    finally:
+        if sys.unraisablehook is hook:
+            sys.unraisablehook = previous
+        for _ in range(100):  # 0.1 s at most; the interrupt ends the sleep
+            if not pending:
+                break
+            time.sleep(0.001)
+
+
 def run_reporting(prog: str, call, *, user_errors: tuple[type[BaseException], ...] = ()) -> int:
     """``call()``'s exit status, with what a user can act on reported as one line on stderr:
     a ``UserError`` (or one of ``user_errors``) or a failure of the machine (``OSError``)
-    exits 2, Ctrl-C exits 130; anything else is a bug and keeps its traceback."""
-    import sys
-
+    exits 2, Ctrl-C exits 130 (even one that lands where Python would drop it: see
+    ``ctrl_c_never_lost``); anything else is a bug and keeps its traceback."""
     caught: tuple[type[BaseException], ...] = (UserError, *user_errors)
     try:
-        return call() or 0
+        with ctrl_c_never_lost():
+            return call() or 0
     except KeyboardInterrupt:
         print(
             f"{prog}: interrupted (Ctrl-C); what was written before is kept, and a run "

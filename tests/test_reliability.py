@@ -18,6 +18,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -390,6 +391,64 @@ def test_ctrl_c_of_a_real_process_exits_130(tmp_path):
     err = proc.communicate(timeout=60)[1]
     assert proc.returncode == 130, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_a_ctrl_c_python_would_drop_still_stops_the_command(capsys):
+    """A SIGINT that lands in a weakref callback (importlib runs one at the end of every
+    import) or a ``__del__`` is printed as "Exception ignored" and dropped by Python: the
+    command went on (``record --episodes 9999`` for hours). It is raised again, once."""
+    import weakref
+
+    from swarm_mj.errors import run_reporting
+
+    class Lock:
+        pass
+
+    def landed_in_the_callback(ref):
+        raise KeyboardInterrupt  # where the signal handler ran
+
+    steps = []
+
+    def command():
+        lock = Lock()
+        ref = weakref.ref(lock, landed_in_the_callback)
+        del lock  # the callback runs here; what it raises is unraisable
+        for step in range(500):  # 5 s of recording
+            time.sleep(0.01)
+            steps.append(step)
+        return 0 if ref() is None else 1
+
+    other: list = []
+    record = other.append
+    hook = sys.unraisablehook
+    sys.unraisablehook = record
+    try:
+        code = run_reporting("swarm-mj record", command)
+        assert sys.unraisablehook is record  # the hook there before is back
+    finally:
+        sys.unraisablehook = hook
+    err = capsys.readouterr().err
+    assert code == 130 and len(steps) < 10, (code, len(steps), err)
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert not other  # nothing printed as ignored
+
+
+def test_other_unraisable_exceptions_still_reach_the_hook_there_was():
+    from swarm_mj.errors import ctrl_c_never_lost
+
+    class Broken:
+        def __del__(self):
+            raise ValueError("a bug in a __del__")
+
+    seen = []
+    hook = sys.unraisablehook
+    sys.unraisablehook = seen.append
+    try:
+        with ctrl_c_never_lost():
+            Broken()
+    finally:
+        sys.unraisablehook = hook
+    assert [type(u.exc_value) for u in seen] == [ValueError]
 
 
 # ---------------------------------------------------------------------- 4. late refusals
