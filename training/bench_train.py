@@ -38,6 +38,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from swarm_mj import flags
 from training import time_to_return
 from training.config import PRESETS, TrainConfig, bf16_is_fast
 from training.envs import default_make_env
@@ -320,12 +321,20 @@ def main(argv: list[str] | None = None) -> int:
         help="wall seconds to a given training return, per configuration and seed "
         "(training/time_to_return.py); with --table, only the table of the stored results",
     )
+    flags.add_engine_flags(parser)  # the policy and the update stay on the CPU
     time_to_return.add_arguments(parser)
     args = parser.parse_args(argv)
     if args.time_to_return or args.table:
+        if (args.backend, args.device) != ("c", "cpu"):
+            parser.error(
+                "--time-to-return runs on the C backend; --backend and --device are "
+                "not passed to its jobs yet (docs/warp.md)"
+            )
         return time_to_return.main(args)
+    engine = {"backend": args.backend, "device": args.device}
     base = TrainConfig.from_dict(
-        {} if args.threads is None else {"threads": args.threads}, preset=args.preset
+        engine if args.threads is None else {**engine, "threads": args.threads},
+        preset=args.preset,
     )
     if args.bare:
         torch.set_num_threads(base.threads)
@@ -348,12 +357,14 @@ def main(argv: list[str] | None = None) -> int:
         base = dataclasses.replace(base, rollout_steps=50)
     frames = base.batch_env_steps
     report: dict[str, Any] = {"machine": machine(), "frames_per_iteration": frames}
+    report |= {"backend": base.backend, "device": base.device}
     print(f"machine: {report['machine']}")
     print(
         f"{args.preset} run: Discovery, {base.num_envs} worlds x {base.rollout_steps} steps, "
         f"{base.n_agents} agents, MLP {base.depth}x{base.width} Tanh, {base.num_epochs} epochs, "
         f"minibatch {base.minibatch_size}, lr {base.lr:g}, {base.threads} torch thread(s), "
         f"{base.precision} update"
+        + ("" if base.backend == "c" else f"; env on {base.backend} ({base.device})")
     )
     tmp = Path(tempfile.mkdtemp(prefix="bench-train-"))
 

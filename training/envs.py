@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 from swarm_mj.errors import UserError
@@ -56,3 +57,17 @@ def check_one_kind(env, what: str = "this command") -> None:
             "takes one robot kind: train each kind alone, or use the team's run as it is "
             "(swarm-mj evaluate, record --policy)"
         )
+
+
+def on_engine(backend: str | None, device: str | None = None) -> MakeEnv:
+    """A ``make_env`` that builds a run's env on another physics engine (``backend``,
+    ``device``; None keeps the run's own): a policy trained on one backend evaluated on the
+    other. ``backend="c"`` alone means the CPU."""
+    changes = {k: v for k, v in (("backend", backend), ("device", device)) if v is not None}
+    if backend == "c" and device is None:
+        changes["device"] = "cpu"
+
+    def make(cfg: TrainConfig, num_envs: int, seed: int, n_agents: int | None = None):
+        return default_make_env(dataclasses.replace(cfg, **changes), num_envs, seed, n_agents)
+
+    return make

@@ -20,11 +20,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from swarm_mj import flags
 from swarm_mj.episodes import EpisodeSink, run_episodes
 from swarm_mj.errors import EXIT_USER_ERROR, UserError
 from training.checkpoint import resolve_checkpoint
 from training.config import TrainConfig
-from training.envs import build_env
+from training.envs import build_env, on_engine
 from training.policy import TRAINED, TRAINED_LINKS, Links, _Trained  # noqa: F401
 from training.policy import load_policy as policy_from_checkpoint
 
@@ -77,6 +78,7 @@ def evaluate_checkpoint(
         "task": cfg.task,
         "comms": cfg.comms,
         "n_agents": env.n_agents,
+        **engine_of(env),
         "links": {
             "trained": Links.of(cfg).to_dict(),
             "evaluated": policy.comms.links.to_dict(),
@@ -146,6 +148,7 @@ def evaluate_exported(
         "task": cfg.task,
         "comms": cfg.comms,
         "n_agents": env.n_agents,
+        **engine_of(env),
         "links": {"trained": meta["links"], "evaluated": dict(policy.links)},
         "seed": seed,
         "policy": summary(returns),
@@ -153,6 +156,12 @@ def evaluate_exported(
         "returns": returns.tolist(),
         "random_returns": random_returns.tolist(),
     }
+
+
+def engine_of(env) -> dict[str, str]:
+    """The ``backend`` and ``device`` ``env`` steps on (an env without them: the C engine's)."""
+    config = getattr(env, "config", None)
+    return {"backend": getattr(config, "backend", "c"), "device": getattr(config, "device", "cpu")}
 
 
 def load_policy(path: str | Path, env) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
@@ -262,6 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="P",
         help="deploy with this message-loss probability (default: the trained one)",
     )
+    flags.add_engine_flags(parser, run_default=True)
     return parser
 
 
@@ -286,11 +296,13 @@ def main(argv: list[str] | None = None) -> int:
             raise UserError(f"--episodes must be >= 1, got {args.episodes}")
         if args.n_agents is not None and args.n_agents < 1:
             raise UserError(f"--n-agents must be >= 1, got {args.n_agents}")
+        engine = args.backend is not None or args.device is not None
         result = evaluate_checkpoint(
             Path(args.run),
             episodes=args.episodes,
             seed=args.seed,
             n_agents=args.n_agents,
+            make_env=on_engine(args.backend, args.device) if engine else None,
             comm_range=args.comm_range,
             comm_dropout=args.comm_dropout,
         )
@@ -302,6 +314,11 @@ def main(argv: list[str] | None = None) -> int:
         f"{result['checkpoint']} (iteration {result['iteration']}, "
         f"{result['global_step']:,} env steps), task {result['task']}, "
         f"comms {result['comms']}, {result['n_agents']} agents, seed {result['seed']}"
+        + (
+            ""
+            if result["backend"] == "c"
+            else f", backend {result['backend']} on {result['device']}"
+        )
     )
     if result["comms"] != "none":
         for when, links in result["links"].items():
