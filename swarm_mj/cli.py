@@ -81,7 +81,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     tasks = [args.task] if args.task else list(TASKS)
     for task in tasks:
         env = make_env(
-            task, num_envs=args.num_envs, n_agents=args.n_agents, robot=args.robot, seed=args.seed
+            task,
+            num_envs=args.num_envs,
+            n_agents=args.n_agents,
+            robot=args.robot,
+            seed=args.seed,
+            backend=args.backend,
+            device=args.device,
         )
         rng = np.random.default_rng(args.seed)
         env.reset(seed=args.seed)
@@ -160,6 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--n-agents", type=int, default=4)
     run.add_argument("--robot", default="disc", help="built-in robot name or MJCF path")
     run.add_argument("--seed", type=int, default=0)
+    flags.add_engine_flags(run)
     run.set_defaults(fn=cmd_run)
     bench = sub.add_parser("bench", help="env throughput (env-steps/s), optionally vs VMAS")
     bench.add_argument("--tasks", default="discovery,flocking,pursuit")

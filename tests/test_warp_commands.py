@@ -1,5 +1,5 @@
-"""``--backend`` and ``--device`` on the commands that build envs (issue #36): bench, record,
-train, evaluate, bench_train. The flags are wired and checked everywhere; with the ``warp``
+"""``--backend`` and ``--device`` on the commands that build envs (issue #36): bench, run,
+record, train, evaluate, bench_train. The flags are wired and checked everywhere; with the ``warp``
 extra, each command runs on Warp's CPU device (a few worlds and steps; the kernels come from
 ``swarm_mj.warp_sim.kernel_cache_dir()`` after a machine's first run)."""
 
@@ -72,6 +72,8 @@ def test_a_bad_backend_or_device_is_one_config_error(values, message):
 def test_each_command_refuses_a_device_without_the_warp_backend(tmp_path, capsys):
     assert cli(["bench", "--device", "cuda"]) == 2
     assert "--device cuda needs --backend warp" in capsys.readouterr().err
+    assert cli(["run", "--device", "cuda"]) == 2
+    assert "device = 'cuda' needs backend='warp'" in capsys.readouterr().err
     assert cli(["record", "--device", "cuda", "--out", str(tmp_path / "x.mcap")]) == 2
     assert "device = 'cuda' needs backend='warp'" in capsys.readouterr().err
     assert not (tmp_path / "x.mcap").exists()
