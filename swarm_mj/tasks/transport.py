@@ -87,6 +87,10 @@ budget, results in ``results/pilot/<version>/``; ``training.experiments.transpor
   other rule are v1's; v1 stays available
   (``make_env("transport", approach_weight=0.0)``, ``swarm_mj/Transport-v1``). The
   pilot measures successes (the ``success`` term's episode sums), not the return.
+  Its pilot (pre-registered with v1's rule, run with the default preset of lr 2e-3)
+  failed: both seeds succeeded in 0.00 of the 100 evaluation episodes (random 0.00). The
+  policies learnt the shaping (``approach`` 0.77 and 0.84 per episode, random 0.02) but
+  not the push (``progress`` -0.001 and -0.003; the scripted pusher 0.33).
 """
 
 from __future__ import annotations
