@@ -15,6 +15,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import textwrap
@@ -382,6 +383,9 @@ def test_ctrl_c_of_a_real_process_exits_130(tmp_path):
         [sys.executable, "-m", "swarm_mj.cli", "record", "--out", str(out), "--episodes", "9999"],
         stderr=subprocess.PIPE,
         text=True,
+        # a terminal's foreground command: SIGINT at its default even when this test runs
+        # under a shell that started it in the background, which leaves SIGINT ignored
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = 60
     while not out.exists() and deadline > 0 and proc.poll() is None:
