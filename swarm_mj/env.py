@@ -166,8 +166,7 @@ class SwarmEnv:
             config.n_agents,
             self.team.radii if self.mixed else self.robot.radius,
         )
-        self.task.robots = tuple(self.team.members)  # before props: they may depend on them
-        self.task.robots = self.team.members  # the robot of every agent, before props
+        self.task.robots = tuple(self.team.members)  # every agent's; props may depend on them
         props = self.task.props()
         self.task.check_placement(props)  # before the compile, which takes seconds at 1000
         members = self.team.members if self.mixed else None

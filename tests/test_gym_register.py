@@ -98,8 +98,10 @@ def test_former_pursuit_versions_stay_registered_with_their_rules():
         assert env.task.config.approach_weight == approach
 
 
-def test_transport_v1_stays_registered_without_the_approach_term():
-    assert env_id("transport") == "swarm_mj/Transport-v2"
-    for version, approach in {1: 0.0, 2: 0.25}.items():
+def test_transport_former_versions_stay_registered_with_their_rules():
+    assert env_id("transport") == "swarm_mj/Transport-v3"
+    weights = {1: (0.0, 0.0), 2: (0.25, 0.0), 3: (0.25, 0.0015)}  # (approach, push)
+    for version, (approach, push) in weights.items():
         env = gym.make_vec(f"swarm_mj/Transport-v{version}", num_envs=1, seed=0)
         assert env.task.config.approach_weight == approach
+        assert env.task.config.push_weight == push

@@ -10,7 +10,8 @@ test skips on another one (recompute the pins there with ``trajectory_hash``).
 
 Transport's v1 rules (``approach_weight`` 0, the overrides of ``Transport.former_versions``)
 are pinned from commit 580fe88, the last before ``transport-v2``: v2's shaping term must
-leave them alone.
+leave them alone. v2's rules (``push_weight`` 0) are pinned from commit 1d466af, the last
+before ``transport-v3``, for v3's ``push`` term.
 """
 
 from __future__ import annotations
@@ -39,6 +40,11 @@ TRANSPORT_V1_PINS = {
     "disc": "f7fb4d72fe7d9119",
     "square": "1dea834a021a8061",
     "diffdrive": "deb106791ed00533",
+}
+TRANSPORT_V2_PINS = {
+    "disc": "1c10aa2be3ddffac",
+    "square": "89d994f712c544dc",
+    "diffdrive": "c4ffc4c2bd1e8ada",
 }
 
 
@@ -80,3 +86,14 @@ def test_transport_v1_rules_trajectory_unchanged(robot):
 
     rules = Transport.former_versions[1]
     assert trajectory_hash("transport", robot, **rules) == TRANSPORT_V1_PINS[robot]
+
+
+@pytest.mark.skipif(
+    mujoco.__version__ != PINNED_MUJOCO, reason=f"pins computed with mujoco {PINNED_MUJOCO}"
+)
+@pytest.mark.parametrize("robot", sorted(TRANSPORT_V2_PINS))
+def test_transport_v2_rules_trajectory_unchanged(robot):
+    from swarm_mj.tasks.transport import Transport
+
+    rules = Transport.former_versions[2]
+    assert trajectory_hash("transport", robot, **rules) == TRANSPORT_V2_PINS[robot]

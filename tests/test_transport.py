@@ -105,7 +105,7 @@ def test_progress_and_success_terms_and_termination():
     task, sim = env.task, env.sim
     still = np.zeros((1, env.n_agents, env.act_dim), np.float32)
     _, rew, term, _, info = env.step(still)
-    assert set(info["reward_terms"]) == {"progress", "success", "approach"}
+    assert set(info["reward_terms"]) == {"progress", "success", "approach", "push"}
     assert abs(rew[0, 0]) < 1e-3 and not term[0]
     # the goal moved onto the payload: the payload is in the goal, a success ends the episode
     before = np.linalg.norm(task.payload_xy() - task.goal_xy(), axis=-1)[0]
@@ -116,13 +116,17 @@ def test_progress_and_success_terms_and_termination():
     assert info["reward_terms"]["progress"][0] == pytest.approx(before, abs=1e-3)
 
 
-def test_v1_rules_have_no_approach_term():
-    env = swarm_mj.make_env("transport", num_envs=1, seed=4, **Transport.former_versions[1])
-    env.reset()
-    _, _, _, _, info = env.step(np.zeros((1, env.n_agents, env.act_dim), np.float32))
-    assert set(info["reward_terms"]) == {"progress", "success"}
-    assert Transport.version == "transport-v2" and Transport.former_versions == {
-        1: {"approach_weight": 0.0}
+def test_former_versions_rules_lack_their_later_terms():
+    terms = {1: {"progress", "success"}, 2: {"progress", "success", "approach"}}
+    for version, expected in terms.items():
+        rules = Transport.former_versions[version]
+        env = swarm_mj.make_env("transport", num_envs=1, seed=4, **rules)
+        env.reset()
+        _, _, _, _, info = env.step(np.zeros((1, env.n_agents, env.act_dim), np.float32))
+        assert set(info["reward_terms"]) == expected
+    assert Transport.version == "transport-v3" and Transport.former_versions == {
+        1: {"approach_weight": 0.0, "push_weight": 0.0},
+        2: {"push_weight": 0.0},
     }
 
 
@@ -169,6 +173,65 @@ def test_approach_rewards_closing_on_the_push_face_and_telescopes():
     weight = task.config.approach_weight
     assert weight == 0.25
     assert total == pytest.approx(weight * closed.sum(), abs=1e-5)
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_push_is_the_goalward_share_of_a_full_push_into_the_payload(robot):
+    env = swarm_mj.make_env("transport", num_envs=1, n_agents=4, robot=robot, seed=8)
+    env.reset()
+    task, sim = env.task, env.sim
+    h, r = task.config.payload_half_size, env.robot.radius
+    _place_payload(env, (0.0, 0.0), (0.6, 0.0))  # the goal east: the push face is west
+    # touching the west face, the north face, the east face; the fourth 0.2 m off the west
+    places = [(-h - r, 0.0), (0.0, h + r), (h + r, 0.0), (-h - r - 0.2, 0.0)]
+    yaws = [0.0, -np.pi / 2, np.pi, 0.0]  # a wheeled robot faces into the payload
+    for k, (xy, yaw) in enumerate(zip(places, yaws, strict=True)):
+        sim.qpos[0, sim.agent_qpos[k]] = xy
+        sim.qpos[0, sim.agent_yaw_qpos[k]] = yaw
+    full = np.ones(env.act_dim) if not env.robot.holonomic else None
+    for k, direction in enumerate([(1, 0), (0, -1), (-1, 0), (1, 0)]):
+        sim.ctrl[0, sim.agent_ctrl_of[k]] = full if full is not None else direction
+    # only the robot behind the face away from the goal drives the payload towards it
+    np.testing.assert_allclose(task.pushes()[0], [1.0, 0.0, 0.0, 0.0], atol=1e-9)
+    # half a push, or a push at 60 degrees to the face's normal, is half as much
+    half = 0.5 * (full if full is not None else np.array([1.0, 0.0]))
+    sim.ctrl[0, sim.agent_ctrl_of[0]] = half
+    assert task.pushes()[0, 0] == pytest.approx(0.5)
+    if env.robot.holonomic:
+        sim.ctrl[0, sim.agent_ctrl_of[0]] = [0.5, np.sqrt(0.75)]
+        assert task.pushes()[0, 0] == pytest.approx(0.5)
+    # the payload turned 45 degrees: the face it touches faces south-west, 45 degrees off
+    # the goal, so a full push into it counts 0.71; a holonomic push along x, 45 degrees
+    # off the face's normal, half that
+    sim.qpos[0, task._payload_qpos[2]] = np.pi / 4
+    sim.qpos[0, sim.agent_qpos[0]] = -(h + r) * np.array([1.0, 1.0]) / np.sqrt(2)
+    sim.qpos[0, sim.agent_yaw_qpos[0]] = np.pi / 4
+    sim.ctrl[0, sim.agent_ctrl_of[0]] = full if full is not None else (1, 0)
+    expected = np.sqrt(0.5) if full is not None else 0.5
+    assert task.pushes()[0, 0] == pytest.approx(expected)
+    # 2 cm off the face is not touching
+    sim.qpos[0, sim.agent_qpos[0]] -= 0.02 / np.sqrt(2)
+    assert task.pushes()[0, 0] == 0.0
+
+
+def test_push_term_is_its_weight_times_the_teams_pushes():
+    env = swarm_mj.make_env("transport", num_envs=1, n_agents=4, seed=8)
+    env.reset()
+    task, sim = env.task, env.sim
+    h, r = task.config.payload_half_size, env.robot.radius
+    _place_payload(env, (0.0, 0.0), (0.6, 0.0))
+    for k in range(env.n_agents):
+        sim.qpos[0, sim.agent_qpos[k]] = (-h - r, (k - 1.5) * 2.05 * r)
+    push = np.zeros((1, env.n_agents, env.act_dim), np.float32)
+    push[0, :, 0] = 1.0
+    total = 0.0
+    for _ in range(10):
+        _, _, _, _, info = env.step(push)
+        term = float(info["reward_terms"]["push"][0])
+        assert term == pytest.approx(task.config.push_weight * task.pushes()[0].sum(), rel=1e-6)
+        total += term
+    assert task.config.push_weight == 0.0015
+    assert total > 0.5 * 10 * env.n_agents * task.config.push_weight  # they stay on the face
 
 
 def test_state_round_trip_replays_exactly():

@@ -17,24 +17,29 @@ def test_the_scripted_pusher_succeeds_far_more_often_than_random():
     committed = json.loads(transport_scripted.REFERENCES.read_text())["successes"]
     np.testing.assert_array_equal(push, committed["push"])  # the committed results are these
     np.testing.assert_array_equal(random, committed["random"])
-    # v2 added only a reward term: v1's committed references are the same episodes'
-    v1 = json.loads(transport_scripted.references_path(1).read_text())
-    assert v1["task"] == "transport-v1" and v1["successes"] == committed
+    # v2 and v3 added only reward terms: the former versions' references are the same episodes'
+    for version in (1, 2):
+        former = json.loads(transport_scripted.references_path(version).read_text())
+        assert former["task"] == f"transport-v{version}" and former["successes"] == committed
 
 
 def test_the_pilot_refuses_another_versions_folder(tmp_path):
     from training.experiments.common import BUDGETS, ExperimentError
 
     budget = BUDGETS["default"]
-    transport_pilot.check(tmp_path / "transport-v2" / "default", budget)
-    with pytest.raises(ExperimentError, match="transport-v1"):
-        transport_pilot.check(tmp_path / "transport-v1" / "default", budget)
+    transport_pilot.check(tmp_path / "transport-v3" / "default", budget)
+    for former in ("transport-v1", "transport-v2"):
+        with pytest.raises(ExperimentError, match=former):
+            transport_pilot.check(tmp_path / former / "default", budget)
 
 
 def test_the_references_table_is_rebuilt_from_the_committed_file():
     lines = transport_scripted.table()
-    assert lines[2] == "| policy | success rate [95% interval] |"
+    terms = " approach | progress | push | success |"
+    assert lines[2] == "| policy | success rate [95% interval] |" + terms
     assert any(line.startswith("| push | 0.60 ") for line in lines)
+    v2 = transport_scripted.table(transport_scripted.references_path(2))
+    assert v2[2] == "| policy | success rate [95% interval] |"  # its file holds no term means
 
 
 def test_the_pilot_runs_at_smoke_size_and_tables_its_verdict(tmp_path, capsys):

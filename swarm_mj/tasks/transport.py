@@ -1,4 +1,4 @@
-"""Transport (``transport-v2``): push a heavy box into a goal region together.
+"""Transport (``transport-v3``): push a heavy box into a goal region together.
 
 A contact-rich task that the physics makes cooperative: the payload rests on the floor
 under gravity and Coulomb friction holds it, so that one robot at full force cannot move it
@@ -50,6 +50,19 @@ Reward (global)    ``progress``: 1 (``progress_weight``) times the previous minu
                    reset, which earns nothing. The term telescopes: its episode sum
                    is 0.25 times the robots' summed distances at the start minus at
                    the end, at most 0.25 times their starting sum
+                   ``push``: 0.0015 (``push_weight``) times, summed over the robots,
+                   each one's goal-ward push (v1, v2: none): 0 unless the robot's
+                   centre is within its footprint radius + 0.01 m
+                   (``TOUCH_TOLERANCE``) of the payload's footprint (turned with
+                   the payload); then the component of its commanded drive (its
+                   controls after the step's actions, in units of its full push
+                   F: a holonomic robot's actuator forces, a wheeled one's mean
+                   wheel command along its heading; at most 1) into the payload
+                   along the contact normal n (at least 0), times the component
+                   of -n towards the goal's centre (at least 0). A frictionless
+                   contact transmits only the normal push, so this is the share
+                   of the robot's full push that drives the payload goal-wards,
+                   paid whether or not the payload moves
 Termination        success; otherwise the time limit
 =================  ============================================================
 
@@ -91,6 +104,17 @@ budget, results in ``results/pilot/<version>/``; ``training.experiments.transpor
   failed: both seeds succeeded in 0.00 of the 100 evaluation episodes (random 0.00). The
   policies learnt the shaping (``approach`` 0.77 and 0.84 per episode, random 0.02) but
   not the push (``progress`` -0.001 and -0.003; the scripted pusher 0.33).
+- v3: the ``push`` term, weight 0.0015, beside v2's terms, so that a robot on the push
+  face is paid for pushing before the payload moves: under v2 a robot there earned
+  nothing by pushing until a second one pushed at the same time, and the pilot's robots
+  waited at the face. Its weight keeps the most the team can earn from it in an episode
+  (every robot at a full goal-ward push on every one of the 200 steps: 0.0015 x 200 x 4 =
+  1.2 for 4 robots) below what a delivery pays (0.45 of progress and 1 of success), so no
+  pushing that fails to deliver beats a delivery; one robot pushing alone all episode (it
+  cannot move the payload) earns 0.3. On the pilot's 100 evaluation episodes the scripted
+  pusher earns 0.17 of push per episode, the random policy 0.001. Physics, observation
+  and every other rule are v2's; v2 stays available (``push_weight=0.0``,
+  ``swarm_mj/Transport-v2``).
 """
 
 from __future__ import annotations
@@ -119,6 +143,9 @@ GOAL_CANDIDATES = 16
 PROGRESS_WEIGHT = 1.0
 SUCCESS_REWARD = 1.0
 APPROACH_WEIGHT = 0.25
+PUSH_WEIGHT = 0.0015
+TOUCH_TOLERANCE = 0.01
+"""A robot whose centre is within its footprint radius plus this of the payload touches it."""
 GRAVITY = 9.81
 SETTLE_SECONDS = 0.5
 """``push_test`` lets the payload settle onto the floor this long before it pushes."""
@@ -156,6 +183,9 @@ class TransportConfig(TaskConfig):
     approach_weight: float = APPROACH_WEIGHT
     """Weight of the ``approach`` shaping term (metres each robot closes on the payload's
     push face; v1: 0, no such term)."""
+    push_weight: float = PUSH_WEIGHT
+    """Weight of the ``push`` term, per robot and control step, at a full push into the
+    payload straight towards the goal (v1 and v2: 0, no such term)."""
 
     field_ranges: ClassVar[dict[str, Range]] = {
         "payload_half_size": between(0.02, 0.5),
@@ -169,7 +199,25 @@ class TransportConfig(TaskConfig):
         "progress_weight": non_negative,
         "success_reward": non_negative,
         "approach_weight": non_negative,
+        "push_weight": non_negative,
     }
+
+
+def _drive_map(model: mujoco.MjModel, actuators: np.ndarray, robot: RobotModel) -> np.ndarray:
+    """The matrix that takes one robot's controls to its drive in units of its full push
+    (``push_force``): [act_dim, 2] world-frame force of a holonomic robot (each actuator's
+    gear along its root slide, x or y); [2, 1] the mean of a wheeled robot's two wheel
+    commands over their bound (its forward drive, along its heading)."""
+    force = push_force(robot)
+    if not robot.holonomic:
+        bound = np.maximum(np.abs(robot.ctrl_low), np.abs(robot.ctrl_high))[:2]
+        return (0.5 / bound)[:, None]
+    matrix = np.zeros((len(actuators), 2))
+    for row, a in enumerate(actuators):
+        axis = model.joint(int(model.actuator_trnid[a, 0])).name.rsplit("/", 1)[-1]
+        if axis in ("x", "y"):
+            matrix[row, "xy".index(axis)] = model.actuator_gear[a, 0] / force
+    return matrix
 
 
 def push_force(robot: RobotModel) -> float:
@@ -189,9 +237,10 @@ def push_force(robot: RobotModel) -> float:
 @register_task
 class Transport(Task):
     name = "transport"
-    version = "transport-v2"
-    former_versions = {1: {"approach_weight": 0.0}}
-    """v1's rules: no ``approach`` term (v2 changed nothing else)."""
+    version = "transport-v3"
+    former_versions = {1: {"approach_weight": 0.0, "push_weight": 0.0}, 2: {"push_weight": 0.0}}
+    """v1's rules: neither shaping term; v2's: no ``push`` term (each version changed
+    nothing else)."""
     Config = TransportConfig
     config: TransportConfig
     state_attrs = ("_prev_dist", "_prev_gap")
@@ -240,6 +289,7 @@ class Transport(Task):
         self._goal_mocap = int(m.body("goal").mocapid[0])
         self._prev_dist = np.zeros(sim.num_worlds)
         self._prev_gap = np.zeros((sim.num_worlds, self.n_agents))
+        self._drive = [_drive_map(m, sim.agent_ctrl_of[k], r) for k, r in enumerate(self.robots)]
 
     # --- state views ----------------------------------------------------------------------
     def payload_xy(self) -> np.ndarray:
@@ -269,6 +319,49 @@ class Transport(Task):
         along = (rel * ahead[:, None]).sum(-1) + h + self.agent_radii
         side = np.maximum(np.abs((rel * across[:, None]).sum(-1)) - h, 0.0)
         return np.hypot(along, side)
+
+    def drives(self) -> np.ndarray:
+        """[W, N, 2] each robot's commanded drive (the controls now in ``sim.ctrl``) as a
+        world-frame vector in units of its full push: a holonomic robot's actuator forces,
+        a wheeled one's mean wheel command along its heading."""
+        ctrl, yaw = self.sim.ctrl, self.sim.agent_yaw()
+        out = np.empty((self.sim.num_worlds, self.n_agents, 2))
+        for k, (ids, matrix) in enumerate(zip(self.sim.agent_ctrl_of, self._drive, strict=True)):
+            forward = ctrl[:, ids] @ matrix  # [W, 2] world-frame, or [W, 1] along the heading
+            if forward.shape[1] == 1:
+                forward = forward * np.stack([np.cos(yaw[:, k]), np.sin(yaw[:, k])], -1)
+            out[:, k] = forward
+        norm = np.linalg.norm(out, axis=-1, keepdims=True)
+        return out / np.maximum(norm, 1.0)
+
+    def pushes(self) -> np.ndarray:
+        """[W, N] each robot's goal-ward push on the payload, in units of its full push: 0
+        unless it touches the payload; then its drive's component into the payload along
+        the contact normal (at least 0) times that normal's component towards the goal
+        (at least 0). A frictionless contact transmits only the normal push, so this is the
+        share of a robot's full push that drives the payload towards the goal."""
+        h, centre, yaw = self.config.payload_half_size, self.payload_xy(), self.payload_yaw()
+        cos, sin = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        rel = self.sim.agent_pos() - centre[:, None]  # [W, N, 2]
+        local = np.stack(
+            [cos * rel[..., 0] + sin * rel[..., 1], -sin * rel[..., 0] + cos * rel[..., 1]], -1
+        )
+        out = local - np.clip(local, -h, h)  # from the footprint's nearest point, box frame
+        gap = np.linalg.norm(out, axis=-1)
+        normal_local = out / np.maximum(gap, 1e-9)[..., None]
+        normal = np.stack(  # outward, world frame
+            [
+                cos * normal_local[..., 0] - sin * normal_local[..., 1],
+                sin * normal_local[..., 0] + cos * normal_local[..., 1],
+            ],
+            -1,
+        )
+        ahead = self.goal_xy() - centre
+        ahead /= np.maximum(np.linalg.norm(ahead, axis=-1, keepdims=True), 1e-9)
+        touching = (gap > 0) & (gap <= self.agent_radii + TOUCH_TOLERANCE)
+        into = np.clip(-(self.drives() * normal).sum(-1), 0.0, 1.0)
+        goalward = np.maximum(-(normal * ahead[:, None]).sum(-1), 0.0)
+        return touching * into * goalward
 
     # --- hooks ----------------------------------------------------------------------------
     def reset(self, ids, rng):
@@ -302,6 +395,8 @@ class Transport(Task):
             closer = (self._prev_gap - gap).sum(axis=1)
             terms["approach"] = (c.approach_weight * closer).astype(np.float32)
             events["_gap"] = gap
+        if c.push_weight > 0:
+            terms["push"] = (c.push_weight * self.pushes().sum(axis=1)).astype(np.float32)
         return terms, events
 
     def update(self, events, rng):

@@ -12,17 +12,17 @@ scripted pusher (``transport_scripted``, 0.60 on these episodes) is a second ref
 not part of the rule.
 
 Each task version is piloted once, in its own folder, under this same rule:
-``transport-v1`` (failed: 0.00 and 0.04 against random's 0.00) and ``transport-v2`` (the
-``approach`` shaping term; the rule, unchanged from v1's, written down for v2 on
-2026-12-20 before any v2 run). The measure is successes, never the return, so the
-shaping does not count towards it. The code runs only its own version's pilot: ``check``
-refuses a folder named for another version, and a former version's table is rebuilt from
-its stored results alone.
+``transport-v1`` (failed: 0.00 and 0.04 against random's 0.00), ``transport-v2`` (the
+``approach`` shaping term; failed: 0.00 and 0.00) and ``transport-v3`` (the ``push`` term),
+the rule, unchanged from v1's, written down for each on 2026-12-20 before any of its runs.
+The measure is successes, never the return, so no shaping term counts towards it. The
+code runs only its own version's pilot: ``check`` refuses a folder named for another
+version, and a former version's table is rebuilt from its stored results alone.
 
 ``python -m training.experiments transport-pilot --budget default --seeds 0,1 --out
-results/pilot/transport-v2 --jobs 2 --commit`` runs it (resumable; v1's was the same with
-``--out results/pilot/transport-v1``); ``--table`` prints each seed's figures and the
-verdict from the stored results alone.
+results/pilot/transport-v3 --jobs 2 --commit`` runs it (resumable; v1's and v2's were the
+same with ``--out results/pilot/transport-v1`` and ``transport-v2``); ``--table`` prints
+each seed's figures and the verdict from the stored results alone.
 """
 
 from __future__ import annotations

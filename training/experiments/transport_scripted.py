@@ -5,10 +5,11 @@ physics figure behind the task.
 evaluation episodes (``eval_seed`` 12345, 4 disc robots, one world each, the current
 version's rules) with two policies and writes each episode's success (the payload's centre
 reached the goal) to ``results/pilot/<version>/references.json``; ``table`` rebuilds the
-README's table from that file alone. ``--rules N`` plays former version N's rules (its
-``former_versions`` overrides) and reads or writes that version's file. The reward terms
-do not change what a scripted policy does (v2 added only a reward term), so every version's
-successes are the same episodes':
+README's table from that file alone (from v3 the file also holds each reward term's mean
+episode sum). ``--rules N`` plays former version N's rules (its ``former_versions``
+overrides) and reads or writes that version's file. The reward terms do not change what a
+scripted policy does (v2 and v3 added only reward terms), so every version's successes are
+the same episodes':
 
 - ``random``: uniform-random forces, the pilot's random reference;
 - ``push``: every robot drives round the payload to a point behind it (as seen from the
@@ -92,12 +93,12 @@ def push_actions(env, obs: np.ndarray) -> np.ndarray:
     return _differential(direction.reshape(-1, 2), yaw.reshape(-1)).reshape(w, k, 2)
 
 
-def successes(
+def episode_terms(
     policy: str, seed: int = EVAL_SEED, robot: str = "disc", rules: dict | None = None
-) -> np.ndarray:
-    """Whether each of the ``EPISODES`` first episodes (one per world) played by the
-    scripted ``policy`` ended in a success (1) or at the time limit (0); ``rules``: task
-    config overrides (a former version's)."""
+) -> dict[str, np.ndarray]:
+    """Each reward term's sum over each of the ``EPISODES`` first episodes (one per world)
+    played by the scripted ``policy``, and ``successes``: whether it ended in a success (1)
+    or at the time limit (0); ``rules``: task config overrides (a former version's)."""
     import swarm_mj
 
     if policy not in POLICIES:
@@ -107,7 +108,7 @@ def successes(
     )
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
-    success = np.zeros(EPISODES)
+    sums: dict[str, np.ndarray] = {"successes": np.zeros(EPISODES)}
     open_ = np.ones(EPISODES, dtype=bool)
     for _ in range(env.config.max_steps):
         if policy == "random":
@@ -115,9 +116,19 @@ def successes(
         else:
             action = push_actions(env, obs)
         obs, _, terminated, truncated, info = env.step(action.astype(np.float32))
-        success += open_ * info["events"]["successes"]
+        sums["successes"] += open_ * info["events"]["successes"]
+        for name, values in info["reward_terms"].items():
+            sums[name] = sums.get(name, np.zeros(EPISODES)) + open_ * values
         open_ &= ~(terminated | truncated)
-    return success
+    return sums
+
+
+def successes(
+    policy: str, seed: int = EVAL_SEED, robot: str = "disc", rules: dict | None = None
+) -> np.ndarray:
+    """Whether each of the ``EPISODES`` first episodes played by the scripted ``policy``
+    ended in a success (1) or at the time limit (0) (``episode_terms``' ``successes``)."""
+    return episode_terms(policy, seed, robot, rules)["successes"]
 
 
 def references(rules_version: int | None = None) -> dict:
@@ -126,6 +137,7 @@ def references(rules_version: int | None = None) -> dict:
     import mujoco
 
     rules = version_rules(rules_version)
+    played = {p: episode_terms(p, rules=rules) for p in POLICIES}
     return {
         "task": version_name(rules_version),
         "episodes": EPISODES,
@@ -133,7 +145,11 @@ def references(rules_version: int | None = None) -> dict:
         "n_agents": 4,
         "robot": "disc",
         "mujoco": mujoco.__version__,
-        "successes": {p: successes(p, rules=rules).astype(int).tolist() for p in POLICIES},
+        "successes": {p: sums["successes"].astype(int).tolist() for p, sums in played.items()},
+        "term_means": {
+            p: {t: round(float(v.mean()), 4) for t, v in sums.items() if t != "successes"}
+            for p, sums in played.items()
+        },
     }
 
 
@@ -142,16 +158,20 @@ def table(path: Path = REFERENCES) -> list[str]:
     from training.evaluate import mean_interval
 
     data = json.loads(Path(path).read_text())
+    terms = data.get("term_means", {})  # the mean episode sum of each reward term (from v3)
+    names = sorted(next(iter(terms.values()), {}))
     lines = [
         f"Scripted references on {data['task']}, {data['episodes']} episodes of eval_seed "
-        f"{data['eval_seed']}, {data['n_agents']} {data['robot']} robots",
+        f"{data['eval_seed']}, {data['n_agents']} {data['robot']} robots"
+        + (" (reward terms: the mean episode sum)" if names else ""),
         "",
-        "| policy | success rate [95% interval] |",
-        "|---|---|",
+        "| policy | success rate [95% interval] |" + "".join(f" {n} |" for n in names),
+        "|---|---|" + "---:|" * len(names),
     ]
     for policy, values in data["successes"].items():
         mean, low, high = mean_interval(np.asarray(values, dtype=float))
-        lines.append(f"| {policy} | {mean:.2f} [{max(low, 0):.2f}, {min(high, 1):.2f}] |")
+        sums = "".join(f" {terms[policy][n]:.3f} |" for n in names)
+        lines.append(f"| {policy} | {mean:.2f} [{max(low, 0):.2f}, {min(high, 1):.2f}] |{sums}")
     return lines
 
 
