@@ -36,16 +36,15 @@ PINS = {
     ("pursuit", "square"): "976bcfb265e485fe",
     ("pursuit", "diffdrive"): "a9b83cd2b5f2fbee",
 }
-TRANSPORT_V1_PINS = {
-    "disc": "f7fb4d72fe7d9119",
-    "square": "1dea834a021a8061",
-    "diffdrive": "deb106791ed00533",
+TRANSPORT_FORMER_PINS = {
+    (1, "disc"): "f7fb4d72fe7d9119",
+    (1, "square"): "1dea834a021a8061",
+    (1, "diffdrive"): "deb106791ed00533",
+    (2, "disc"): "1c10aa2be3ddffac",
+    (2, "square"): "89d994f712c544dc",
+    (2, "diffdrive"): "c4ffc4c2bd1e8ada",
 }
-TRANSPORT_V2_PINS = {
-    "disc": "1c10aa2be3ddffac",
-    "square": "89d994f712c544dc",
-    "diffdrive": "c4ffc4c2bd1e8ada",
-}
+"""(version, robot): the hash under Transport's former version's rules."""
 
 
 def trajectory_hash(task: str, robot: str, **overrides) -> str:
@@ -80,20 +79,9 @@ def test_builtin_task_trajectory_unchanged(task, robot):
 @pytest.mark.skipif(
     mujoco.__version__ != PINNED_MUJOCO, reason=f"pins computed with mujoco {PINNED_MUJOCO}"
 )
-@pytest.mark.parametrize("robot", sorted(TRANSPORT_V1_PINS))
-def test_transport_v1_rules_trajectory_unchanged(robot):
+@pytest.mark.parametrize(("version", "robot"), sorted(TRANSPORT_FORMER_PINS))
+def test_transport_former_rules_trajectory_unchanged(version, robot):
     from swarm_mj.tasks.transport import Transport
 
-    rules = Transport.former_versions[1]
-    assert trajectory_hash("transport", robot, **rules) == TRANSPORT_V1_PINS[robot]
-
-
-@pytest.mark.skipif(
-    mujoco.__version__ != PINNED_MUJOCO, reason=f"pins computed with mujoco {PINNED_MUJOCO}"
-)
-@pytest.mark.parametrize("robot", sorted(TRANSPORT_V2_PINS))
-def test_transport_v2_rules_trajectory_unchanged(robot):
-    from swarm_mj.tasks.transport import Transport
-
-    rules = Transport.former_versions[2]
-    assert trajectory_hash("transport", robot, **rules) == TRANSPORT_V2_PINS[robot]
+    rules = Transport.former_versions[version]
+    assert trajectory_hash("transport", robot, **rules) == TRANSPORT_FORMER_PINS[version, robot]
