@@ -187,7 +187,6 @@ def policy_metadata(
     from swarm_mj.robots import robot_sha256
 
     comms = policy.comms
-    codec = comms.codec
     robot = (source or {}).get("robot") or {"robot": cfg.robot, "sha256": robot_sha256(cfg.robot)}
     graph = ActingGraph(policy)
     return {
@@ -200,13 +199,7 @@ def policy_metadata(
         "obs_dim": int(env.obs_dim),
         "obs_fields": _fields(getattr(env, "obs_fields", {})),
         "action": _action_layout(env.action_space),
-        "comms": {
-            "kind": cfg.comms,
-            "latent_dim": int(comms.latent_dim),
-            "standardised": bool(comms.standardise),
-            "max_set_size": None if codec is None else int(codec.max_set_size),
-            "codec": None if codec is None else {**codec.config, **_codec_source(codec)},
-        },
+        "comms": _comms_record(cfg, comms),
         "links": comms.links.to_dict(),
         "inputs": graph.input_names,
         "output": OUTPUT,
@@ -214,12 +207,30 @@ def policy_metadata(
         "train": cfg.to_dict(),
         "env": env.config_dict(),
         "source": {k: v for k, v in (source or {}).items() if k != "robot"},
-        "versions": {
-            "swarm_mj": swarm_mj.__version__,
-            "torch": torch.__version__,
-            "numpy": np.__version__,
-            "opset": OPSET,
-        },
+        "versions": _versions(),
+    }
+
+
+def _versions() -> dict[str, Any]:
+    """The versions that made the exported file."""
+    return {
+        "swarm_mj": swarm_mj.__version__,
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "opset": OPSET,
+    }
+
+
+def _comms_record(cfg: TrainConfig, comms: Any) -> dict[str, Any]:
+    """The exported file's ``comms``: the variant, the latent's size and standardisation,
+    and the frozen codec's config and source (None without one)."""
+    codec = comms.codec
+    return {
+        "kind": cfg.comms,
+        "latent_dim": int(comms.latent_dim),
+        "standardised": bool(comms.standardise),
+        "max_set_size": None if codec is None else int(codec.max_set_size),
+        "codec": None if codec is None else {**codec.config, **_codec_source(codec)},
     }
 
 
@@ -232,7 +243,7 @@ def team_metadata(
     observation and action layouts and its inputs and output in the one graph."""
     from training.checkpoint import robot_record
 
-    comms, codec = team.comms, team.comms.codec
+    comms = team.comms
     robot = (source or {}).get("robot")
     if not (robot and robot.get("kinds")):  # a run from before each kind was recorded
         robot = robot_record(cfg)
@@ -262,13 +273,7 @@ def team_metadata(
             "fields": _fields(env.message_fields),
             "kind_features": env.kind_features.tolist(),
         },
-        "comms": {
-            "kind": cfg.comms,
-            "latent_dim": int(comms.latent_dim),
-            "standardised": bool(comms.standardise),
-            "max_set_size": None if codec is None else int(codec.max_set_size),
-            "codec": None if codec is None else {**codec.config, **_codec_source(codec)},
-        },
+        "comms": _comms_record(cfg, comms),
         "links": comms.links.to_dict(),
         "inputs": graph.input_names,
         "outputs": graph.output_names,
@@ -276,12 +281,7 @@ def team_metadata(
         "train": cfg.to_dict(),
         "env": env.config_dict(),
         "source": {k: v for k, v in (source or {}).items() if k != "robot"},
-        "versions": {
-            "swarm_mj": swarm_mj.__version__,
-            "torch": torch.__version__,
-            "numpy": np.__version__,
-            "opset": OPSET,
-        },
+        "versions": _versions(),
     }
 
 
