@@ -14,6 +14,7 @@ from __future__ import annotations
 import _thread
 import contextlib
 import errno
+import os
 import sys
 import time
 from collections.abc import Iterator
@@ -110,6 +111,46 @@ def ctrl_c_never_lost() -> Iterator[None]:
             if not pending:
                 break
             time.sleep(0.001)
+
+
+def command_started() -> str | None:
+    """The name of this project's command that the interpreter was started as, as its
+    messages name it (``swarm-mj``, or ``python -m MODULE`` of a module of ``swarm_mj`` or
+    ``training``), or None for any other program (one that imports swarm_mj itself)."""
+    if sys.argv and sys.argv[0].rsplit("/", 1)[-1] == "swarm-mj":
+        return "swarm-mj"
+    argv = getattr(sys, "orig_argv", [])
+    if sys.argv[:1] == ["-m"] and "-m" in argv[:-1]:  # while ``-m`` imports its packages
+        module = argv[argv.index("-m") + 1]
+        if module == "swarm_mj.cli":
+            return "swarm-mj"
+        if module.split(".")[0] in ("swarm_mj", "training"):
+            return f"python -m {module}"
+    return None
+
+
+def end_a_starting_command_on_ctrl_c() -> None:
+    """When one of this project's commands is starting (``command_started``), make a
+    ``KeyboardInterrupt`` that no ``run_reporting`` catches (one during the seconds of
+    imports before the command's own reporting is in place) end it as ``run_reporting``
+    ends one: one line, exit 130, no traceback. Any other program keeps Python's
+    behaviour. Installed once, at the top of ``swarm_mj`` and ``training``."""
+    prog = command_started()
+    previous = sys.excepthook
+    if prog is None or getattr(previous, "ends_a_starting_command", False):
+        return
+
+    def hook(kind, value, traceback) -> None:
+        if not issubclass(kind, KeyboardInterrupt):
+            previous(kind, value, traceback)
+            return
+        print(f"{prog}: interrupted (Ctrl-C) while starting; nothing was written", file=sys.stderr)
+        for stream in (sys.stdout, sys.stderr):
+            stream.flush()
+        os._exit(EXIT_INTERRUPTED)  # Python would kill itself with SIGINT: -2, not 130
+
+    hook.ends_a_starting_command = True  # type: ignore[attr-defined]
+    sys.excepthook = hook
 
 
 def run_reporting(prog: str, call, *, user_errors: tuple[type[BaseException], ...] = ()) -> int:

@@ -397,6 +397,55 @@ def test_ctrl_c_of_a_real_process_exits_130(tmp_path):
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
 
 
+SCRIPT = Path(sys.executable).with_name("swarm-mj")
+"""The console script of this environment's install."""
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        [sys.executable, "-m", "swarm_mj.cli", "info"],
+        [sys.executable, "-m", "training.train", "--help"],  # imports torch before swarm_mj
+        pytest.param(
+            [str(SCRIPT), "info"],
+            marks=pytest.mark.skipif(not SCRIPT.exists(), reason="no console script here"),
+        ),
+    ],
+)
+def test_ctrl_c_while_a_command_imports_is_one_line_exit_130(command):
+    """``import swarm_mj`` takes about a second (mujoco, gymnasium): a Ctrl-C then, before
+    the command's own reporting is in place, still ends it with one line and 130."""
+    proc = subprocess.Popen(
+        command,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    subprocess.run(["sleep", "0.35"])  # past the interpreter's start, inside the imports
+    proc.send_signal(2)
+    err = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 130, err
+    assert err.strip().endswith("interrupted (Ctrl-C) while starting; nothing was written"), err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_only_this_projects_commands_end_a_starting_ctrl_c(monkeypatch):
+    from swarm_mj.errors import command_started, end_a_starting_command_on_ctrl_c
+
+    monkeypatch.setattr(sys, "excepthook", sys.__excepthook__)
+    monkeypatch.setattr(sys, "argv", ["my_experiment.py"])
+    assert command_started() is None
+    end_a_starting_command_on_ctrl_c()
+    assert sys.excepthook is sys.__excepthook__  # a program of its own keeps Python's
+    monkeypatch.setattr(sys, "argv", ["/somewhere/bin/swarm-mj", "train"])
+    assert command_started() == "swarm-mj"
+    end_a_starting_command_on_ctrl_c()
+    hook = sys.excepthook
+    assert hook.ends_a_starting_command
+    end_a_starting_command_on_ctrl_c()
+    assert sys.excepthook is hook  # once
+
+
 def test_a_ctrl_c_python_would_drop_still_stops_the_command(capsys):
     """A SIGINT that lands in a weakref callback (importlib runs one at the end of every
     import) or a ``__del__`` is printed as "Exception ignored" and dropped by Python: the
