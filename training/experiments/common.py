@@ -113,6 +113,20 @@ SMOKE_TRAIN = dict(
     max_set_size=16,
 )
 
+DEFAULT_PRESET_TRAIN = dict(
+    preset="default",
+    width=64,
+    minibatch_size=6400,
+    lr=2e-3,
+    threads=1,
+    eval_every=39,
+    eval_episodes=100,
+    checkpoint_every=10,
+    precision="auto",
+)
+"""The ``default`` budgets' training: the trainer's default preset, the fields that time to
+result chose written out (see the ``default`` budget)."""
+
 BUDGETS: dict[str, Budget] = {
     "smoke": Budget(
         "smoke",
@@ -173,17 +187,18 @@ BUDGETS: dict[str, Budget] = {
         "default",
         seeds=(0, 1, 2),
         steps=2_000_000,
-        train=dict(
-            preset="default",
-            width=64,
-            minibatch_size=6400,
-            lr=2e-3,
-            threads=1,
-            eval_every=39,
-            eval_episodes=100,
-            checkpoint_every=10,
-            precision="auto",
-        ),
+        train=DEFAULT_PRESET_TRAIN,
+        pretrain=dict(iters=15000, rollout_envs=64, rollout_steps=15625),
+    ),
+    # the default's equivalent of the suite's 2M steps: the env steps the default preset
+    # trains in the wall time the reference (the suite's settings) takes for 2M, on
+    # Discovery with no comms (training.time_to_return.budget_in_steps over the lone jobs
+    # of results/speed/amd-f25-m17: 539 s buy 7,398,400 steps); the pilots' longer budget
+    "default-equivalent": Budget(
+        "default-equivalent",
+        seeds=(0, 1, 2),
+        steps=7_398_400,
+        train=DEFAULT_PRESET_TRAIN,
         pretrain=dict(iters=15000, rollout_envs=64, rollout_steps=15625),
     ),
     "paper": Budget(

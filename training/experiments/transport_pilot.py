@@ -15,7 +15,10 @@ Each task version is piloted once, in its own folder, under this same rule:
 ``transport-v1`` (failed: 0.00 and 0.04 against random's 0.00), ``transport-v2`` (the
 ``approach`` shaping term; failed: 0.00 and 0.00) and ``transport-v3`` (the ``push`` term),
 the rule, unchanged from v1's, written down for each on 2026-12-20 before any of its runs.
-The measure is successes, never the return, so no shaping term counts towards it. The
+The measure is successes, never the return, so no shaping term counts towards it.
+``--budget default-equivalent`` (7.4M env steps, the default's equivalent of the suite's 2M
+steps; pre-registered for v3 after its 2M pilot failed) asks the same question at a
+larger budget, in its own folder beside the version's ``default`` one. The
 code runs only its own version's pilot: ``check`` refuses a folder named for another
 version, and a former version's table is rebuilt from its stored results alone.
 
@@ -46,6 +49,8 @@ from training.experiments.common import (
 NAME = "transport-pilot"
 TITLE = "Transport learnability pilot"
 TASK = "transport"
+PILOT_BUDGETS = ("pilot", "default", "default-equivalent")
+"""The budgets a version's pilot runs under (each in its own folder of the version's)."""
 MARGIN = 0.25
 """Success rate over the random policy's that a seed must reach (fixed before running)."""
 SEED_MAJOR = False
@@ -69,7 +74,7 @@ def check(root: Path, budget: Budget) -> None:
     """The pilot's folder names the task version its runs compute."""
     from swarm_mj.tasks.transport import Transport
 
-    if budget.name in ("pilot", "default") and root.parent.name != Transport.version:
+    if budget.name in PILOT_BUDGETS and root.parent.name != Transport.version:
         raise ExperimentError(
             f"this code is {Transport.version}, but --out names {root.parent.name}: run the "
             f"pilot with --out results/pilot/{Transport.version}"
