@@ -26,7 +26,14 @@ from typing import Any
 
 import numpy as np
 
-from swarm_mj.bench import EPISODE_STEPS, VMAS_PEERS, machine, measure
+from swarm_mj.bench import (
+    EPISODE_STEPS,
+    VMAS_PEERS,
+    machine,
+    measure,
+    vmas_available,
+    vmas_stepper,
+)
 
 Stepper = Callable[[], object]
 
@@ -145,41 +152,15 @@ def run_cpu(task: str, robot: str, sizes: list[int], seconds: float) -> None:
 
 
 def vmas_gpu_stepper(scenario: str, num_envs: int, device: str) -> Stepper | None:
-    """VMAS on ``device`` (random actions, every world reset when all are done, as they
-    end together at the time limit), or None when VMAS or a CUDA torch is missing."""
-    try:
-        import torch
-        import vmas
-    except ImportError:
+    """VMAS on ``device`` (``swarm_mj.bench.vmas_stepper``: random actions, done worlds
+    reset), or None when VMAS or a CUDA torch is missing."""
+    if not vmas_available():
         return None
+    import torch
+
     if device.startswith("cuda") and not torch.cuda.is_available():
         return None
-    env = vmas.make_env(
-        scenario,
-        num_envs=num_envs,
-        device=device,
-        continuous_actions=True,
-        seed=0,
-        n_agents=4,
-        max_steps=EPISODE_STEPS,
-    )
-    env.reset()
-    gen = torch.Generator(device=device).manual_seed(0)
-    shape = (num_envs, env.get_agent_action_size(env.agents[0]))
-    pool = [
-        [torch.rand(shape, generator=gen, device=device) * 2 - 1 for _ in env.agents]
-        for _ in range(16)
-    ]
-    counter = iter(range(10**12))
-
-    def step() -> None:
-        _, _, dones, _ = env.step(pool[next(counter) % len(pool)])
-        if bool(dones.all()):
-            env.reset()
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
-
-    return step
+    return vmas_stepper(scenario, num_envs, 4, EPISODE_STEPS, device)[1]
 
 
 def run_gpu(task: str, robot: str, device: str, sizes: list[int], seconds: float, budget: float):
