@@ -234,6 +234,22 @@ def test_push_term_is_its_weight_times_the_teams_pushes():
     assert total > 0.5 * 10 * env.n_agents * task.config.push_weight  # they stay on the face
 
 
+def test_a_mixed_teams_drives_are_each_kinds_own():
+    env = swarm_mj.make_env("transport", num_envs=2, robot="disc:2,diffdrive:2", seed=1)
+    env.reset()
+    full = {
+        g: np.ones((2, len(agents), env.group_action_spaces[g].shape[-1]), np.float32)
+        for g, agents in env.groups.items()
+    }
+    _, _, _, _, info = env.step(full)
+    drives, yaw = env.task.drives(), env.sim.agent_yaw()
+    disc, wheeled = env.groups["disc"], env.groups["diffdrive"]
+    np.testing.assert_allclose(drives[:, disc], np.sqrt(0.5), atol=1e-9)  # x and y at full
+    heading = np.stack([np.cos(yaw[:, wheeled]), np.sin(yaw[:, wheeled])], -1)
+    np.testing.assert_allclose(drives[:, wheeled], heading, atol=1e-9)  # both wheels forward
+    assert info["reward_terms"]["push"].shape == (2,)
+
+
 def test_state_round_trip_replays_exactly():
     env = swarm_mj.make_env("transport", num_envs=2, seed=5, max_steps=30)
     env.reset()

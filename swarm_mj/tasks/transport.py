@@ -203,12 +203,13 @@ class TransportConfig(TaskConfig):
     }
 
 
-def _drive_map(model: mujoco.MjModel, actuators: np.ndarray, robot: RobotModel) -> np.ndarray:
+def _drive_map(
+    model: mujoco.MjModel, actuators: np.ndarray, robot: RobotModel, force: float
+) -> np.ndarray:
     """The matrix that takes one robot's controls to its drive in units of its full push
-    (``push_force``): [act_dim, 2] world-frame force of a holonomic robot (each actuator's
-    gear along its root slide, x or y); [2, 1] the mean of a wheeled robot's two wheel
-    commands over their bound (its forward drive, along its heading)."""
-    force = push_force(robot)
+    ``force`` (``push_force``): [act_dim, 2] world-frame force of a holonomic robot (each
+    actuator's gear along its root slide, x or y); [2, 1] the mean of a wheeled robot's two
+    wheel commands over their bound (its forward drive, along its heading)."""
     if not robot.holonomic:
         bound = np.maximum(np.abs(robot.ctrl_low), np.abs(robot.ctrl_high))[:2]
         return (0.5 / bound)[:, None]
@@ -289,7 +290,10 @@ class Transport(Task):
         self._goal_mocap = int(m.body("goal").mocapid[0])
         self._prev_dist = np.zeros(sim.num_worlds)
         self._prev_gap = np.zeros((sim.num_worlds, self.n_agents))
-        self._drive = [_drive_map(m, sim.agent_ctrl_of[k], r) for k, r in enumerate(self.robots)]
+        forces = {id(r): push_force(r) for r in self.robots}  # one compile per kind
+        self._drive = [
+            _drive_map(m, sim.agent_ctrl_of[k], r, forces[id(r)]) for k, r in enumerate(self.robots)
+        ]
 
     # --- state views ----------------------------------------------------------------------
     def payload_xy(self) -> np.ndarray:
