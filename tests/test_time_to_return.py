@@ -4,6 +4,8 @@ wall-clock rule, and ``bench_train --time-to-return`` measures and tabulates fro
 from __future__ import annotations
 
 import json
+import subprocess
+from pathlib import Path
 
 from training import time_to_return as ttr
 from training import train as train_cli
@@ -168,3 +170,24 @@ def test_the_quality_table_compares_each_budget_run_with_the_references_2m_retur
     # bound is 8 - 0.58 = 7.42
     assert "| 8.00 [7.42, 8.58] | - |" in rows[ttr.REFERENCE]
     assert rows["good"].endswith("| kept |") and rows["bad"].endswith("| dropped |")
+
+
+def test_commit_result_commits_a_file_given_relative_to_the_callers_folder(tmp_path, monkeypatch):
+    from training.time_to_return import commit_result
+
+    repo = tmp_path / "repo"
+    (repo / "results" / "speed" / "cpu").mkdir(parents=True)
+    git = ["git", "-C", str(repo)]
+    subprocess.run([*git, "init", "-q"], check=True)
+    subprocess.run([*git, "config", "user.email", "t@example.org"], check=True)
+    subprocess.run([*git, "config", "user.name", "t"], check=True)
+    (repo / "results" / "speed" / "cpu" / "job.json").write_text("{}\n")
+    (repo / "unrelated.txt").write_text("not this\n")
+    subprocess.run([*git, "add", "unrelated.txt"], check=True)  # staged, must stay out
+    monkeypatch.chdir(repo)
+    assert commit_result(Path("results/speed/cpu/job.json"), "results: one job")
+    shown = subprocess.run(
+        [*git, "show", "--name-only", "--format=%s", "HEAD"], capture_output=True, text=True
+    ).stdout.split()
+    assert shown[:3] == ["results:", "one", "job"] and shown[3:] == ["results/speed/cpu/job.json"]
+    assert not commit_result(Path("results/speed/cpu/missing.json"), "results: none")

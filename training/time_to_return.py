@@ -341,6 +341,21 @@ def budget_in_steps(
     return round(budget, 1), int(iterations) * per_iteration
 
 
+def commit_result(path: Path, message: str) -> bool:
+    """``--commit``: one finished job's file committed alone (best effort: a failed git
+    command is printed and the jobs go on). Git runs in the file's folder, so it finds the
+    repository that holds it; the path is absolute, as that folder is not the caller's."""
+    path = path.resolve()
+    for argv in (["add", "--", str(path)], ["commit", "-q", "-m", message, "--", str(path)]):
+        done = subprocess.run(
+            ["git", *argv], capture_output=True, text=True, check=False, cwd=path.parent
+        )
+        if done.returncode != 0:
+            print(f"--commit: git {argv[0]} failed: {done.stderr.strip()}", flush=True)
+            return False
+    return True
+
+
 def measure(
     root: Path,
     configs: list[str],
@@ -388,12 +403,7 @@ def measure(
                 flush=True,
             )
             if commit:
-                message = f"results: speed {cpu}/{job.name}"
-                for argv in (
-                    ["add", "--", str(path)],
-                    ["commit", "-q", "-m", message, "--", str(path)],
-                ):
-                    subprocess.run(["git", *argv], check=False, cwd=root)
+                commit_result(path, f"results: speed {cpu}/{job.name}")
 
     jobs = [
         SpeedJob(
