@@ -363,6 +363,26 @@ def test_bf16_update_is_deterministic_and_resumes_bit_for_bit(tmp_path):
     assert not all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_linear_lr_schedule_steps_down_and_resumes_bit_for_bit(tmp_path):
+    cfg = tiny(comms="none", lr_schedule="linear", steps=4 * ITERATION, checkpoint_every=1)
+    assert [cfg.lr_at(k) for k in range(4)] == [cfg.lr * f for f in (1.0, 0.75, 0.5, 0.25)]
+    assert tiny().lr_schedule == "constant" and tiny().lr_at(3) == tiny().lr
+    whole, split, constant = tmp_path / "whole", tmp_path / "split", tmp_path / "constant"
+    train_cli.train(cfg, whole, progress=False)
+    # the same run stopped after its second iteration, then resumed with the same steps
+    train_cli.train(cfg, split, progress=False, stop_after=lambda row: row["iteration"] == 2)
+    train_cli.train(cfg, split, resume=True, progress=False)
+    a, b = _params(whole), _params(split)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    rows = [json.loads(line) for line in (whole / "metrics.jsonl").open()]
+    assert [r["lr"] for r in rows] == [cfg.lr_at(k) for k in range(4)]
+    train_cli.train(dataclasses.replace(cfg, lr_schedule="constant"), constant, progress=False)
+    c = _params(constant)
+    assert not all(torch.equal(a[k], c[k]) for k in a)  # the schedule changed the updates
+    with pytest.raises(ConfigError, match="lr_schedule must be one of constant, linear"):
+        tiny(lr_schedule="cosine")
+
+
 def test_auto_precision_is_resolved_when_the_config_is_built(monkeypatch):
     # the saved config must name what ran, so a resume on another CPU keeps the precision
     from training import config as config_module

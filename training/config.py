@@ -28,6 +28,7 @@ DEVICE = re.compile(r"cuda(:\d+)?")
 """A Warp GPU device name (``cpu`` is the other); whether it exists is checked when the env
 is built."""
 PRECISIONS = ("fp32", "bf16")
+LR_SCHEDULES = ("constant", "linear")
 AUTO = "auto"
 
 
@@ -138,6 +139,11 @@ class TrainConfig:
     threshold return in 0.32x (no comms) and 0.37x (frozen agnostic codec) of the suite's
     wall time, where 4e-3, the first default of this width, took 0.45x and 0.77x
     (``d-lr2e-3`` in results/speed/, docs/speed.md)."""
+    lr_schedule: str = "constant"
+    """constant: ``lr`` throughout. linear: from ``lr`` at the first iteration down by
+    equal steps towards 0 at ``steps`` (CleanRL's ``anneal_lr``: iteration k of n updates at
+    lr x (1 - k / n)), a function of the iteration alone, so a resume continues it; a resume
+    that changes ``steps`` changes the rest of the schedule."""
     adam_eps: float = 1e-5
     """Adam epsilon (CleanRL's value; RLlib's torch default is 1e-8)."""
     gamma: float = 0.99
@@ -211,6 +217,10 @@ class TrainConfig:
                 f"precision must be fp32, bf16 or auto, got {self.precision!r}",
             ),
             (
+                self.lr_schedule in LR_SCHEDULES,
+                f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {self.lr_schedule!r}",
+            ),
+            (
                 self.comms != "agnostic" or self.codec is not None,
                 "--comms agnostic needs --codec PATH (a codec written by swarm-mj pretrain)",
             ),
@@ -276,6 +286,12 @@ class TrainConfig:
         """Whole iterations that fit in ``steps`` (at least one): the budget is never
         exceeded, so 2M steps at 12800 per iteration is 156 iterations (1,996,800 steps)."""
         return max(1, self.steps // self.batch_env_steps)
+
+    def lr_at(self, iteration: int) -> float:
+        """The Adam step size of 0-based ``iteration`` (``lr_schedule``)."""
+        if self.lr_schedule == "linear":
+            return self.lr * (1.0 - iteration / self.num_iterations)
+        return self.lr
 
     @property
     def trains_codec(self) -> bool:
@@ -395,7 +411,12 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
         parser,
         TrainConfig,
         title="config (TrainConfig fields)",
-        choices={"comms": COMMS, "precision": (*PRECISIONS, AUTO), "backend": BACKENDS},
+        choices={
+            "comms": COMMS,
+            "precision": (*PRECISIONS, AUTO),
+            "backend": BACKENDS,
+            "lr_schedule": LR_SCHEDULES,
+        },
         metavars={"codec": "PATH", "device": "{cpu,cuda,cuda:N}"},
     )
 

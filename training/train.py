@@ -191,6 +191,9 @@ def _train(
 
         # --- update, group by group: values in one batched pass, GAE, then the PPO epochs
         t_update = time.perf_counter()
+        if cfg.lr_schedule != "constant":  # a constant lr stays as Adam was built with it
+            for param_group in optimizer.param_groups:
+                param_group["lr"] = cfg.lr_at(iteration)
         stats: dict[str, dict[str, float]] = {}
         for group, policy in team.policies.items():
             storage, kl_used = storages[group], kl_coeffs[group]
@@ -214,6 +217,7 @@ def _train(
             "step": global_step,
             **episodes,
             "reward_per_step": float(rewards.mean()),
+            **({"lr": cfg.lr_at(iteration)} if cfg.lr_schedule != "constant" else {}),
             **_group_stats(team, stats),
             "rollout_sps": B * T / rollout_time,
             "update_sps": B * T / update_time,

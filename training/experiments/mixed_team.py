@@ -46,6 +46,11 @@ ENGINE = ("backend", "device")
 default, the C engine on the CPU, as they did before these fields existed, so their stored
 results keep their spec."""
 
+ADDED_LATER = {"lr_schedule": "constant"}
+"""TrainConfig fields that came after the check's first runs, with the value those runs
+had: written out only once the default differs from it, so stored results keep their
+spec until a new default makes them another configuration."""
+
 
 def label(team: str) -> str:
     """``disc:2,diffdrive:2`` -> ``disc2-diffdrive2`` (a folder name)."""
@@ -59,8 +64,11 @@ def default_preset(budget: Budget) -> dict[str, Any]:
     folder of an older default instead of mixing it with the new one."""
     defaults = {}
     for f in dataclasses.fields(TrainConfig):
-        if f.name not in (*IDENTITY, *ENGINE) and f.name not in budget.train:
-            defaults[f.name] = f.default
+        if f.name in (*IDENTITY, *ENGINE) or f.name in budget.train:
+            continue
+        if f.name in ADDED_LATER and f.default == ADDED_LATER[f.name]:
+            continue
+        defaults[f.name] = f.default
     return defaults
 
 
