@@ -9,12 +9,11 @@ __version__ = "0.1.0"
 if not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
-from swarm_mj.errors import ctrl_c_never_lost, end_a_starting_command_on_ctrl_c  # noqa: E402
+from swarm_mj.errors import command_imports  # noqa: E402
 
-end_a_starting_command_on_ctrl_c()  # a command's Ctrl-C during the imports below: one line
-# the seconds of imports below (mujoco, gymnasium) end every module's import in a callback
-# where Python drops a KeyboardInterrupt: a Ctrl-C then would be lost (the command runs on)
-with ctrl_c_never_lost():
+# the seconds of imports below (mujoco, gymnasium): a Ctrl-C in them is never lost (Python
+# drops one that lands in an import's callback) and stops a starting command with one line
+with command_imports():
     from swarm_mj.env import SwarmEnv, make_env
     from swarm_mj.gym_register import register_envs
 

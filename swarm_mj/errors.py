@@ -14,8 +14,9 @@ from __future__ import annotations
 import _thread
 import contextlib
 import errno
-import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -129,28 +130,39 @@ def command_started() -> str | None:
     return None
 
 
-def end_a_starting_command_on_ctrl_c() -> None:
-    """When one of this project's commands is starting (``command_started``), make a
-    ``KeyboardInterrupt`` that no ``run_reporting`` catches (one during the seconds of
-    imports before the command's own reporting is in place) end it as ``run_reporting``
-    ends one: one line, exit 130, no traceback. Any other program keeps Python's
-    behaviour. Installed once, at the top of ``swarm_mj`` and ``training``."""
-    prog = command_started()
-    previous = sys.excepthook
-    if prog is None or getattr(previous, "ends_a_starting_command", False):
-        return
+@contextlib.contextmanager
+def command_imports() -> Iterator[None]:
+    """Around the seconds of imports at the top of ``swarm_mj`` and ``training``: a Ctrl-C
+    in them ends a starting command of this project (``command_started``) as
+    ``run_reporting`` ends one, one line and exit 130 (its ``run_reporting`` is not in place
+    yet); any other program gets its ``KeyboardInterrupt``. A Python would drop there (see
+    ``ctrl_c_never_lost``) is raised again inside the block, and one that a C extension's
+    import turned into an ``ImportError`` (numpy's does) still counts as the Ctrl-C."""
+    seen: list[int] = []
+    previous = signal.getsignal(signal.SIGINT)
+    # only Python's own handler, in the thread that gets signals
+    watch = previous is signal.default_int_handler and (
+        threading.current_thread() is threading.main_thread()
+    )
 
-    def hook(kind, value, traceback) -> None:
-        if not issubclass(kind, KeyboardInterrupt):
-            previous(kind, value, traceback)
-            return
+    def interrupt(signum: int, frame: Any) -> None:
+        seen.append(signum)
+        signal.default_int_handler(signum, frame)
+
+    if watch:
+        signal.signal(signal.SIGINT, interrupt)
+    try:
+        with ctrl_c_never_lost():
+            yield
+    except (KeyboardInterrupt, ImportError) as err:
+        prog = command_started()  # inside a package's import ``-m`` still shows in argv
+        if prog is None or (isinstance(err, ImportError) and not seen):
+            raise
         print(f"{prog}: interrupted (Ctrl-C) while starting; nothing was written", file=sys.stderr)
-        for stream in (sys.stdout, sys.stderr):
-            stream.flush()
-        os._exit(EXIT_INTERRUPTED)  # Python would kill itself with SIGINT: -2, not 130
-
-    hook.ends_a_starting_command = True  # type: ignore[attr-defined]
-    sys.excepthook = hook
+        raise SystemExit(EXIT_INTERRUPTED) from None
+    finally:
+        if watch and signal.getsignal(signal.SIGINT) is interrupt:
+            signal.signal(signal.SIGINT, previous)
 
 
 def run_reporting(prog: str, call, *, user_errors: tuple[type[BaseException], ...] = ()) -> int:

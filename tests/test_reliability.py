@@ -405,45 +405,51 @@ SCRIPT = Path(sys.executable).with_name("swarm-mj")
     "command",
     [
         [sys.executable, "-m", "swarm_mj.cli", "info"],
-        [sys.executable, "-m", "training.train", "--help"],  # imports torch before swarm_mj
+        [sys.executable, "-m", "training.train", "--help"],  # torch under training's guard
         pytest.param(
             [str(SCRIPT), "info"],
             marks=pytest.mark.skipif(not SCRIPT.exists(), reason="no console script here"),
         ),
     ],
 )
-def test_ctrl_c_while_a_command_imports_is_one_line_exit_130(command):
-    """``import swarm_mj`` takes about a second (mujoco, gymnasium): a Ctrl-C then, before
-    the command's own reporting is in place, still ends it with one line and 130."""
-    proc = subprocess.Popen(
-        command,
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
-    subprocess.run(["sleep", "0.35"])  # past the interpreter's start, inside the imports
-    proc.send_signal(2)
-    err = proc.communicate(timeout=60)[1]
-    assert proc.returncode == 130, err
-    assert err.strip().endswith("interrupted (Ctrl-C) while starting; nothing was written"), err
-    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+def test_ctrl_c_while_a_command_starts_is_one_line_exit_130(command):
+    """``import swarm_mj`` (mujoco, gymnasium) and torch take a second or more: a Ctrl-C
+    then, before the command's own reporting is in place, still ends it with one line and
+    130. The signal goes at a delay inside the imports on these machines; a command that
+    finished before it is tried again with a shorter one."""
+    for delay in (0.35, 0.2, 0.1):
+        proc = subprocess.Popen(
+            command,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        )
+        subprocess.run(["sleep", str(delay)])
+        if proc.poll() is not None:  # done before the signal: too fast a machine for it
+            proc.communicate()
+            continue
+        proc.send_signal(2)
+        err = proc.communicate(timeout=60)[1]
+        assert proc.returncode == 130, err
+        assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+        assert "interrupted (Ctrl-C)" in err, err
+        return
+    pytest.skip("every try finished before its signal")
 
 
-def test_only_this_projects_commands_end_a_starting_ctrl_c(monkeypatch):
-    from swarm_mj.errors import command_started, end_a_starting_command_on_ctrl_c
+def test_a_program_of_its_own_gets_its_keyboard_interrupt(monkeypatch):
+    from swarm_mj.errors import command_imports, command_started
 
-    monkeypatch.setattr(sys, "excepthook", sys.__excepthook__)
     monkeypatch.setattr(sys, "argv", ["my_experiment.py"])
     assert command_started() is None
-    end_a_starting_command_on_ctrl_c()
-    assert sys.excepthook is sys.__excepthook__  # a program of its own keeps Python's
+    with pytest.raises(KeyboardInterrupt), command_imports():
+        raise KeyboardInterrupt
     monkeypatch.setattr(sys, "argv", ["/somewhere/bin/swarm-mj", "train"])
     assert command_started() == "swarm-mj"
-    end_a_starting_command_on_ctrl_c()
-    hook = sys.excepthook
-    assert hook.ends_a_starting_command
-    end_a_starting_command_on_ctrl_c()
-    assert sys.excepthook is hook  # once
+    with pytest.raises(SystemExit) as stop, command_imports():
+        raise KeyboardInterrupt
+    assert stop.value.code == 130
 
 
 def test_a_ctrl_c_python_would_drop_still_stops_the_command(capsys):

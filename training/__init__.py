@@ -1,6 +1,8 @@
 """The trainer, its experiments and benchmarks (``python -m training.MODULE``)."""
 
-from swarm_mj.errors import end_a_starting_command_on_ctrl_c
+from swarm_mj.errors import command_imports  # imports swarm_mj: mujoco, gymnasium
 
-# ``python -m training.X`` imports torch before swarm_mj: a Ctrl-C then is one line and 130
-end_a_starting_command_on_ctrl_c()
+# torch's second of imports, under the same guard as swarm_mj's: ``python -m training.X``
+# stopped by a Ctrl-C while it starts is one line and exit 130, not a traceback
+with command_imports():
+    import torch  # noqa: F401
