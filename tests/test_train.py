@@ -383,6 +383,21 @@ def test_linear_lr_schedule_steps_down_and_resumes_bit_for_bit(tmp_path):
         tiny(lr_schedule="cosine")
 
 
+def test_a_saved_config_keeps_the_values_of_fields_it_predates(tmp_path):
+    from training.checkpoint import config_differences
+    from training.config import FIELDS_ADDED
+
+    old = {k: v for k, v in tiny().to_dict().items() if k not in FIELDS_ADDED}
+    saved = TrainConfig.from_saved(old)
+    assert {k: getattr(saved, k) for k in FIELDS_ADDED} == FIELDS_ADDED
+    # a checkpoint from before lr_schedule ran constant: a linear config now is another run
+    linear = {**tiny().to_dict(), "lr_schedule": "linear"}
+    assert config_differences(old, linear) == [
+        "lr_schedule 'constant' in the checkpoint, 'linear' in the config"
+    ]
+    assert config_differences(old, tiny().to_dict()) == []
+
+
 def test_auto_precision_is_resolved_when_the_config_is_built(monkeypatch):
     # the saved config must name what ran, so a resume on another CPU keeps the precision
     from training import config as config_module

@@ -319,9 +319,12 @@ def _plain(config: dict[str, Any]) -> dict[str, Any]:
 def config_differences(
     ckpt_config: dict[str, Any], config: dict[str, Any], ignore: tuple[str, ...] = NOT_DECIDING
 ) -> list[str]:
-    """'field: value in the checkpoint, value now' for every field both records hold (a
-    field newer than the checkpoint is not in it) that decides the run and differs."""
-    saved, now = _plain(ckpt_config), _plain(config)
+    """'field: value in the checkpoint, value now' for every field both records hold that
+    decides the run and differs; a field newer than the checkpoint counts as the value runs
+    had before it existed (``FIELDS_ADDED``), so a later default cannot slip into a resume."""
+    from training.config import FIELDS_ADDED
+
+    saved, now = _plain({**FIELDS_ADDED, **ckpt_config}), _plain(config)
     return [
         f"{key} {saved[key]!r} in the checkpoint, {now[key]!r} in the config"
         for key in sorted(saved.keys() & now.keys())

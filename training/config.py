@@ -29,6 +29,10 @@ DEVICE = re.compile(r"cuda(:\d+)?")
 is built."""
 PRECISIONS = ("fp32", "bf16")
 LR_SCHEDULES = ("constant", "linear")
+FIELDS_ADDED: dict[str, Any] = {"backend": "c", "device": "cpu", "lr_schedule": "constant"}
+"""TrainConfig fields newer than some saved runs, with the value every run before them
+had: a saved config without one ran with that value, whatever today's default is (a
+resume keeps it, a checkpoint that lacks it is compared as having it)."""
 AUTO = "auto"
 
 
@@ -309,6 +313,12 @@ class TrainConfig:
         if unknown:
             raise ConfigError(f"unknown config keys: {', '.join(unknown)}")
         return cls(**{**PRESETS[preset], **values})
+
+    @classmethod
+    def from_saved(cls, values: dict[str, Any]) -> TrainConfig:
+        """A run's saved config (its config.json or checkpoint): a field it predates takes
+        the value runs had before the field existed (``FIELDS_ADDED``), not today's default."""
+        return cls.from_dict({**FIELDS_ADDED, **values})
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -115,7 +115,7 @@ def evaluate_exported(
     probe = deploy.load(path, links=links or None)
     meta = probe.metadata
     try:
-        cfg = TrainConfig.from_dict(meta["train"])
+        cfg = TrainConfig.from_saved(meta["train"])
     except UserError as exc:
         raise UserError(f"{path}: {exc}") from exc
     if n_agents is not None and cfg.agent_id and n_agents != cfg.n_agents:

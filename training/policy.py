@@ -626,14 +626,14 @@ def load_policy(
     """
     ckpt = load_checkpoint(checkpoint)
     try:
-        cfg = TrainConfig.from_dict(ckpt["config"])
+        cfg = TrainConfig.from_saved(ckpt["config"])
     except UserError as exc:
         raise UserError(f"{checkpoint}: {exc}") from exc
     config_file = checkpoint.parent / "config.json"
     saved = {"codec": codec_record(cfg)}
     if config_file.is_file():  # the run folder's config must describe this checkpoint's run
         saved = read_run_config(checkpoint.parent)
-        check_same_run(ckpt, TrainConfig.from_dict(saved["train"]), checkpoint.parent, "evaluate")
+        check_same_run(ckpt, TrainConfig.from_saved(saved["train"]), checkpoint.parent, "evaluate")
     cfg = check_codec_unchanged(cfg, saved.get("codec"))
     check_robot_unchanged(cfg, ckpt.get("robot") or saved.get("robot"))
     if n_agents is not None and cfg.agent_id and n_agents != cfg.n_agents:

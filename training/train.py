@@ -411,7 +411,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         return TrainConfig.from_dict(overrides, preset=args.preset or "default")
     if not (Path(args.out) / "config.json").is_file():
         raise UserError(f"nothing to resume: no {Path(args.out) / 'config.json'}")
-    saved = TrainConfig.from_dict(files.read_run_config(Path(args.out))["train"])
+    saved = TrainConfig.from_saved(files.read_run_config(Path(args.out))["train"])
     if args.preset is not None:
         raise UserError("--preset cannot change on --resume; the run keeps its config")
     changed = sorted(

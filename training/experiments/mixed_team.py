@@ -22,7 +22,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-from training.config import TrainConfig
+from training.config import FIELDS_ADDED, TrainConfig
 from training.experiments.common import (
     Budget,
     Job,
@@ -46,11 +46,6 @@ ENGINE = ("backend", "device")
 default, the C engine on the CPU, as they did before these fields existed, so their stored
 results keep their spec."""
 
-ADDED_LATER = {"lr_schedule": "constant"}
-"""TrainConfig fields that came after the check's first runs, with the value those runs
-had: written out only once the default differs from it, so stored results keep their
-spec until a new default makes them another configuration."""
-
 
 def label(team: str) -> str:
     """``disc:2,diffdrive:2`` -> ``disc2-diffdrive2`` (a folder name)."""
@@ -66,8 +61,8 @@ def default_preset(budget: Budget) -> dict[str, Any]:
     for f in dataclasses.fields(TrainConfig):
         if f.name in (*IDENTITY, *ENGINE) or f.name in budget.train:
             continue
-        if f.name in ADDED_LATER and f.default == ADDED_LATER[f.name]:
-            continue
+        if f.name in FIELDS_ADDED and f.default == FIELDS_ADDED[f.name]:
+            continue  # newer than the first runs: written out once the default differs
         defaults[f.name] = f.default
     return defaults
 
