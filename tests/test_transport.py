@@ -212,6 +212,14 @@ def test_push_is_the_goalward_share_of_a_full_push_into_the_payload(robot):
     # 2 cm off the face is not touching
     sim.qpos[0, sim.agent_qpos[0]] -= 0.02 / np.sqrt(2)
     assert task.pushes()[0, 0] == 0.0
+    # turned 30 degrees (a turn that a reversed rotation would not map onto itself): at the
+    # middle of the face whose normal points 30 degrees below west, a full push into it
+    sim.qpos[0, task._payload_qpos[2]] = np.pi / 6
+    normal = -np.array([np.cos(np.pi / 6), np.sin(np.pi / 6)])  # outward, the goal east
+    sim.qpos[0, sim.agent_qpos[0]] = (h + r) * normal
+    sim.qpos[0, sim.agent_yaw_qpos[0]] = np.pi / 6
+    sim.ctrl[0, sim.agent_ctrl_of[0]] = full if full is not None else -normal
+    assert task.pushes()[0, 0] == pytest.approx(np.cos(np.pi / 6))
 
 
 def test_push_term_is_its_weight_times_the_teams_pushes():

@@ -52,17 +52,22 @@ Reward (global)    ``progress``: 1 (``progress_weight``) times the previous minu
                    the end, at most 0.25 times their starting sum
                    ``push``: 0.0015 (``push_weight``) times, summed over the robots,
                    each one's goal-ward push (v1, v2: none): 0 unless the robot's
-                   centre is within its footprint radius + 0.01 m
-                   (``TOUCH_TOLERANCE``) of the payload's footprint (turned with
-                   the payload); then the component of its commanded drive (its
-                   controls after the step's actions, in units of its full push
-                   F: a holonomic robot's actuator forces, a wheeled one's mean
-                   wheel command along its heading; at most 1) into the payload
-                   along the contact normal n (at least 0), times the component
-                   of -n towards the goal's centre (at least 0). A frictionless
-                   contact transmits only the normal push, so this is the share
-                   of the robot's full push that drives the payload goal-wards,
-                   paid whether or not the payload moves
+                   centre is outside the payload's footprint (turned with the
+                   payload) by at most its footprint radius + 0.01 m
+                   (``TOUCH_TOLERANCE``); then the component of its commanded
+                   drive into the payload along the contact normal n (at least
+                   0), times the component of -n towards the goal's centre (at
+                   least 0), paid whether or not the payload moves. The drive is
+                   the step's controls as a world-frame vector of length at most
+                   1: a holonomic robot's actuator forces over its full push F
+                   (a diagonal command, longer than 1, counts as a unit push
+                   along its direction); a wheeled robot's mean wheel command
+                   along its heading, a command, not a force (its velocity-servo
+                   wheels, stalled against the payload, reach the traction limit
+                   F at about half command). A frictionless contact transmits
+                   only the normal push, so for a holonomic robot pushing
+                   straight this is the share of F that drives the payload
+                   goal-wards
 Termination        success; otherwise the time limit
 =================  ============================================================
 
@@ -107,14 +112,15 @@ budget, results in ``results/pilot/<version>/``; ``training.experiments.transpor
 - v3: the ``push`` term, weight 0.0015, beside v2's terms, so that a robot on the push
   face is paid for pushing before the payload moves: under v2 a robot there earned
   nothing by pushing until a second one pushed at the same time, and the pilot's robots
-  waited at the face. Its weight keeps the most the team can earn from it in an episode
-  (every robot at a full goal-ward push on every one of the 200 steps: 0.0015 x 200 x 4 =
-  1.2 for 4 robots) below what a delivery pays (0.45 of progress and 1 of success), so no
-  pushing that fails to deliver beats a delivery; one robot pushing alone all episode (it
-  cannot move the payload) earns 0.3. On the pilot's 100 evaluation episodes the scripted
-  pusher earns 0.17 of push per episode, the random policy 0.001. Physics, observation
-  and every other rule are v2's; v2 stays available (``push_weight=0.0``,
-  ``swarm_mj/Transport-v2``).
+  waited at the face. One robot pushing alone all episode (it cannot move the payload)
+  earns 0.0015 x 200 = 0.3 of it, well below the success reward of 1; the team's most
+  (every robot at a full goal-ward push on all 200 steps: 1.2 for 4 robots) is out of
+  reach without a delivery, since two robots pushing together move the payload. On the
+  pilot's 100 evaluation episodes the scripted pusher earns 0.17 of push per episode,
+  the random policy 0.001. Physics, observation and every other rule are v2's; v2 stays
+  available (``push_weight=0.0``, ``swarm_mj/Transport-v2``). Its pilot at 2M env steps
+  failed: both seeds succeeded in 0.00 of the evaluation episodes (random 0.00); the
+  robots had not yet learnt to reach the payload (``docs/experiments.md``).
 """
 
 from __future__ import annotations
@@ -211,13 +217,12 @@ def _drive_map(
     actuator's gear along its root slide, x or y); [2, 1] the mean of a wheeled robot's two
     wheel commands over their bound (its forward drive, along its heading)."""
     if not robot.holonomic:
-        bound = np.maximum(np.abs(robot.ctrl_low), np.abs(robot.ctrl_high))[:2]
+        bound = np.maximum(np.abs(robot.ctrl_low), np.abs(robot.ctrl_high))
         return (0.5 / bound)[:, None]
     matrix = np.zeros((len(actuators), 2))
-    for row, a in enumerate(actuators):
+    for row, a in enumerate(actuators):  # each drives the root slide x or y (the contract)
         axis = model.joint(int(model.actuator_trnid[a, 0])).name.rsplit("/", 1)[-1]
-        if axis in ("x", "y"):
-            matrix[row, "xy".index(axis)] = model.actuator_gear[a, 0] / force
+        matrix[row, "xy".index(axis)] = model.actuator_gear[a, 0] / force
     return matrix
 
 
@@ -259,7 +264,7 @@ class Transport(Task):
     def payload_mass(self) -> float:
         """kg: the friction limit is ``strength`` times the strongest robot's push."""
         c = self.config
-        force = max(push_force(r) for r in self.robots)
+        force = max(push_force(r) for r in {id(r): r for r in self.robots}.values())
         return c.strength * force / (c.floor_friction * GRAVITY)
 
     def props(self) -> SceneProps:
@@ -326,8 +331,9 @@ class Transport(Task):
 
     def drives(self) -> np.ndarray:
         """[W, N, 2] each robot's commanded drive (the controls now in ``sim.ctrl``) as a
-        world-frame vector in units of its full push: a holonomic robot's actuator forces,
-        a wheeled one's mean wheel command along its heading."""
+        world-frame vector of length at most 1: a holonomic robot's actuator forces over its
+        full push, a wheeled one's mean wheel command along its heading (the module's
+        docstring says what each means)."""
         ctrl, yaw = self.sim.ctrl, self.sim.agent_yaw()
         out = np.empty((self.sim.num_worlds, self.n_agents, 2))
         for k, (ids, matrix) in enumerate(zip(self.sim.agent_ctrl_of, self._drive, strict=True)):
@@ -339,11 +345,10 @@ class Transport(Task):
         return out / np.maximum(norm, 1.0)
 
     def pushes(self) -> np.ndarray:
-        """[W, N] each robot's goal-ward push on the payload, in units of its full push: 0
-        unless it touches the payload; then its drive's component into the payload along
+        """[W, N] each robot's goal-ward push on the payload (``drives`` units): 0 unless it
+        touches the payload; then its drive's component into the payload along
         the contact normal (at least 0) times that normal's component towards the goal
-        (at least 0). A frictionless contact transmits only the normal push, so this is the
-        share of a robot's full push that drives the payload towards the goal."""
+        (at least 0). A robot whose centre is inside the footprint is not touching."""
         h, centre, yaw = self.config.payload_half_size, self.payload_xy(), self.payload_yaw()
         cos, sin = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
         rel = self.sim.agent_pos() - centre[:, None]  # [W, N, 2]
