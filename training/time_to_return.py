@@ -118,6 +118,16 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "minibatch_size": 6400,
         "lr": 2e-3,
     },
+    # today's default with the learning rate falling linearly to 0 at the run's steps: the
+    # remedy screened for its late fall in the quality check (docs/speed.md)
+    "d-linear": {
+        **ONE_THREAD,
+        "precision": "auto",
+        "width": 64,
+        "minibatch_size": 6400,
+        "lr": 2e-3,
+        "lr_schedule": "linear",
+    },
     # measured and dropped: "d-lr2e-3-overlap", the rollout overlapped with the update one
     # iteration stale (commit 3555d12's TrainConfig.overlap), ~3x the steps (docs/speed.md)
     # seconds long, for the tests: checks the plumbing, learns nothing
