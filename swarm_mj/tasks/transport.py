@@ -120,7 +120,9 @@ budget, results in ``results/pilot/<version>/``; ``training.experiments.transpor
   the random policy 0.001. Physics, observation and every other rule are v2's; v2 stays
   available (``push_weight=0.0``, ``swarm_mj/Transport-v2``). Its pilot at 2M env steps
   failed: both seeds succeeded in 0.00 of the evaluation episodes (random 0.00); the
-  robots had not yet learnt to reach the payload (``docs/experiments.md``).
+  robots had not yet learnt to reach the payload. So did its pilot at 7.4M env steps (the
+  default's equivalent of 2M): 0.00 and 0.00; the robots reached the face (``approach``
+  0.86 per episode) but pushed little (``push`` 0.033 and 0.000; ``docs/experiments.md``).
 """
 
 from __future__ import annotations
