@@ -135,7 +135,7 @@ def command_imports() -> Iterator[None]:
     """Around the seconds of imports at the top of ``swarm_mj`` and ``training``: a Ctrl-C
     in them ends a starting command of this project (``command_started``) as
     ``run_reporting`` ends one, one line and exit 130 (its ``run_reporting`` is not in place
-    yet); any other program gets its ``KeyboardInterrupt``. A Python would drop there (see
+    yet); any other program gets its ``KeyboardInterrupt``. One Python would drop there (see
     ``ctrl_c_never_lost``) is raised again inside the block, and one that a C extension's
     import turned into an ``ImportError`` (numpy's does) still counts as the Ctrl-C."""
     seen: list[int] = []
