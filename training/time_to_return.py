@@ -128,6 +128,23 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "lr": 2e-3,
         "lr_schedule": "linear",
     },
+    # the third quality screen's two remedies for d-lr2e-3's late fall (docs/speed.md): an
+    # entropy bonus against the collapse of the policy's spread, and a step size between
+    "d-ent0.01": {
+        **ONE_THREAD,
+        "precision": "auto",
+        "width": 64,
+        "minibatch_size": 6400,
+        "lr": 2e-3,
+        "ent_coeff": 0.01,
+    },
+    "d-lr1.5e-3": {
+        **ONE_THREAD,
+        "precision": "auto",
+        "width": 64,
+        "minibatch_size": 6400,
+        "lr": 1.5e-3,
+    },
     # measured and dropped: "d-lr2e-3-overlap", the rollout overlapped with the update one
     # iteration stale (commit 3555d12's TrainConfig.overlap), ~3x the steps (docs/speed.md)
     # seconds long, for the tests: checks the plumbing, learns nothing
