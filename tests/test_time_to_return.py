@@ -54,6 +54,23 @@ def test_the_decisive_preset_is_the_suites_settings():
     assert train_cli.build_parser().parse_args(["--out", "x", "--preset", "decisive"]).preset
 
 
+def test_the_default_is_the_configuration_whose_stored_rows_chose_it():
+    # the README's time-to-return and quality rows are d-ent0.01's jobs: the default must
+    # train exactly what they trained, and the default budgets must write it out
+    job = ttr.SpeedJob("d-ent0.01", "none", 0, "threshold")
+    chosen = ttr.train_config(job).to_dict()
+    default = ttr.train_config(ttr.SpeedJob("default", "none", 0, "threshold")).to_dict()
+    assert chosen == default
+    assert TrainConfig().ent_coeff == 0.01 and TrainConfig().lr == 2e-3
+    for name in ("default", "default-equivalent"):
+        train = common.BUDGETS[name].train
+        assert {k: train[k] for k in ("lr", "ent_coeff", "width")} == {
+            "lr": 2e-3,
+            "ent_coeff": 0.01,
+            "width": 64,
+        }
+
+
 def test_experiments_build_runs_from_the_decisive_preset_not_the_default(tmp_path, monkeypatch):
     # a change of the trainer's defaults must not reach a run of the suite
     monkeypatch.setitem(PRESETS, "default", {"lr": 0.123, "clip": 0.3})

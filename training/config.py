@@ -142,7 +142,7 @@ class TrainConfig:
     width 256 and minibatch 1600. At width 64 and minibatch 6400, 2e-3 reached the
     threshold return in 0.32x (no comms) and 0.37x (frozen agnostic codec) of the suite's
     wall time, where 4e-3, the first default of this width, took 0.45x and 0.77x
-    (``d-lr2e-3`` in results/speed/, docs/speed.md)."""
+    (``d-lr2e-3`` in results/speed/, docs/speed.md); with ``ent_coeff`` 0.01 since."""
     lr_schedule: str = "constant"
     """constant: ``lr`` throughout. linear: from ``lr`` at the first iteration down by
     equal steps towards 0 at ``steps`` (CleanRL's ``anneal_lr``: iteration k of n updates at
@@ -162,8 +162,13 @@ class TrainConfig:
     """KL target: coeff x1.5 if KL > 2 target, x0.5 if KL < target / 2 (paper)."""
     vf_coeff: float = 1.0
     """Value loss coefficient (paper); the value loss is the unclipped squared error."""
-    ent_coeff: float = 0.0
-    """Entropy bonus coefficient (paper)."""
+    ent_coeff: float = 0.01
+    """Entropy bonus coefficient. Paper: 0 (``--preset decisive`` and ``paper``). Without
+    it the Gaussian's learnt log std fell throughout and, over a run longer than the
+    threshold's, the return fell with it (lr 2e-3: a final 2.47 after 7.4M env steps on
+    seed 0); 0.01 held the spread up, reached the threshold return in 0.38x (no comms) and
+    0.41x (agnostic) of the suite's wall time, and passed the quality check
+    (``d-ent0.01`` in results/speed/, docs/speed.md)."""
     num_epochs: int = 4
     """Passes over each iteration's batch. Paper (TAC): 40, ten times the update compute
     per sample, see PAPER."""

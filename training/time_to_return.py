@@ -69,7 +69,8 @@ CONFIGS: dict[str, dict[str, Any]] = {
     # the settings of commit 0ac2d38, today's default until this sweep
     REFERENCE: {"preset": "decisive"},
     # the trainer's default preset as it is in this checkout (its stored jobs: the rows of
-    # "d-lr2e-3", which it became; the first default of this change is "w64-lr4e-3")
+    # "d-ent0.01", which it became on 2026-12-21; before that "d-lr2e-3", and the first
+    # default of this change "w64-lr4e-3")
     "default": {"preset": "default"},
     # the first default of this change (its runs were stored as "default", renamed to this)
     "w64-lr4e-3": {
@@ -129,7 +130,8 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "lr_schedule": "linear",
     },
     # the third quality screen's two remedies for d-lr2e-3's late fall (docs/speed.md): an
-    # entropy bonus against the collapse of the policy's spread, and a step size between
+    # entropy bonus against the collapse of the policy's spread (the default since it
+    # passed the quality check), and a step size between (0.54x agnostic: not checked)
     "d-ent0.01": {
         **ONE_THREAD,
         "precision": "auto",

@@ -118,6 +118,7 @@ DEFAULT_PRESET_TRAIN = dict(
     width=64,
     minibatch_size=6400,
     lr=2e-3,
+    ent_coeff=0.01,
     threads=1,
     eval_every=39,
     eval_episodes=100,
@@ -125,7 +126,9 @@ DEFAULT_PRESET_TRAIN = dict(
     precision="auto",
 )
 """The ``default`` budgets' training: the trainer's default preset, the fields that time to
-result chose written out (see the ``default`` budget)."""
+result chose written out (see the ``default`` budget). ``ent_coeff`` joined on 2026-12-21,
+when the default took it: the pilots and mixed-team runs before that trained without it,
+and their folders now refuse a rerun (``is_done``: another configuration)."""
 
 BUDGETS: dict[str, Budget] = {
     "smoke": Budget(
