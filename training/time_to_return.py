@@ -65,6 +65,9 @@ ONE_THREAD = {"preset": "decisive", "threads": 1, "precision": "fp32"}
 torch's second OpenMP thread spins on the core the physics threads need (a rollout took 8x
 longer beside other work with 2 torch threads than with 1, AMD EPYC f25 m17)."""
 
+D_LR2E3 = {**ONE_THREAD, "precision": "auto", "width": 64, "minibatch_size": 6400, "lr": 2e-3}
+"""The default of 2026-12-20 (``d-lr2e-3``), which the later ``d-*`` candidates change."""
+
 CONFIGS: dict[str, dict[str, Any]] = {
     # the settings of commit 0ac2d38, today's default until this sweep
     REFERENCE: {"preset": "decisive"},
@@ -112,41 +115,15 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "minibatch_size": 6400,
         "lr": 2e-3,
     },
-    "d-lr2e-3": {
-        **ONE_THREAD,
-        "precision": "auto",
-        "width": 64,
-        "minibatch_size": 6400,
-        "lr": 2e-3,
-    },
+    "d-lr2e-3": D_LR2E3,
     # today's default with the learning rate falling linearly to 0 at the run's steps: the
     # remedy screened for its late fall in the quality check (docs/speed.md)
-    "d-linear": {
-        **ONE_THREAD,
-        "precision": "auto",
-        "width": 64,
-        "minibatch_size": 6400,
-        "lr": 2e-3,
-        "lr_schedule": "linear",
-    },
+    "d-linear": {**D_LR2E3, "lr_schedule": "linear"},
     # the third quality screen's two remedies for d-lr2e-3's late fall (docs/speed.md): an
     # entropy bonus against the collapse of the policy's spread (the default since it
     # passed the quality check), and a step size between (0.54x agnostic: not checked)
-    "d-ent0.01": {
-        **ONE_THREAD,
-        "precision": "auto",
-        "width": 64,
-        "minibatch_size": 6400,
-        "lr": 2e-3,
-        "ent_coeff": 0.01,
-    },
-    "d-lr1.5e-3": {
-        **ONE_THREAD,
-        "precision": "auto",
-        "width": 64,
-        "minibatch_size": 6400,
-        "lr": 1.5e-3,
-    },
+    "d-ent0.01": {**D_LR2E3, "ent_coeff": 0.01},
+    "d-lr1.5e-3": {**D_LR2E3, "lr": 1.5e-3},
     # measured and dropped: "d-lr2e-3-overlap", the rollout overlapped with the update one
     # iteration stale (commit 3555d12's TrainConfig.overlap), ~3x the steps (docs/speed.md)
     # seconds long, for the tests: checks the plumbing, learns nothing
