@@ -196,7 +196,9 @@ BUDGETS: dict[str, Budget] = {
     # the default's equivalent of the suite's 2M steps: the env steps the default preset
     # trains in the wall time the reference (the suite's settings) takes for 2M, on
     # Discovery with no comms (training.time_to_return.budget_in_steps over the lone jobs
-    # of results/speed/amd-f25-m17: 539 s buy 7,398,400 steps); the pilots' longer budget
+    # of results/speed/amd-f25-m17: 539 s buy 7,398,400 steps); the pilots' longer budget,
+    # kept at that figure when the default took its entropy bonus (whose lone jobs, timed a
+    # session later on a slower day, give 6,272,000: the same networks, the same cost)
     "default-equivalent": Budget(
         "default-equivalent",
         seeds=(0, 1, 2),
