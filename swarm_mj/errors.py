@@ -14,6 +14,7 @@ from __future__ import annotations
 import _thread
 import contextlib
 import errno
+import os
 import signal
 import sys
 import threading
@@ -130,6 +131,28 @@ def command_started() -> str | None:
     return None
 
 
+def _report_a_stray_ctrl_c(prog: str) -> None:
+    """From a command's first imports on, a ``KeyboardInterrupt`` that reaches the top level
+    (one that lands between two guarded stretches: ``swarm_mj``'s imports done and the
+    command's ``run_reporting`` not yet in place) ends it with one line and exit 130 rather
+    than a traceback and death by SIGINT. Python calls ``sys.excepthook`` before it raises
+    SIGINT again for an unhandled ``KeyboardInterrupt``, so the exit status is set there."""
+    if getattr(sys.excepthook, "_swarm_mj_prog", None) is not None:
+        return
+    previous = sys.excepthook
+
+    def hook(exc_type: type[BaseException], exc: BaseException, tb: Any) -> None:
+        if not issubclass(exc_type, KeyboardInterrupt):
+            return previous(exc_type, exc, tb)
+        print(f"{prog}: interrupted (Ctrl-C); what was written before is kept", file=sys.stderr)
+        sys.stderr.flush()
+        sys.stdout.flush()
+        os._exit(EXIT_INTERRUPTED)
+
+    hook._swarm_mj_prog = prog  # type: ignore[attr-defined]
+    sys.excepthook = hook
+
+
 @contextlib.contextmanager
 def command_imports() -> Iterator[None]:
     """Around the seconds of imports at the top of ``swarm_mj`` and ``training``: a Ctrl-C
@@ -151,6 +174,9 @@ def command_imports() -> Iterator[None]:
 
     if watch:
         signal.signal(signal.SIGINT, interrupt)
+    started = command_started()
+    if started is not None:
+        _report_a_stray_ctrl_c(started)
     try:
         with ctrl_c_never_lost():
             yield

@@ -438,6 +438,38 @@ def test_ctrl_c_while_a_command_starts_is_one_line_exit_130(command):
     pytest.skip("every try finished before its signal")
 
 
+def test_a_ctrl_c_between_the_guarded_imports_is_one_line_exit_130(tmp_path):
+    """The stretch CI once hit by chance: ``swarm_mj``'s imports done, ``swarm_mj.cli``'s
+    own imports under way, ``run_reporting`` not yet in place. A ``sitecustomize`` makes the
+    Ctrl-C land there every time: the import of ``swarm_mj.flags`` raises it."""
+    (tmp_path / "sitecustomize.py").write_text(
+        textwrap.dedent(
+            """
+            import sys
+
+            class CtrlCAtFlags:
+                def find_spec(self, name, path=None, target=None):
+                    if name == "swarm_mj.flags" and "swarm_mj" in sys.modules:
+                        raise KeyboardInterrupt
+
+            sys.meta_path.insert(0, CtrlCAtFlags())
+            """
+        )
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(REPO)])}
+    done = subprocess.run(
+        [sys.executable, "-m", "swarm_mj.cli", "info"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert done.returncode == 130, done.stderr
+    assert done.stderr.strip().splitlines() == [
+        "swarm-mj: interrupted (Ctrl-C); what was written before is kept"
+    ], done.stderr
+
+
 def test_a_program_of_its_own_gets_its_keyboard_interrupt(monkeypatch):
     from swarm_mj.errors import command_imports, command_started
 
