@@ -99,9 +99,15 @@ def test_former_pursuit_versions_stay_registered_with_their_rules():
 
 
 def test_transport_former_versions_stay_registered_with_their_rules():
-    assert env_id("transport") == "swarm_mj/Transport-v3"
-    weights = {1: (0.0, 0.0), 2: (0.25, 0.0), 3: (0.25, 0.0015)}  # (approach, push)
-    for version, (approach, push) in weights.items():
+    assert env_id("transport") == "swarm_mj/Transport-v4"
+    rules = {
+        1: (0.0, 0.0, 1.7),
+        2: (0.25, 0.0, 1.7),
+        3: (0.25, 0.0015, 1.7),
+        4: (0.25, 0.0015, 1.5),
+    }
+    for version, (approach, push, strength) in rules.items():  # (approach, push, strength)
         env = gym.make_vec(f"swarm_mj/Transport-v{version}", num_envs=1, seed=0)
         assert env.task.config.approach_weight == approach
         assert env.task.config.push_weight == push
+        assert env.task.config.strength == strength

@@ -11,7 +11,8 @@ test skips on another one (recompute the pins there with ``trajectory_hash``).
 Transport's v1 rules (``approach_weight`` 0, the overrides of ``Transport.former_versions``)
 are pinned from commit 580fe88, the last before ``transport-v2``: v2's shaping term must
 leave them alone. v2's rules (``push_weight`` 0) are pinned from commit 1d466af, the last
-before ``transport-v3``, for v3's ``push`` term.
+before ``transport-v3``, for v3's ``push`` term; v3's rules (``strength`` 1.7) from commit
+3496b94+, the last before ``transport-v4``, for v4's lighter payload.
 """
 
 from __future__ import annotations
@@ -43,6 +44,9 @@ TRANSPORT_FORMER_PINS = {
     (2, "disc"): "1c10aa2be3ddffac",
     (2, "square"): "89d994f712c544dc",
     (2, "diffdrive"): "c4ffc4c2bd1e8ada",
+    (3, "disc"): "6e8896a5bf1ba31e",
+    (3, "square"): "38bd45b416aba797",
+    (3, "diffdrive"): "e8423d5ee9e31fce",
 }
 """(version, robot): the hash under Transport's former version's rules."""
 

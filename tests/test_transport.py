@@ -29,7 +29,7 @@ def test_one_robot_cannot_move_the_payload_three_side_by_side_can(robot):
     one, three = push_test(robot, 1), push_test(robot, 3)
     assert three.moved >= 0.10
     assert one.moved <= 0.05 * three.moved
-    assert one.moved < 0.015  # the creep the task's docstring states, with a margin
+    assert one.moved < 0.04  # the creep the task's docstring states (at most 30 mm), with a margin
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
@@ -117,16 +117,21 @@ def test_progress_and_success_terms_and_termination():
 
 
 def test_former_versions_rules_lack_their_later_terms():
-    terms = {1: {"progress", "success"}, 2: {"progress", "success", "approach"}}
+    terms = {
+        1: {"progress", "success"},
+        2: {"progress", "success", "approach"},
+        3: {"progress", "success", "approach", "push"},
+    }
     for version, expected in terms.items():
         rules = Transport.former_versions[version]
         env = swarm_mj.make_env("transport", num_envs=1, seed=4, **rules)
         env.reset()
         _, _, _, _, info = env.step(np.zeros((1, env.n_agents, env.act_dim), np.float32))
         assert set(info["reward_terms"]) == expected
-    assert Transport.version == "transport-v3" and Transport.former_versions == {
-        1: {"approach_weight": 0.0, "push_weight": 0.0},
-        2: {"push_weight": 0.0},
+    assert Transport.version == "transport-v4" and Transport.former_versions == {
+        1: {"approach_weight": 0.0, "push_weight": 0.0, "strength": 1.7},
+        2: {"push_weight": 0.0, "strength": 1.7},
+        3: {"strength": 1.7},
     }
 
 

@@ -17,18 +17,21 @@ def test_the_scripted_pusher_succeeds_far_more_often_than_random():
     committed = json.loads(transport_scripted.REFERENCES.read_text())["successes"]
     np.testing.assert_array_equal(push, committed["push"])  # the committed results are these
     np.testing.assert_array_equal(random, committed["random"])
-    # v2 and v3 added only reward terms: the former versions' references are the same episodes'
-    for version in (1, 2):
+    # v2 and v3 added only reward terms: their references are v1's episodes'; v4 changed the
+    # physics (a lighter payload), and the pusher succeeds more often under it
+    v1 = json.loads(transport_scripted.references_path(1).read_text())["successes"]
+    for version in (2, 3):
         former = json.loads(transport_scripted.references_path(version).read_text())
-        assert former["task"] == f"transport-v{version}" and former["successes"] == committed
+        assert former["task"] == f"transport-v{version}" and former["successes"] == v1
+    assert np.mean(committed["push"]) > np.mean(v1["push"])
 
 
 def test_the_pilot_refuses_another_versions_folder(tmp_path):
     from training.experiments.common import BUDGETS, ExperimentError
 
     budget = BUDGETS["default"]
-    transport_pilot.check(tmp_path / "transport-v3" / "default", budget)
-    for former in ("transport-v1", "transport-v2"):
+    transport_pilot.check(tmp_path / "transport-v4" / "default", budget)
+    for former in ("transport-v1", "transport-v2", "transport-v3"):
         with pytest.raises(ExperimentError, match=former):
             transport_pilot.check(tmp_path / former / "default", budget)
 
@@ -37,7 +40,9 @@ def test_the_references_table_is_rebuilt_from_the_committed_file():
     lines = transport_scripted.table()
     terms = " approach | progress | push | success |"
     assert lines[2] == "| policy | success rate [95% interval] |" + terms
-    assert any(line.startswith("| push | 0.60 ") for line in lines)
+    assert any(line.startswith("| push | 0.73 ") for line in lines)
+    v3 = transport_scripted.table(transport_scripted.references_path(3))
+    assert any(line.startswith("| push | 0.60 ") for line in v3)
     v2 = transport_scripted.table(transport_scripted.references_path(2))
     assert v2[2] == "| policy | success rate [95% interval] |"  # its file holds no term means
 

@@ -1,4 +1,4 @@
-"""Transport (``transport-v3``): push a heavy box into a goal region together.
+"""Transport (``transport-v4``): push a heavy box into a goal region together.
 
 A contact-rich task that the physics makes cooperative: the payload rests on the floor
 under gravity and Coulomb friction holds it, so that one robot at full force cannot move it
@@ -11,13 +11,14 @@ Payload            a box of 0.32 x 0.32 x 0.1 m (``payload_half_size`` 0.16,
                    friction 0.5 (``floor_friction``, a contact pair: MuJoCo would
                    take the floor's 1 otherwise); its contacts with robots and
                    walls are frictionless (a push is a normal force). Its mass
-                   makes the friction limit ``strength`` 1.7 times one robot's
-                   full push F: mass = 1.7 F / (0.5 g). F is the largest
-                   actuator force (gear times control bound: disc 1 N, square
-                   2 N, so 0.347 kg and 0.693 kg) of a holonomic robot, and the
-                   traction bound of a wheeled one (its weight times the largest
-                   friction of its floor contacts: diffdrive 1.0 kg x 9.81 x 1.2
-                   = 11.8 N, so 4.08 kg). Of a mixed team, the strongest kind's F
+                   makes the friction limit ``strength`` 1.5 times one robot's
+                   full push F: mass = 1.5 F / (0.5 g) (v1-v3: 1.7). F is the
+                   largest actuator force (gear times control bound: disc 1 N,
+                   square 2 N, so 0.306 kg and 0.612 kg) of a holonomic robot,
+                   and the traction bound of a wheeled one (its weight times the
+                   largest friction of its floor contacts: diffdrive 1.0 kg x
+                   9.81 x 1.2 = 11.8 N, so 3.60 kg). Of a mixed team, the
+                   strongest kind's F
 Solver             elliptic friction cones, ``impratio`` 10, 10 noslip iterations,
                    in Transport's scenes only (the other tasks keep MuJoCo's
                    defaults), so that static friction holds; gravity on (the
@@ -74,12 +75,14 @@ Termination        success; otherwise the time limit
 The claim, measured (``python -m training.experiments.transport_scripted physics``, the
 physics tests in
 ``tests/test_transport.py``): pushing along x at full force for 5 s from rest, one robot
-at the middle of the payload's face creeps it 0.8 mm (disc), 12 mm (square), 7 mm
-(diffdrive): MuJoCo's soft contacts let a payload creep under a push below the friction
-limit. Three robots side by side move it 0.80-0.84 m (the diffdrive's to the wall), two
-0.29-0.84 m. One robot pushing diagonally (both force components at full) near a corner
-creeps it further (up to 30 mm for the square in 5 s): its push then also turns the box,
-and turning about a corner takes less force than sliding it.
+at the middle of the payload's face creeps it 1.8 mm (disc), 16 mm (square), 30 mm
+(diffdrive, a steady 6 mm/s): MuJoCo's soft contacts let a payload creep under a push
+below the friction limit, and the nearer the limit the faster (under v3's 1.7: 0.8, 12
+and 7 mm). Three robots side by side move it 0.84 m (to the wall), two 0.47-0.84 m (v3:
+0.29-0.84). One robot pushing diagonally (both force components at full, 1.41 of a full
+push) near a corner creeps it further: its push then also turns the box, and turning
+about a corner takes less force than sliding it (under v3, up to 30 mm for the square in
+5 s).
 
 Starting point: VMAS ``transport`` (agents push a package of 50 times their mass to a
 goal); VMAS has drag but no static friction, so one agent alone can creep its package.
@@ -123,6 +126,13 @@ budget, results in ``results/pilot/<version>/``; ``training.experiments.transpor
   robots had not yet learnt to reach the payload. So did its pilot at 7.4M env steps (the
   default's equivalent of 2M): 0.00 and 0.00; the robots reached the face (``approach``
   0.86 per episode) but pushed little (``push`` 0.033 and 0.000; ``docs/experiments.md``).
+- v4: a lighter payload, ``strength`` 1.5 (v1-v3: 1.7), so that two robots move it at 75%
+  of their full push each (85% under v3) and three at 50%: v3's robots reached the push
+  face but rarely pushed hard enough together. One robot still cannot move it from rest,
+  not even pushing diagonally (1.41); the creep of one robot's push rises (the figures
+  above). The scripted pusher succeeds in 0.73 of the pilot's evaluation episodes (v3's
+  0.60), random in 0.00. Every other rule is v3's; v3 stays available (``strength=1.7``,
+  ``swarm_mj/Transport-v3``).
 """
 
 from __future__ import annotations
@@ -141,7 +151,9 @@ from swarm_mj.tasks.base import Task, TaskConfig, register_task
 PAYLOAD_HALF_SIZE = 0.16
 PAYLOAD_HALF_HEIGHT = 0.05
 FLOOR_FRICTION = 0.5
-STRENGTH = 1.7
+STRENGTH = 1.5
+FORMER_STRENGTH = 1.7
+"""v1-v3's friction limit over one robot's push."""
 NOSLIP_ITERATIONS = 10
 IMPRATIO = 10.0
 GOAL_RADIUS = 0.15
@@ -242,13 +254,21 @@ def push_force(robot: RobotModel) -> float:
     return friction * mass * GRAVITY
 
 
+_BEFORE_V4 = {"strength": FORMER_STRENGTH}
+"""What v4 changed: the friction limit."""
+
+
 @register_task
 class Transport(Task):
     name = "transport"
-    version = "transport-v3"
-    former_versions = {1: {"approach_weight": 0.0, "push_weight": 0.0}, 2: {"push_weight": 0.0}}
-    """v1's rules: neither shaping term; v2's: no ``push`` term (each version changed
-    nothing else)."""
+    version = "transport-v4"
+    former_versions = {
+        1: {"approach_weight": 0.0, "push_weight": 0.0, **_BEFORE_V4},
+        2: {"push_weight": 0.0, **_BEFORE_V4},
+        3: dict(_BEFORE_V4),
+    }
+    """v1's rules: neither shaping term; v2's: no ``push`` term; v3's: the heavier payload
+    (each version changed nothing else)."""
     Config = TransportConfig
     config: TransportConfig
     state_attrs = ("_prev_dist", "_prev_gap")
@@ -445,15 +465,17 @@ def push_test(
     seconds: float = 5.0,
     *,
     start_x: float = 0.0,
+    **rules,
 ) -> PushResult:
     """Push the payload along +x at full force for ``seconds`` from rest: ``n_agents``
     robots side by side behind its west face (the middle of the face for one robot), the
     payload's centre at (``start_x``, 0), square to the axes, the goal out of its way,
     after 0.5 s at rest to settle onto the floor. Plain ``mj_step`` on Transport's compiled
-    scene, at the env's physics step."""
+    scene, at the env's physics step; ``rules`` are ``TransportConfig`` fields (a former
+    version's ``strength``, say)."""
     from swarm_mj.env import make_env
 
-    env = make_env("transport", n_agents=n_agents, robot=robot, seed=0, nthread=1)
+    env = make_env("transport", n_agents=n_agents, robot=robot, seed=0, nthread=1, **rules)
     env.reset()
     sim, task = env.sim, env.task
     assert isinstance(task, Transport) and sim.agent_ctrl is not None  # one robot kind

@@ -8,13 +8,16 @@ p (the share of evaluation episodes whose ``success`` term fired) and the unifor
 policy's rate q on the same episodes (a job of the pilot, ``evals/random-transport-n4``)
 satisfy p >= q + 0.25 (``MARGIN``) and the 95% t interval of the mean per-episode
 difference (policy - random) lies above 0. The pilot passes when both seeds pass. The
-scripted pusher (``transport_scripted``, 0.60 on these episodes) is a second reference,
+scripted pusher (``transport_scripted``, 0.60 on these episodes under v1-v3, 0.73 under v4)
+is a second reference,
 not part of the rule.
 
 Each task version is piloted once, in its own folder, under this same rule:
 ``transport-v1`` (failed: 0.00 and 0.04 against random's 0.00), ``transport-v2`` (the
-``approach`` shaping term; failed: 0.00 and 0.00) and ``transport-v3`` (the ``push`` term),
-the rule, unchanged from v1's, written down for each on 2026-12-20 before any of its runs.
+``approach`` shaping term; failed: 0.00 and 0.00), ``transport-v3`` (the ``push`` term;
+failed: 0.00 and 0.00 at 2M and at 7.4M env steps) and ``transport-v4`` (a lighter
+payload, ``strength`` 1.5), the rule, unchanged from v1's, written down for each before any
+of its runs (v1-v3 on 2026-12-20, v4 on 2026-12-21).
 The measure is successes, never the return, so no shaping term counts towards it.
 ``--budget default-equivalent`` (7.4M env steps, the default's equivalent of the suite's 2M
 steps; pre-registered for v3 after its 2M pilot failed) asks the same question at a
@@ -23,8 +26,8 @@ code runs only its own version's pilot: ``check`` refuses a folder named for ano
 version, and a former version's table is rebuilt from its stored results alone.
 
 ``python -m training.experiments transport-pilot --budget default --seeds 0,1 --out
-results/pilot/transport-v3 --jobs 2 --commit`` runs it (resumable; v1's and v2's were the
-same with ``--out results/pilot/transport-v1`` and ``transport-v2``); ``--table`` prints
+results/pilot/transport-v4 --jobs 2 --commit`` runs it (resumable; the former versions'
+were the same with ``--out results/pilot/transport-v1`` to ``transport-v3``); ``--table`` prints
 each seed's figures and the verdict from the stored results alone.
 """
 

@@ -8,8 +8,8 @@ reached the goal) to ``results/pilot/<version>/references.json``; ``table`` rebu
 README's table from that file alone (from v3 the file also holds each reward term's mean
 episode sum). ``--rules N`` plays former version N's rules (its ``former_versions``
 overrides) and reads or writes that version's file. The reward terms do not change what a
-scripted policy does (v2 and v3 added only reward terms), so every version's successes are
-the same episodes':
+scripted policy does (v2 and v3 added only reward terms), so v1's to v3's successes are the
+same episodes'; v4's lighter payload changes the physics, so its successes are its own:
 
 - ``random``: uniform-random forces, the pilot's random reference;
 - ``push``: every robot drives round the payload to a point behind it (as seen from the
