@@ -409,3 +409,18 @@ def test_a_done_names_the_cpu_beyond_its_model_name():
         assert made["cpu_id"].endswith(
             f"family {first['cpu family']} model {first['model']} stepping {first['stepping']}"
         )
+
+
+def test_an_absolute_out_inside_the_working_folder_is_written_relative(tmp_path, monkeypatch):
+    """Jobs name one another's files (a codec's checkpoint, the codec a run reads) by the
+    paths --out gives them: an absolute --out inside the working folder is taken relative
+    to it, so no file of the results (committed ones included) holds this machine's path."""
+    monkeypatch.chdir(tmp_path)
+    out = ["--budget", "smoke", "--out", str(tmp_path / "results"), "--seeds", "0", "--quiet"]
+    assert main(["mixed-team", *out]) == 0
+    # a run's config.json keeps its codec's absolute path too, to find it from elsewhere;
+    # it is never committed (.gitignore)
+    written = [p for p in (tmp_path / "results").rglob("*") if p.is_file()]
+    kept = [p for p in written if not (p.name == "config.json" and p.parent.parent.name == "runs")]
+    assert {"codec.json", "codec.pt", "DONE"} <= {p.name for p in kept}
+    assert not [p for p in kept if str(tmp_path).encode() in p.read_bytes()]

@@ -50,7 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--out",
         default="logs/experiments",
-        help="results parent folder; the budget's runs go to OUT/BUDGET (default: %(default)s)",
+        help="results parent folder; the budget's runs go to OUT/BUDGET; an absolute path inside "
+        "the working folder is written relative to it (default: %(default)s)",
     )
     parser.add_argument(
         "--seeds", type=_seeds, default=None, help="e.g. 0,1,2 (default: the budget's)"
@@ -156,9 +157,22 @@ def main(argv: list[str] | None = None) -> int:
     return run_reporting("training.experiments", lambda: _main(args))
 
 
+def relative_to_cwd(path: Path) -> Path:
+    """``--out`` given as an absolute path inside the working folder, as the same folder
+    relative to it: a job's files name one another by these paths (a codec's checkpoint,
+    the codec a run reads), and committed results must not hold this machine's paths.
+    A path outside the working folder stays as it is."""
+    if not path.is_absolute():
+        return path
+    try:
+        return path.resolve().relative_to(Path.cwd().resolve())
+    except ValueError:
+        return path
+
+
 def _main(args) -> int:
     budget = resolve_budget(args.budget, args.seeds)
-    root = Path(args.out) / budget.name
+    root = relative_to_cwd(Path(args.out)) / budget.name
     if args.command == "report" and budget.name in SUITES:
         from training.experiments.decisive_report import write
 
