@@ -12,7 +12,7 @@ Transport's v1 rules (``approach_weight`` 0, the overrides of ``Transport.former
 are pinned from commit 580fe88, the last before ``transport-v2``: v2's shaping term must
 leave them alone. v2's rules (``push_weight`` 0) are pinned from commit 1d466af, the last
 before ``transport-v3``, for v3's ``push`` term; v3's rules (``strength`` 1.7) from commit
-3496b94+, the last before ``transport-v4``, for v4's lighter payload.
+680c191, the last before ``transport-v4``, for v4's lighter payload.
 """
 
 from __future__ import annotations
