@@ -133,7 +133,9 @@ budget, results in ``results/pilot/<version>/``; ``training.experiments.transpor
   above). The scripted pusher succeeds in 0.73 of the pilot's evaluation episodes (v3's
   0.60), random in 0.00. Every other rule is v3's; v3 stays available (``strength=1.7``,
   ``swarm_mj/Transport-v3``). Its pilot at 2M env steps failed: seed 0 succeeded in 0.24
-  of the evaluation episodes (the margin is random's 0.00 + 0.25), seed 1 in 0.00.
+  of the evaluation episodes (the margin is random's 0.00 + 0.25), seed 1 in 0.00. Its
+  pilot at 7.4M env steps (the default's equivalent of 2M) passed: both seeds succeeded
+  in 0.96 of them (``docs/experiments.md``).
 """
 
 from __future__ import annotations

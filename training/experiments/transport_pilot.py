@@ -16,7 +16,8 @@ Each task version is piloted once, in its own folder, under this same rule:
 ``transport-v1`` (failed: 0.00 and 0.04 against random's 0.00), ``transport-v2`` (the
 ``approach`` shaping term; failed: 0.00 and 0.00), ``transport-v3`` (the ``push`` term;
 failed: 0.00 and 0.00 at 2M and at 7.4M env steps) and ``transport-v4`` (a lighter
-payload, ``strength`` 1.5; failed at 2M: 0.24 and 0.00), the rule, unchanged from v1's, written down for each before any
+payload, ``strength`` 1.5; failed at 2M: 0.24 and 0.00; passed at 7.4M: 0.96 and 0.96), the
+rule, unchanged from v1's, written down for each before any
 of its runs (v1-v3 on 2026-12-20, v4 on 2026-12-21).
 The measure is successes, never the return, so no shaping term counts towards it.
 ``--budget default-equivalent`` (7.4M env steps, the default's equivalent of the suite's 2M
