@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # The Warp backend's GPU check, in one run of at most 10 minutes (issue #36): env-steps/s of
 # Discovery (4 disc robots) on the Warp backend from 256 to 65,536 worlds, end to end and
-# physics only, and VMAS on the same GPU in the same run.
+# physics only, and VMAS on the same GPU in the same run; then training's end-to-end
+# env-steps/s with the env on Warp (bench_train --quick: the policy and the update on the
+# CPU) and the default's time to return (no comms, seed 0) in the time left.
 #
 #   bash scripts/gpu_check.sh            # on a machine with an NVIDIA GPU (device cuda)
 #   DEVICE=cpu bash scripts/gpu_check.sh # the dry run here: the same code on Warp's CPU
@@ -16,7 +18,9 @@ cd "$(dirname "$0")/.."
 
 PYTHON="${PYTHON:-$([ -x .venv/bin/python ] && echo .venv/bin/python || echo python3)}"
 DEVICE="${DEVICE:-cuda}"
-BUDGET_S="${BUDGET_S:-420}"  # no new world count after this; the agreement comes after
+BUDGET_S="${BUDGET_S:-240}"  # no new world count after this; the agreement comes after
+START=$SECONDS
+LIMIT_S=570  # the whole script, with a margin under 10 minutes
 export PYTHONPATH="${PYTHONPATH:+$PYTHONPATH:}$PWD"
 
 echo "gpu_check: $(date -u +%FT%TZ), python $("$PYTHON" -c 'import sys; print(sys.version.split()[0])')"
@@ -40,8 +44,23 @@ else
     sizes=(256 1024 4096 16384 65536)
     seconds=1.5
 fi
-timeout 540 "$PYTHON" -m swarm_mj.warp_bench --device "$DEVICE" --sweep \
+timeout 330 "$PYTHON" -m swarm_mj.warp_bench --device "$DEVICE" --sweep \
     --sizes "${sizes[@]}" --seconds "$seconds" --budget-s "$BUDGET_S"
 status=$?
-[ $status -eq 124 ] && echo "gpu_check: the sweep ran past 540 s and was stopped"
+[ $status -eq 124 ] && echo "gpu_check: the sweep ran past 330 s and was stopped"
+
+echo "gpu_check: training with the env on Warp ($DEVICE), the policy and the update on the CPU"
+timeout 120 "$PYTHON" -m training.bench_train --backend warp --device "$DEVICE" --quick
+[ $? -eq 124 ] && echo "gpu_check: bench_train ran past 120 s and was stopped"
+
+left=$((LIMIT_S - (SECONDS - START)))
+config=$([ "$DEVICE" = cpu ] && echo smoke || echo default)  # the dry run: the plumbing only
+out=$(mktemp -d)
+echo "gpu_check: time to return ($config, no comms, seed 0), at most $left s"
+if [ "$left" -gt 30 ]; then
+    timeout "$left" "$PYTHON" -m training.bench_train --time-to-return --backend warp \
+        --device "$DEVICE" --configs "$config" --comms none --seeds 0 --out "$out"
+    [ $? -eq 124 ] && echo "gpu_check: time to return not reached within $left s"
+fi
+rm -rf "$out"
 exit $status

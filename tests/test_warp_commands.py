@@ -17,6 +17,7 @@ from swarm_mj.errors import ConfigError
 from swarm_mj.sim import BatchSim
 from training import bench_train
 from training import evaluate as evaluate_cli
+from training import time_to_return as ttr
 from training import train as train_cli
 from training.config import DECISIVE, TrainConfig
 from training.envs import default_make_env, on_engine
@@ -86,9 +87,14 @@ def test_each_command_refuses_a_device_without_the_warp_backend(tmp_path, capsys
     assert "invalid choice: 'jax'" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="needs --backend warp"):
         bench_train.main(["--device", "cuda"])
-    with pytest.raises(SystemExit):
-        bench_train.main(["--time-to-return", "--backend", "warp"])
-    assert "--time-to-return runs on the C backend" in capsys.readouterr().err
+    out = ["--out", str(tmp_path / "speed"), "--configs", "smoke"]
+    assert (
+        bench_train.main(["--time-to-return", "--backend", "warp", "--until", "budget", *out]) == 2
+    )
+    assert "--until budget runs on the C backend only" in capsys.readouterr().out
+    assert not (tmp_path / "speed").exists()  # refused before any job
+    with pytest.raises(ConfigError, match="needs --backend warp"):
+        bench_train.main(["--time-to-return", "--device", "cuda", *out])
 
 
 def test_bench_hands_its_engine_flags_to_the_measurement(monkeypatch):
@@ -160,3 +166,19 @@ def test_a_warp_run_names_its_engine_resumes_on_it_and_evaluates(tmp_path, capsy
     assert "backend warp on cpu" in capsys.readouterr().out
     assert evaluate_cli.main([str(run), "--episodes", "2", "--backend", "c"]) == 0
     assert "backend" not in capsys.readouterr().out.splitlines()[0]  # the C engine's line
+
+
+@needs_warp
+def test_time_to_return_jobs_train_on_the_warp_backend(tmp_path):
+    """``bench_train --time-to-return --backend warp``: each job's env on Warp (the policy
+    on the CPU), its file named for the engine beside the C jobs', its row labelled."""
+    job = ttr.SpeedJob("smoke", "none", 0, "threshold", backend="warp", device="cpu")
+    assert job.name == "smoke-none-s0-threshold-warp-cpu"
+    assert ttr.SpeedJob("smoke", "none", 0, "threshold").name == "smoke-none-s0-threshold"
+    record = ttr.spawn(job)
+    assert (record["config"]["backend"], record["config"]["device"]) == ("warp", "cpu")
+    assert record["env_steps"] == 80 and record["job"]["backend"] == "warp"
+    path = ttr.result_path(tmp_path, ttr.cpu_key(record["machine"]), job)
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps(record))
+    assert "| smoke | none | threshold, env on warp cpu | 1 |" in ttr.table(tmp_path)

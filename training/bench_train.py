@@ -325,12 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     time_to_return.add_arguments(parser)
     args = parser.parse_args(argv)
     if args.time_to_return or args.table:
-        if (args.backend, args.device) != ("c", "cpu"):
-            parser.error(
-                "--time-to-return runs on the C backend; --backend and --device are "
-                "not passed to its jobs yet (docs/warp.md)"
-            )
-        return time_to_return.main(args)
+        return time_to_return.main(args)  # its jobs' envs on --backend and --device
     engine = {"backend": args.backend, "device": args.device}
     base = TrainConfig.from_dict(
         engine if args.threads is None else {**engine, "threads": args.threads},

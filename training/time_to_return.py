@@ -31,6 +31,7 @@ files alone. Ratios are only taken between jobs of the same CPU kind.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import statistics
@@ -152,10 +153,20 @@ class SpeedJob:
     """Wall budget in seconds (until="budget" or "budget-steps")."""
     steps: int = 0
     """The env steps that the wall budget buys this configuration (until="budget-steps")."""
+    backend: str = "c"
+    """The env's engine (``--backend``); the policy and the update stay on the CPU."""
+    device: str = "cpu"
+    """The engine's device (``--device``: cuda for Warp on a GPU)."""
+
+    @property
+    def engine(self) -> str:
+        """ "" on the C engine (every name from before engines), else ``-BACKEND-DEVICE``."""
+        on_c = (self.backend, self.device) == ("c", "cpu")
+        return "" if on_c else f"-{self.backend}-{self.device.replace(':', '')}"
 
     @property
     def name(self) -> str:
-        return f"{self.config}-{self.comms}-s{self.seed}-{self.until}"
+        return f"{self.config}-{self.comms}-s{self.seed}-{self.until}{self.engine}"
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -185,6 +196,8 @@ def train_config(job: SpeedJob, parallel: int = 1):
         or (100 * REFERENCE_STEPS if job.until == "budget" else REFERENCE_STEPS),
         "eval_every": 10**9,  # the final evaluation only
         "eval_episodes": EVAL_EPISODES,
+        "backend": job.backend,
+        "device": job.device,
     }
     if parallel > 1 and job.until not in KEEP_THREADS:
         values["threads"] = 1
@@ -294,6 +307,7 @@ def reference_budget(results: list[dict[str, Any]], cpu: str, comms: str) -> flo
         and r["job"]["comms"] == comms
         and r["job"]["until"] == "2M"
         and r.get("parallel_jobs", 1) == 1  # a shared machine's seconds do not count
+        and r["job"].get("backend", "c") == "c"
     ]
     return statistics.median(seconds) if seconds else None
 
@@ -329,6 +343,7 @@ def budget_in_steps(
             and r["job"]["comms"] == comms
             and r["job"]["until"] == "threshold"
             and r.get("parallel_jobs", 1) == 1
+            and r["job"].get("backend", "c") == "c"
             and len(r["timeline"]) > 1
         ]
 
@@ -370,8 +385,14 @@ def measure(
     until: str,
     parallel: int = 1,
     commit: bool = False,
+    backend: str = "c",
+    device: str = "cpu",
 ) -> int:
-    """Run every job not stored yet, ``parallel`` at once, each stored when it ends."""
+    """Run every job not stored yet, ``parallel`` at once, each stored when it ends; their
+    envs on ``backend`` and ``device`` (only ``until="threshold"`` off the C engine: the
+    budgets come from the C reference's wall time)."""
+    if (backend, device) != ("c", "cpu") and until != "threshold":
+        raise ValueError(f"--until {until} runs on the C backend only; use --until threshold")
     from concurrent.futures import ThreadPoolExecutor
     from threading import Lock
 
@@ -386,13 +407,13 @@ def measure(
             if budget is None:
                 print(f"{job.name}: skipped, no reference 2M job on {cpu} yet", flush=True)
                 return
-            job = SpeedJob(job.config, job.comms, job.seed, job.until, round(budget, 1))
+            job = dataclasses.replace(job, budget_s=round(budget, 1))
         elif job.until == "budget-steps":
             bought = budget_in_steps(read_results(root), cpu, job.config, job.comms)
             if bought is None:
                 print(f"{job.name}: skipped, no lone threshold jobs on {cpu} yet", flush=True)
                 return
-            job = SpeedJob(job.config, job.comms, job.seed, job.until, *bought)
+            job = dataclasses.replace(job, budget_s=bought[0], steps=bought[1])
         path = result_path(root, cpu, job, parallel)
         if path.is_file():
             print(f"{job.name}: done before ({path})", flush=True)
@@ -417,6 +438,8 @@ def measure(
             comms,
             seed,
             "2M" if config == REFERENCE and until.startswith("budget") else until,
+            backend=backend,
+            device=device,
         )
         for comms in comms_list
         for seed in seeds
@@ -446,10 +469,12 @@ def table(root: Path) -> str:
             until = j["until"]
             if r.get("parallel_jobs", 1) > 1:  # a screen: its steps count, its seconds do not
                 until += f", {r['parallel_jobs']} at once"
+            if (j.get("backend", "c"), j.get("device", "cpu")) != ("c", "cpu"):
+                until += f", env on {j['backend']} {j['device']}"
             groups.setdefault((j["comms"], j["config"], until), []).append(r)
         ref_median: dict[str, float] = {}
         for (comms, config, until), rs in sorted(groups.items()):
-            if config == REFERENCE and "at once" not in until:
+            if config == REFERENCE and until in ("threshold", "2M"):  # lone, on the C engine
                 secs = [r["reached"]["seconds"] if r["reached"] else float("inf") for r in rs]
                 ref_median[comms] = min(ref_median.get(comms, 1e9), statistics.median(secs))
         for (comms, config, until), rs in sorted(groups.items()):
@@ -485,7 +510,12 @@ def _pooled(rs: list[dict[str, Any]]) -> tuple[float, float]:
 def quality_table(results: list[dict[str, Any]]) -> list[str]:
     """The quality check of one CPU kind: each configuration's final evaluation at the wall
     budget against the reference's at 2M env steps, per comms (empty before any ran)."""
-    at_budget = [r for r in results if r["job"]["until"] in ("2M", "budget", "budget-steps")]
+    at_budget = [
+        r
+        for r in results
+        if r["job"]["until"] in ("2M", "budget", "budget-steps")
+        and r["job"].get("backend", "c") == "c"
+    ]
     if not at_budget:
         return []
     lines = [
@@ -559,7 +589,14 @@ def main(args: argparse.Namespace) -> int:
         if args.jobs > 1 and args.until == "budget":
             print("--jobs > 1 screens env steps only; --until budget needs --jobs 1")
             return 2
-        measure(root, configs, comms, seeds, args.until, args.jobs, args.commit)
+        from training.config import TrainConfig
+
+        TrainConfig.from_dict({"backend": args.backend, "device": args.device})  # or one error
+        if (args.backend, args.device) != ("c", "cpu") and args.until != "threshold":
+            print(f"--until {args.until} runs on the C backend only; use --until threshold")
+            return 2
+        engine = {"backend": args.backend, "device": args.device}
+        measure(root, configs, comms, seeds, args.until, args.jobs, args.commit, **engine)
     print(table(root))
     return 0
 
