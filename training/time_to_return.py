@@ -160,7 +160,8 @@ class SpeedJob:
 
     @property
     def engine(self) -> str:
-        """ "" on the C engine (every name from before engines), else ``-BACKEND-DEVICE``."""
+        """The name's suffix: empty on the C engine (so every earlier name stands), else
+        ``-BACKEND-DEVICE``."""
         on_c = (self.backend, self.device) == ("c", "cpu")
         return "" if on_c else f"-{self.backend}-{self.device.replace(':', '')}"
 
