@@ -153,6 +153,21 @@ def _report_a_stray_ctrl_c(prog: str) -> None:
     sys.excepthook = hook
 
 
+def _handled_ctrl_c() -> None:
+    """Tell the interpreter that the Ctrl-C was handled. A ``KeyboardInterrupt`` that once
+    passed through code a C extension ran with ``PyRun_String`` (pybind11's ``py::exec``
+    does) sets CPython's ``_Py_UnhandledKeyboardInterrupt`` for good, even when Python code
+    catches it later; at exit CPython then kills the process by SIGINT in place of the
+    exit status 130 the command chose. Clearing the flag where the command handles the
+    Ctrl-C keeps that status; an interpreter without the flag is left alone."""
+    import ctypes
+
+    try:
+        ctypes.c_int.in_dll(ctypes.pythonapi, "_Py_UnhandledKeyboardInterrupt").value = 0
+    except (AttributeError, ValueError):  # not CPython, or a build without the symbol
+        pass
+
+
 @contextlib.contextmanager
 def command_imports() -> Iterator[None]:
     """Around the seconds of imports at the top of ``swarm_mj`` and ``training``: a Ctrl-C
@@ -185,6 +200,7 @@ def command_imports() -> Iterator[None]:
         if prog is None or (isinstance(err, ImportError) and not seen):
             raise
         print(f"{prog}: interrupted (Ctrl-C) while starting; nothing was written", file=sys.stderr)
+        _handled_ctrl_c()
         raise SystemExit(EXIT_INTERRUPTED) from None
     finally:
         if watch and signal.getsignal(signal.SIGINT) is interrupt:
@@ -206,6 +222,7 @@ def run_reporting(prog: str, call, *, user_errors: tuple[type[BaseException], ..
             "goes on with --resume",
             file=sys.stderr,
         )
+        _handled_ctrl_c()
         return EXIT_INTERRUPTED
     except caught as err:
         print(f"{prog}: error: {err}", file=sys.stderr)

@@ -470,6 +470,32 @@ def test_a_ctrl_c_between_the_guarded_imports_is_one_line_exit_130(tmp_path):
     ], done.stderr
 
 
+def test_a_ctrl_c_raised_through_c_code_still_exits_130():
+    """A KeyboardInterrupt that passes through code a C extension runs with ``PyRun_String``
+    (as pybind11's ``py::exec`` does) sets CPython's ``_Py_UnhandledKeyboardInterrupt`` even
+    when Python code catches it, and CPython then ends the process by SIGINT (-2) instead
+    of the 130 a command returns. ``run_reporting`` clears it where it handles the Ctrl-C."""
+    import ctypes
+
+    from swarm_mj.errors import run_reporting
+
+    flag = ctypes.c_int.in_dll(ctypes.pythonapi, "_Py_UnhandledKeyboardInterrupt")
+    run_string = ctypes.pythonapi.PyRun_String
+    run_string.restype = ctypes.py_object
+    run_string.argtypes = [ctypes.c_char_p, ctypes.c_int, ctypes.py_object, ctypes.py_object]
+    file_input = 257  # Py_file_input
+
+    def a_command() -> int:
+        run_string(b"raise KeyboardInterrupt", file_input, {}, {})
+        return 0
+
+    try:
+        assert run_reporting("swarm-mj probe", a_command) == 130
+        assert flag.value == 0
+    finally:
+        flag.value = 0  # or this test process itself would end by SIGINT
+
+
 def test_a_program_of_its_own_gets_its_keyboard_interrupt(monkeypatch):
     from swarm_mj.errors import command_imports, command_started
 
