@@ -378,6 +378,14 @@ def commit_result(path: Path, message: str) -> bool:
     return True
 
 
+def engine_refusal(until: str, backend: str, device: str) -> str | None:
+    """Why jobs that stop at ``until`` cannot run on that engine, or None: off the C engine
+    only threshold jobs run, since the budgets come from the C reference's wall time."""
+    if (backend, device) != ("c", "cpu") and until != "threshold":
+        return f"--until {until} runs on the C backend only; use --until threshold"
+    return None
+
+
 def measure(
     root: Path,
     configs: list[str],
@@ -392,8 +400,9 @@ def measure(
     """Run every job not stored yet, ``parallel`` at once, each stored when it ends; their
     envs on ``backend`` and ``device`` (only ``until="threshold"`` off the C engine: the
     budgets come from the C reference's wall time)."""
-    if (backend, device) != ("c", "cpu") and until != "threshold":
-        raise ValueError(f"--until {until} runs on the C backend only; use --until threshold")
+    refused = engine_refusal(until, backend, device)
+    if refused:
+        raise ValueError(refused)
     from concurrent.futures import ThreadPoolExecutor
     from threading import Lock
 
@@ -593,8 +602,9 @@ def main(args: argparse.Namespace) -> int:
         from training.config import TrainConfig
 
         TrainConfig.from_dict({"backend": args.backend, "device": args.device})  # or one error
-        if (args.backend, args.device) != ("c", "cpu") and args.until != "threshold":
-            print(f"--until {args.until} runs on the C backend only; use --until threshold")
+        refused = engine_refusal(args.until, args.backend, args.device)
+        if refused:
+            print(refused)
             return 2
         engine = {"backend": args.backend, "device": args.device}
         measure(root, configs, comms, seeds, args.until, args.jobs, args.commit, **engine)
