@@ -19,6 +19,7 @@ so kernels of a step goes, and the results are those of plain calls.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import os
 from importlib.metadata import PackageNotFoundError, version
@@ -382,13 +383,22 @@ class WarpSim(SimViews):
     def step(self, nstep: int) -> np.ndarray:
         """Advance every world by ``nstep`` substeps; return a [W] mask of diverged worlds:
         a fatal overflow flagged for it (see ``_fatal``) or a non-finite state."""
-        wp = self._wp
         self._push()
+        self._launch_substeps(nstep)
+        self._pull("qpos", "qvel", "time")
+        flags = self.data.overflow.numpy()
+        failed = (flags & self._fatal) != 0
+        failed |= ~np.isfinite(self.qpos).all(axis=1) | ~np.isfinite(self.qvel).all(axis=1)
+        return failed
+
+    def _launch_substeps(self, nstep: int, stream: Any = None) -> None:
+        """Replay the captured graph of ``nstep`` substeps (on ``stream``, else the device's
+        own); the first call for an ``nstep`` compiles and loads the kernels (a capture
+        cannot), then records the substeps for every later call."""
+        wp = self._wp
         graph = self._graphs.get(nstep)
         with wp.ScopedDevice(self.device):
             if graph is None:
-                # the first call compiles and loads the kernels (a capture cannot), then
-                # records the substeps for every later call
                 for _ in range(nstep):
                     self._mjw.step(self.wmodel, self.data)
                 with wp.ScopedCapture(device=self.device) as capture:
@@ -396,12 +406,7 @@ class WarpSim(SimViews):
                         self._mjw.step(self.wmodel, self.data)
                 self._graphs[nstep] = capture.graph
             else:
-                wp.capture_launch(graph)
-        self._pull("qpos", "qvel", "time")
-        flags = self.data.overflow.numpy()
-        failed = (flags & self._fatal) != 0
-        failed |= ~np.isfinite(self.qpos).all(axis=1) | ~np.isfinite(self.qvel).all(axis=1)
-        return failed
+                wp.capture_launch(graph, stream=stream)
 
     def reset(self, ids: np.ndarray) -> None:
         """Back to the model's defaults (``mujoco_warp.reset_data`` of those worlds); callers
@@ -500,3 +505,63 @@ class WarpSim(SimViews):
         constraint = int(self._mjw._src.types.ContactType.CONSTRAINT)
         solver = (d.contact.type.numpy()[:nacon] & constraint) != 0
         return np.bincount(worlds[solver], minlength=self.num_worlds)
+
+    # --- the device-resident path (swarm_mj.device_env) -----------------------------------
+    # No host mirror is read or written here: the state stays on the device, and torch reads
+    # it through ``torch_views`` (on a GPU the host mirrors then lag until ``pull_host``).
+    def torch_stream(self) -> Any:
+        """The Warp stream of torch's current CUDA stream, so that Warp's launches and
+        torch's operations on the same state run in order without a synchronisation; None on
+        the CPU device (every launch there is synchronous)."""
+        if self.on_host:
+            return None
+        return self._wp.stream_from_torch(self.device.alias)
+
+    def step_on_device(self, nstep: int) -> Any:
+        """``step`` without host copies: [W] torch bool tensor on the device, the diverged
+        worlds (a fatal overflow or a non-finite state)."""
+        self._launch_substeps(nstep, self.torch_stream())
+        views = self._device_views()
+        failed = (views["overflow"] & self._fatal) != 0
+        failed |= ~views["qpos"].isfinite().all(dim=1) | ~views["qvel"].isfinite().all(dim=1)
+        return failed
+
+    def reset_on_device(self, mask: Any) -> None:
+        """``reset`` of the worlds where the [W] torch bool ``mask`` is set, on the device."""
+        wp = self._wp
+        self._device_views()["reset_mask"].copy_(mask)
+        stream = self.torch_stream()
+        on_stream = wp.ScopedStream(stream) if stream is not None else contextlib.nullcontext()
+        with wp.ScopedDevice(self.device), on_stream:
+            self._mjw.reset_data(self.wmodel, self.data, reset=self._reset_mask)
+
+    def lidar_on_device(
+        self, origins: Any, directions: np.ndarray, geomgroup: np.ndarray, max_range: float
+    ) -> Any:
+        """``lidar`` from [W, N, 2] torch ``origins`` on the device: a float32 [W, N, R]
+        torch tensor there, the same numbers as ``lidar`` of the same state."""
+        w, n, _ = origins.shape
+        r = directions.shape[0]
+        rays = self._ray_buffers(w, n, directions, geomgroup)
+        if "pnt_torch" not in rays:
+            rays["pnt_torch"] = self._wp.to_torch(rays["pnt"]).view(w, n, r, 3)
+            rays["dist_torch"] = self._wp.to_torch(rays["dist"]).view(w, n, r)
+        rays["pnt_torch"][..., :2] = origins[:, :, None, :]
+        with self._wp.ScopedDevice(self.device):
+            self._wp.capture_launch(rays["graph"], stream=self.torch_stream())
+        dist = rays["dist_torch"]
+        return dist.where(dist >= 0, max_range).clamp_max(max_range)  # a miss reads max_range
+
+    def pull_host(self) -> None:
+        """Bring the host mirrors up to the device state (a GPU after device-resident steps;
+        nothing to do on the CPU device), before ``physics``, a recording or ``env.step``."""
+        self._pull()
+
+    def _device_views(self) -> dict[str, Any]:
+        """torch views of the state, the overflow flags and the reset mask (made once)."""
+        if not hasattr(self, "_torch"):
+            wp = self._wp
+            self._torch = self.torch_views()
+            self._torch["overflow"] = wp.to_torch(self.data.overflow)
+            self._torch["reset_mask"] = wp.to_torch(self._reset_mask)
+        return self._torch

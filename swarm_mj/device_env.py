@@ -1,0 +1,252 @@
+"""The device-resident env: ``reset`` / ``step`` on torch tensors that never leave the device.
+
+``DeviceEnv(make_env(task, backend="warp", device="cuda", ...))`` steps the env's worlds with
+the physics, the lidar, the observations, the rewards, the resets and the autoreset all on
+the Warp device, read and written through torch tensors that share the Warp arrays' memory
+(``wp.to_torch``): a GPU rollout never goes through numpy, and a policy on the same device
+reads the observation where it lies. On Warp's CPU device it is the same code on CPU
+tensors, which is how the tests run it.
+
+The contract is ``SwarmEnv``'s (the same observation layout, reward terms, events, same-step
+autoreset with ``final_obs``, divergence handling), with two differences:
+
+- Random draws (placements, respawns) come from a ``torch.Generator`` on the device, seeded
+  from the env's seed: the same seed gives the same trajectory bit for bit on one device,
+  but not the numbers of the numpy path (``env.step``), which draws from numpy.
+- The state lives on the device. On a GPU the host arrays (``env.sim.qpos`` ...) lag behind
+  until ``pull_host()``; call it before ``env.get_state()`` or a recording. Do not interleave
+  ``env.step`` and ``DeviceEnv.step`` on one env.
+
+Which tasks run here is ``swarm_mj.device_tasks.DEVICE_TASKS``; one-kind teams only, so far.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any, cast
+
+import numpy as np
+import torch
+
+from swarm_mj.device_tasks import DEVICE_TASKS, DeviceState
+from swarm_mj.env import DISCRETE_FORCES, OUTSIDE_ARENA, ActionError, ResetNeededError, SwarmEnv
+from swarm_mj.errors import UserError
+
+if TYPE_CHECKING:
+    from swarm_mj.warp_sim import WarpSim
+
+
+class DeviceEnvError(UserError):
+    """An env the device-resident path cannot step: the C backend, a mixed team, a task
+    without device terms."""
+
+
+class DeviceEnv:
+    """The worlds of a Warp-backend ``SwarmEnv``, stepped on its device through torch."""
+
+    def __init__(self, env: SwarmEnv):
+        config = env.config
+        if config.backend != "warp":
+            raise DeviceEnvError(
+                f"DeviceEnv needs backend='warp' (this env: backend={config.backend!r}): make "
+                "the env with backend='warp', device='cuda' (or 'cpu' for Warp's CPU device)"
+            )
+        if env.mixed:
+            raise DeviceEnvError(
+                f"DeviceEnv steps one-kind teams so far (this env: {env.team.describe()}): use "
+                "env.step, which steps mixed teams on the Warp backend through host arrays"
+            )
+        if config.task not in DEVICE_TASKS:
+            raise DeviceEnvError(
+                f"task {config.task!r} has no device-resident terms yet (tasks with them: "
+                f"{sorted(DEVICE_TASKS)}): use env.step, which runs every task on the Warp "
+                "backend through host arrays"
+            )
+        self.env = env
+        self.sim = cast("WarpSim", env.sim)
+        self.device = self._torch_device(str(self.sim.device))
+        self.state = DeviceState(env.sim, self.device)
+        self.task = DEVICE_TASKS[config.task](env.task, self.state)
+        w, n = env.num_envs, env.n_agents
+        robot = env.robot
+        assert env.sim.agent_ctrl is not None  # one robot kind: the same actuators each
+        self._ctrl_cols = self.state.index(env.sim.agent_ctrl.reshape(-1))
+        self._ctrl_low = torch.as_tensor(np.tile(robot.ctrl_low, n), device=self.device)
+        self._ctrl_high = torch.as_tensor(np.tile(robot.ctrl_high, n), device=self.device)
+        self._discrete = torch.as_tensor(DISCRETE_FORCES, device=self.device)
+        qpos, dof = env._mobile
+        self._mobile_qpos, self._mobile_dof = self.state.index(qpos), self.state.index(dof)
+        self._generator = torch.Generator(device=self.device)
+        self._generator.manual_seed(_seed(config.seed))
+        self._step = torch.zeros(w, dtype=torch.int64, device=self.device)
+        self._return = torch.zeros(w, dtype=torch.float64, device=self.device)
+        self._needs_reset = True
+
+    @classmethod
+    def make(cls, task: str, *, device: str = "cpu", **kwargs: Any) -> DeviceEnv:
+        """``DeviceEnv(make_env(task, backend="warp", device=device, **kwargs))``."""
+        from swarm_mj.env import make_env
+
+        return cls(make_env(task, backend="warp", device=device, **kwargs))
+
+    @staticmethod
+    def _torch_device(warp_device: str) -> torch.device:
+        return torch.device("cpu" if warp_device == "cpu" else warp_device)
+
+    # --- what SwarmEnv says about itself ------------------------------------------------
+    @property
+    def num_envs(self) -> int:
+        return self.env.num_envs
+
+    @property
+    def n_agents(self) -> int:
+        return self.env.n_agents
+
+    @property
+    def obs_dim(self) -> int:
+        return self.env.obs_dim
+
+    @property
+    def act_dim(self) -> int:
+        return self.env.act_dim
+
+    # --- the API ------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> tuple[torch.Tensor, dict[str, Any]]:
+        """Reset every world; ``seed`` reseeds the env's device generator."""
+        if seed is not None:
+            from swarm_mj.env import check_seed
+
+            self._generator.manual_seed(check_seed(seed))
+        self._reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
+        self._needs_reset = False
+        return self._observe(), {}
+
+    def step(self, actions: torch.Tensor):
+        """One control step of every world; the tensors of ``SwarmEnv.step``, on the device:
+        ``obs`` [W, N, obs_dim] float32, ``rewards`` [W, N] float32, ``terminated`` and
+        ``truncated`` [W] bool, and ``info`` with ``reward_terms``, ``events``,
+        ``diverged``, ``final_obs`` / ``_final_obs``, ``episode_return`` and
+        ``episode_length``."""
+        if self._needs_reset:
+            raise ResetNeededError("call reset() before step()")
+        cfg = self.env.config
+        self.state.ctrl[:, self._ctrl_cols] = self._forces(actions)
+        self.task.control(self._step, self._generator)
+        diverged = self.sim.step_on_device(cfg.substeps) | self._impossible()
+
+        terms, events = self.task.reward()
+        zero = torch.zeros((), device=self.device)
+        terms = {k: v.float().where(~diverged, zero) for k, v in terms.items()}
+        reward = sum(terms.values()) if terms else torch.zeros(self.num_envs, device=self.device)
+        assert isinstance(reward, torch.Tensor)
+        reward = reward.where(~diverged, zero)
+        self.task.update(events, self._generator)
+        self._step += 1
+        self._return += reward
+        terminated = self.task.terminated() & ~diverged
+        truncated = (self._step >= cfg.max_steps) | diverged
+        done = terminated | truncated
+
+        obs = self._observe()
+        shown = (done & ~diverged)[:, None, None]
+        info: dict[str, Any] = {
+            "reward_terms": terms,
+            "events": {k: v for k, v in events.items() if not k.startswith("_")},
+            "diverged": diverged,
+            "_final_obs": done,
+            "final_obs": obs.where(shown, zero),
+            "episode_return": self._return.where(done, 0.0).float(),
+            "episode_length": self._step.where(done, 0),
+        }
+        if bool(done.any()):  # one synchronisation a step; resets are rare
+            self._reset_worlds(done)
+            obs = self._observe().where(done[:, None, None], obs)
+        rewards = reward[:, None].expand(self.num_envs, self.n_agents).clone()
+        return obs, rewards, terminated, truncated, info
+
+    def agent_positions(self) -> torch.Tensor:
+        """[W, N, 2] robot positions on the device (for communication neighbourhoods)."""
+        return self.state.agent_pos()
+
+    def pull_host(self) -> None:
+        """Copy the device state into the env's host arrays (a GPU; nothing to do on the
+        CPU device), before ``env.get_state()``, a recording or a switch back to ``env.step``."""
+        self.sim.pull_host()
+
+    # --- internals ----------------------------------------------------------------------
+    def _forces(self, actions: Any) -> torch.Tensor:
+        """Actions, checked, -> [W, N * act_dim] forces."""
+        w, n = self.num_envs, self.n_agents
+        if not isinstance(actions, torch.Tensor):
+            raise ActionError(
+                f"DeviceEnv.step takes a torch tensor on {self.device}, got "
+                f"{type(actions).__name__}: torch.as_tensor(actions, device={str(self.device)!r})"
+            )
+        if actions.device != self.device:
+            raise ActionError(
+                f"actions are on {actions.device}, the env on {self.device}: "
+                f"actions.to({str(self.device)!r})"
+            )
+        if self.env.config.discrete_actions:
+            if actions.shape[-1:] == (1,) and actions.ndim == 3:
+                actions = actions[..., 0]
+            if actions.shape != (w, n) or actions.is_floating_point():
+                raise ActionError(
+                    f"discrete actions must be integers shaped {(w, n)} (num_envs, n_agents), "
+                    f"got {actions.dtype} {tuple(actions.shape)}"
+                )
+            if bool(((actions < 0) | (actions >= len(DISCRETE_FORCES))).any()):
+                raise ActionError(f"discrete actions must be in 0..{len(DISCRETE_FORCES) - 1}")
+            return self._discrete[actions].reshape(w, -1).to(self.state.ctrl.dtype)
+        want = (w, n, self.act_dim)
+        if tuple(actions.shape) != want:
+            raise ActionError(
+                f"actions must be shaped {want} (num_envs, n_agents, act_dim), got "
+                f"{tuple(actions.shape)}"
+            )
+        forces = actions.reshape(w, -1).double()
+        if not bool(forces.isfinite().all()):
+            bad = torch.nonzero(~forces.isfinite().all(dim=1))[:5, 0].tolist()
+            raise ActionError(
+                f"actions contain NaN or inf (worlds {bad}); check the policy's outputs"
+            )
+        return forces.clamp(self._ctrl_low, self._ctrl_high).to(self.state.ctrl.dtype)
+
+    def _impossible(self) -> torch.Tensor:
+        """[W] worlds outside the walls or faster than the env's ``speed_limit``."""
+        qpos = self.state.qpos[:, self._mobile_qpos]
+        qvel = self.state.qvel[:, self._mobile_dof]
+        outside = (qpos.abs() > OUTSIDE_ARENA).any(dim=1)
+        return outside | (qvel.abs() > self.env.speed_limit).any(dim=1)
+
+    def _reset_worlds(self, mask: torch.Tensor) -> None:
+        self.sim.reset_on_device(mask)
+        self.task.reset(mask, self._generator)
+        self._step.masked_fill_(mask, 0)
+        self._return.masked_fill_(mask, 0.0)
+
+    def _observe(self) -> torch.Tensor:
+        env, state = self.env, self.state
+        f = env.obs_fields
+        pos = state.agent_pos()
+        obs = torch.empty(
+            (self.num_envs, self.n_agents, self.obs_dim), dtype=torch.float32, device=self.device
+        )
+        obs[..., f["pos"]] = pos
+        obs[..., f["vel"]] = state.agent_vel()
+        obs[..., f["slot"]] = self.task.slot()
+        obs[..., f["lidar"]] = self.sim.lidar_on_device(
+            pos, env._rays, env._lidar_mask, env.config.lidar_range
+        )
+        for name, value in self.task.extra_obs().items():
+            obs[..., f[name]] = value
+        if "heading" in f:
+            yaw = state.agent_yaw()
+            obs[..., f["heading"]] = torch.stack([yaw.cos(), yaw.sin()], dim=-1)
+        return obs
+
+
+def _seed(seed: int | None) -> int:
+    """The env's seed, or one drawn from the OS (as numpy does for ``seed=None``)."""
+    if seed is not None:
+        return seed
+    return int(np.random.SeedSequence().generate_state(1, np.uint64)[0] >> 1)

@@ -1,0 +1,222 @@
+"""The device-resident env (``swarm_mj.device_env.DeviceEnv``) on Warp's CPU device.
+
+It is held to the numpy path (``env.step``) of the same Warp env: from the same state and
+the same actions, the same rewards, events, ends and observations, exactly (both read the
+same float32 state and cast the same lidar). Its own random draws (placements, respawns)
+come from a torch generator, so its trajectories are compared with themselves: the same
+seed, the same tensors bit for bit. Its placement and respawn rules are held to
+``swarm_mj.spawn``'s on the same draws.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from test_warp_backend import needs_warp
+
+import swarm_mj
+from swarm_mj import device_tasks, spawn
+from swarm_mj.env import ActionError
+
+W = 32
+
+
+def _pair(seed: int = 0, **kwargs):
+    """A DeviceEnv and a numpy-path twin of the same config, on Warp's CPU device."""
+    from swarm_mj.device_env import DeviceEnv
+
+    make = dict(num_envs=W, seed=seed, backend="warp", device="cpu", **kwargs)
+    task = make.pop("task", "discovery")
+    return DeviceEnv(swarm_mj.make_env(task, **make)), swarm_mj.make_env(task, **make)
+
+
+def _actions(generator: torch.Generator, shape: tuple[int, ...]) -> torch.Tensor:
+    return torch.rand(shape, generator=generator) * 2.4 - 1.2  # some beyond the bounds
+
+
+@needs_warp
+@pytest.mark.parametrize("robot", ["disc", "diffdrive"])
+def test_the_same_state_gives_what_the_numpy_path_gives(robot):
+    dev, host = _pair(robot=robot, max_steps=12)
+    dev.reset()
+    host.reset()
+    g = torch.Generator().manual_seed(1)
+    covered = 0
+    for t in range(30):
+        host.set_state(dev.env.get_state())  # the twin starts each step from the same state
+        host._step[...] = dev._step.numpy()
+        host._return[...] = dev._return.numpy()
+        a = _actions(g, (W, dev.n_agents, dev.act_dim))
+        o1, r1, te1, tr1, i1 = host.step(a.numpy())
+        o2, r2, te2, tr2, i2 = dev.step(a)
+        assert np.array_equal(r1, r2.numpy()), t
+        assert np.array_equal(te1, te2.numpy()) and np.array_equal(tr1, tr2.numpy()), t
+        ev1, ev2 = i1["events"]["targets_covered"], i2["events"]["targets_covered"]
+        assert np.array_equal(ev1, ev2.numpy()), t
+        for key in ("episode_return", "episode_length", "diverged", "_final_obs"):
+            assert np.array_equal(i1[key], i2[key].numpy()), (t, key)
+        # a respawn or a reset draws other numbers on each path: compare the other worlds
+        same = (ev1 == 0) & ~(te1 | tr1)
+        _assert_same_obs(host, o1[same], o2.numpy()[same])
+        ended = i1["_final_obs"]
+        _assert_same_obs(host, i1["final_obs"][ended], i2["final_obs"].numpy()[ended])
+        covered += int(ev1.sum())
+    assert tr1.dtype == bool and o2.dtype == torch.float32 and o2.shape == o1.shape
+    assert covered > 0  # the respawn path ran
+
+
+def _assert_same_obs(env, numpy_obs: np.ndarray, device_obs: np.ndarray) -> None:
+    """Equal bit for bit, but for the heading's cos and sin: numpy's and torch's float32
+    functions may round the last bit differently (seen: 1 ulp)."""
+    heading = env.obs_fields.get("heading", slice(0, 0))
+    rest = np.ones(numpy_obs.shape[-1], dtype=bool)
+    rest[heading] = False
+    assert np.array_equal(numpy_obs[..., rest], device_obs[..., rest])
+    np.testing.assert_allclose(numpy_obs[..., heading], device_obs[..., heading], atol=3e-7)
+
+
+@needs_warp
+def test_the_same_seed_gives_the_same_tensors_bit_for_bit():
+    def run(seed):
+        dev, _ = _pair(seed=seed, max_steps=10)
+        g = torch.Generator().manual_seed(0)
+        out = [dev.reset()[0]]
+        for _ in range(25):  # two autoresets
+            obs, rewards, *_ = dev.step(_actions(g, (W, 4, 2)))
+            out += [obs, rewards]
+        return torch.cat([x.reshape(-1) for x in out])
+
+    a, b = run(3), run(3)
+    assert torch.equal(a, b)
+    assert not torch.equal(a, run(4))
+
+
+@needs_warp
+def test_an_ended_episode_resets_in_the_same_step_with_its_final_obs():
+    dev, _ = _pair(max_steps=5)
+    obs, _ = dev.reset()
+    g = torch.Generator().manual_seed(0)
+    total = torch.zeros(W, dtype=torch.float64)
+    for _ in range(5):
+        obs, rewards, terminated, truncated, info = dev.step(_actions(g, (W, 4, 2)))
+        total += rewards[:, 0].double()
+    assert truncated.all() and not terminated.any()
+    assert torch.equal(info["episode_length"], torch.full((W,), 5))
+    assert torch.allclose(info["episode_return"].double(), total)
+    # the final obs is the ended episode's last, the returned one the new episode's first
+    assert not torch.equal(info["final_obs"], obs)
+    assert torch.equal(dev._step, torch.zeros(W, dtype=torch.int64))
+    pos = obs[..., :2]
+    assert (pos.abs() < 1.0).all()
+    gap = (pos[:, :, None] - pos[:, None]).norm(dim=-1) + torch.eye(4) * 9
+    assert (gap > 2 * dev.env.robot.radius).all()  # the new placement does not overlap
+    assert torch.equal(obs[..., 2:4], torch.zeros_like(obs[..., 2:4]))  # at rest
+
+
+@needs_warp
+def test_actions_are_written_to_the_warp_state_and_checked():
+    dev, _ = _pair()
+    dev.reset()
+    a = torch.full((W, 4, 2), 0.5)
+    a[0, 0, 0] = 7.0  # clipped to the bound
+    dev.step(a)
+    ctrl = dev.env.sim.ctrl[:, dev.env.sim.agent_ctrl.reshape(-1)]  # the host view, no copy
+    assert ctrl[0, 0] == dev.env.robot.ctrl_high[0] and np.all(ctrl[1] == 0.5)
+    a[3, 1, 1] = float("nan")
+    with pytest.raises(ActionError, match=r"NaN or inf \(worlds \[3\]\)"):
+        dev.step(a)
+    with pytest.raises(ActionError, match="shaped"):
+        dev.step(torch.zeros(W, 4, 3))
+    with pytest.raises(ActionError, match="torch tensor"):
+        dev.step(np.zeros((W, 4, 2), np.float32))
+
+
+@needs_warp
+def test_discrete_actions_match_the_numpy_path():
+    dev, host = _pair(discrete_actions=True)
+    dev.reset()
+    host.reset()
+    host.set_state(dev.env.get_state())
+    a = torch.randint(0, 5, (W, 4), generator=torch.Generator().manual_seed(0))
+    o1, r1, *_ = host.step(a.numpy())
+    o2, r2, *_ = dev.step(a)
+    assert np.array_equal(o1, o2.numpy()) and np.array_equal(r1, r2.numpy())
+    with pytest.raises(ActionError, match="0..4"):
+        dev.step(torch.full((W, 4), 5))
+
+
+@needs_warp
+def test_a_world_outside_the_walls_is_diverged_and_reset():
+    dev, _ = _pair()
+    dev.reset()
+    dev.state.qpos[2, dev.state.agent_qpos[0, 0]] = 5.0  # through the wall
+    obs, rewards, _, truncated, info = dev.step(torch.zeros(W, 4, 2))
+    assert info["diverged"][2] and truncated[2] and rewards[2].eq(0).all()
+    assert info["diverged"].sum() == 1
+    assert obs[2, :, :2].abs().max() < 1.0  # started over
+    assert info["final_obs"][2].eq(0).all()  # a diverged world's last state is not shown
+
+
+def test_the_device_env_refuses_what_it_cannot_step():
+    from swarm_mj.device_env import DeviceEnv, DeviceEnvError
+
+    with pytest.raises(DeviceEnvError, match="backend='warp'"):
+        DeviceEnv(swarm_mj.make_env("discovery", num_envs=2))
+
+
+@needs_warp
+@pytest.mark.parametrize(
+    ("task", "kwargs", "match"),
+    [
+        ("flocking", {}, "tasks with them: \\['discovery'\\]"),
+        ("discovery", {"robots": {"disc": 2, "square": 2}}, "one-kind teams"),
+    ],
+)
+def test_the_device_env_names_what_it_steps(task, kwargs, match):
+    from swarm_mj.device_env import DeviceEnv, DeviceEnvError
+
+    env = swarm_mj.make_env(task, num_envs=2, backend="warp", device="cpu", **kwargs)
+    with pytest.raises(DeviceEnvError, match=match):
+        DeviceEnv(env)
+
+
+class _Draws:
+    """A numpy-generator stand-in that hands out given draws, in order."""
+
+    def __init__(self, *draws: np.ndarray):
+        self.draws = list(draws)
+
+    def random(self, shape):
+        out = self.draws.pop(0)
+        assert out.shape == tuple(shape)
+        return out
+
+    def uniform(self, low, high, size):
+        return low + (high - low) * self.random(size)
+
+
+def test_the_device_placement_is_the_spawn_rule_on_the_same_draws():
+    radii = np.array([0.05, 0.05, 0.08, 0.1, 0.05])
+    g = torch.Generator().manual_seed(0)
+    got = device_tasks.grid_spawn(g, 6, radii, torch.device("cpu")).numpy()
+    g.manual_seed(0)
+    per_axis = spawn.check_fits(radii)
+    keys = torch.rand((6, per_axis * per_axis), generator=g).double().numpy()
+    unit = torch.rand((6, 5, 2), generator=g, dtype=torch.float64).numpy()
+    want = spawn.grid_spawn(_Draws(keys, unit), 6, radii)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+
+
+def test_the_device_respawn_picks_the_numpy_rule_candidate():
+    rng = np.random.default_rng(0)
+    candidates = rng.uniform(-1, 1, (3, 5, 8, 2))  # [W, T, K, 2]
+    others = rng.uniform(-1, 1, (3, 5, 4, 2))
+    clearance = np.array([0.25, 0.25, 0.3, 0.1])
+    got = device_tasks.farthest_candidate(
+        torch.as_tensor(candidates), torch.as_tensor(others), torch.as_tensor(clearance)
+    ).numpy()
+    want = spawn.farthest_candidate(
+        candidates.reshape(15, 8, 2), others.reshape(15, 4, 2), clearance
+    ).reshape(3, 5, 2)
+    assert np.array_equal(got, want)
