@@ -20,6 +20,9 @@ from swarm_mj.scene import ARENA_HALF
 from swarm_mj.spawn import MARGIN, check_fits
 from swarm_mj.tasks.base import Task
 from swarm_mj.tasks.discovery import RESPAWN_CANDIDATES, Discovery, DiscoveryConfig
+from swarm_mj.tasks.flocking import Flocking, FlockingConfig
+from swarm_mj.tasks.pursuit import RESPAWN_CANDIDATES as PURSUIT_CANDIDATES
+from swarm_mj.tasks.pursuit import Pursuit, PursuitConfig
 
 Generator = torch.Generator
 
@@ -38,6 +41,14 @@ class DeviceState:
         self.agent_yaw_qpos = self.index(sim.agent_yaw_qpos)
         self.target_mocap = self.index(sim.target_mocap)
         self.obstacle_mocap = self.index(sim.obstacle_mocap)
+        props = sim.scene.props
+        if props.evader:
+            self.evader_qpos = self.index(sim.evader_qpos)
+            self.evader_dof = self.index(sim.evader_dof)
+            self.evader_ctrl = self.index(sim.evader_ctrl[:2])
+            self.evader_yaw_qpos = int(sim.evader_yaw_qpos)
+        if props.flock_target:
+            self.flock_target_mocap = int(sim.flock_target_mocap)
 
     def index(self, ids: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(np.asarray(ids, dtype=np.int64), device=self.device)
@@ -54,6 +65,13 @@ class DeviceState:
 
     def target_xy(self) -> torch.Tensor:
         return self.mocap_pos[:, self.target_mocap, :2]
+
+    def obstacle_xy(self) -> torch.Tensor:
+        return self.mocap_pos[:, self.obstacle_mocap, :2]
+
+    def evader_pos(self) -> torch.Tensor:
+        """[W, 2] the evader's centre."""
+        return self.qpos[:, self.evader_qpos]
 
 
 def grid_spawn(
@@ -133,13 +151,19 @@ class DeviceTask:
     def terminated(self) -> torch.Tensor:
         return torch.zeros(self.n_worlds, dtype=torch.bool, device=self.device)
 
+    def get_state(self) -> dict[str, np.ndarray]:
+        """The task's memory (its ``state_attrs``) as numpy arrays, for ``Task.set_state``."""
+        return {name: getattr(self, name).cpu().numpy() for name in self.task.state_attrs}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        for name in self.task.state_attrs:
+            setattr(self, name, torch.as_tensor(np.array(state[name]), device=self.device))
+
     def place(self, mask: torch.Tensor, generator: Generator) -> dict[str, torch.Tensor]:
         """``Task.place`` in the worlds of ``mask``: agents, obstacles and targets without
         overlap, a random heading, zero velocity. Returns every world's draw, by kind."""
         s, task = self.state, self.task
         kinds = [(k, n, r) for k, n, r in task._spawn_kinds() if n]
-        if any(kind == "evader" for kind, _, _ in kinds):
-            raise NotImplementedError("the evader's placement is not on the device yet")
         radii = np.concatenate([np.full(n, r) for _, n, r in kinds])
         pos = grid_spawn(generator, self.n_worlds, radii, self.device)
         placed, start = {}, 0
@@ -158,6 +182,9 @@ class DeviceTask:
             if kind in placed:
                 old = s.mocap_pos[:, ids, :2]
                 s.mocap_pos[:, ids, :2] = keep_where(mask, placed[kind], old)
+        if "evader" in placed:
+            cols = s.evader_qpos
+            s.qpos[:, cols] = keep_where(mask, placed["evader"][:, 0], s.qpos[:, cols])
         return placed
 
 
@@ -194,5 +221,183 @@ class DiscoveryOnDevice(DeviceTask):
         self.state.mocap_pos[:, ids, :2] = new.to(old.dtype).where(covered[..., None], old)
 
 
-DEVICE_TASKS: dict[str, type[DeviceTask]] = {cls.task_cls.name: cls for cls in (DiscoveryOnDevice,)}
+class FlockingOnDevice(DeviceTask):
+    """``swarm_mj.tasks.flocking``: follow a target on a circle, keep the spacing, do not
+    touch; the shaping terms are potential differences, so the task keeps the last ones."""
+
+    task_cls = Flocking
+    config: FlockingConfig
+
+    def __init__(self, task: Task, state: DeviceState):
+        super().__init__(task, state)
+        shape = (self.n_worlds, self.n_agents)
+        self._prev_spacing = torch.zeros(shape, device=self.device)
+        self._prev_target = torch.zeros(shape, device=self.device)
+        self._radii = torch.as_tensor(task.agent_radii, device=self.device)
+
+    def path(self, t: torch.Tensor) -> torch.Tensor:
+        """[W, 2] the target at episode step ``t``, as ``Flocking.path`` (in float64)."""
+        phase = 2 * np.pi * t.double() / self.config.path_period_steps
+        r = self.config.path_radius
+        return torch.stack([r * phase.sin(), -r * phase.cos()], dim=-1)
+
+    def target_pos(self) -> torch.Tensor:
+        return self.state.mocap_pos[:, self.state.flock_target_mocap, :2]
+
+    def _set_target(self, xy: torch.Tensor, mask: torch.Tensor) -> None:
+        m, column = self.state.mocap_pos, self.state.flock_target_mocap
+        m[:, column, :2] = keep_where(mask, xy, m[:, column, :2])
+
+    def reset(self, mask, generator):
+        self.place(mask, generator)
+        self._set_target(self.path(torch.zeros(self.n_worlds, device=self.device)), mask)
+        spacing, target = self._potentials()
+        self._prev_spacing = keep_where(mask, spacing, self._prev_spacing)
+        self._prev_target = keep_where(mask, target, self._prev_target)
+
+    def control(self, t, generator):
+        every = torch.ones(self.n_worlds, dtype=torch.bool, device=self.device)
+        self._set_target(self.path(t + 1), every)
+
+    def _potentials(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """[W, N] spacing potential and distance to the target, at the current state."""
+        pos, n = self.state.agent_pos(), self.n_agents
+        gap = (pos[:, :, None] - pos[:, None]).norm(dim=-1)
+        err = (gap - self.config.desired_spacing) ** 2
+        err = err * (1 - torch.eye(n, dtype=err.dtype, device=self.device))
+        spacing = err.sum(dim=2) / max(n - 1, 1)
+        target = (pos - self.target_pos()[:, None]).norm(dim=-1)
+        return spacing, target
+
+    def reward(self):
+        spacing, target = self._potentials()
+        pos = self.state.agent_pos()
+        gap = (pos[:, :, None] - pos[:, None]).norm(dim=-1)
+        reach = (self._radii[:, None] + self._radii[None, :]) + 1e-3
+        touching = (gap < reach).sum(dim=2) - 1  # minus itself
+        terms = {
+            "collision": -self.config.collision_penalty * touching.sum(dim=1),
+            "spacing": (self._prev_spacing - spacing).sum(dim=1),
+            "target": (self._prev_target - target).sum(dim=1),
+        }
+        events = {
+            "agent_collisions": touching.sum(dim=1) // 2,
+            "_spacing": spacing,
+            "_target": target,
+        }
+        return {k: v.float() for k, v in terms.items()}, events
+
+    def update(self, events, generator):
+        self._prev_spacing, self._prev_target = events["_spacing"], events["_target"]
+
+    def slot(self):
+        return self.state.agent_pos() - self.target_pos()[:, None]
+
+
+class PursuitOnDevice(DeviceTask):
+    """``swarm_mj.tasks.pursuit``: the scripted evader (flee or wander, walls push back),
+    the catch rule and the approach shaping; a caught evader respawns at the best of 32
+    candidates, clear of every pursuer and obstacle."""
+
+    task_cls = Pursuit
+    config: PursuitConfig
+
+    def __init__(self, task: Task, state: DeviceState):
+        super().__init__(task, state)
+        self._heading = torch.zeros(self.n_worlds, dtype=torch.float64, device=self.device)
+        self._prev_gap = torch.zeros((self.n_worlds, self.n_agents), device=self.device)
+        c, r = self.config, task.robot_radius
+        clearance = np.concatenate(
+            [task.agent_radii + r + MARGIN, np.full(c.n_obstacles, r + c.obstacle_radius + MARGIN)]
+        )
+        self._clearance = torch.as_tensor(clearance, device=self.device)
+        self._holonomic = state.sim.scene.robot.holonomic
+
+    def _gaps(self) -> torch.Tensor:
+        """[W, N] centre distance from each pursuer to the evader."""
+        return (self.state.agent_pos() - self.state.evader_pos()[:, None]).norm(dim=-1)
+
+    def _evader_at_rest(self, mask: torch.Tensor) -> None:
+        s = self.state
+        vel = s.qvel[:, s.evader_dof]
+        s.qvel[:, s.evader_dof] = keep_where(mask, torch.zeros_like(vel), vel)
+
+    def reset(self, mask, generator):
+        self.place(mask, generator)
+        self._evader_at_rest(mask)
+        unit = torch.rand(
+            self.n_worlds, generator=generator, device=self.device, dtype=torch.float64
+        )
+        self._heading = keep_where(mask, (2 * unit - 1) * np.pi, self._heading)
+        self._prev_gap = keep_where(mask, self._gaps(), self._prev_gap)
+
+    def control(self, t, generator):
+        c, s = self.config, self.state
+        # the dtypes of the numpy task's: float32 state, a float64 heading
+        evader = s.evader_pos()
+        away = evader[:, None] - s.agent_pos()  # [W, N, 2]
+        dist = away.norm(dim=-1, keepdim=True)
+        sensed = dist < c.evader_sense_radius
+        flee = (away / dist.clamp_min(1e-6) ** 2).where(sensed, 0.0).sum(dim=1)
+        fleeing = sensed.any(dim=2).any(dim=1)
+        noise = torch.randn(
+            self.n_worlds, generator=generator, device=self.device, dtype=torch.float64
+        )
+        self._heading = self._heading + c.wander_noise * noise
+        wander = c.wander_force * torch.stack([self._heading.cos(), self._heading.sin()], -1)
+        # walls push back within the margin, harder closer in
+        to_wall = ARENA_HALF - evader.abs()
+        push = -evader.sign() * (1.0 / to_wall.clamp_min(1e-3) - 1.0 / c.wall_margin)
+        push = push.where(to_wall < c.wall_margin, 0.0)
+        flee_dir = flee / flee.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        force = (flee_dir + 0.1 * push).where(fleeing[:, None], wander + 0.1 * push)
+        # fleeing: the flee force along the chosen direction (its larger component)
+        scale = (c.flee_force / force.abs().amax(dim=1).clamp_min(1e-9)).where(fleeing, 1.0)
+        force = (force * scale[:, None]).clamp(-1.0, 1.0)
+        if not self._holonomic:
+            force = _differential(force, s.qpos[:, s.evader_yaw_qpos])
+        s.ctrl[:, s.evader_ctrl] = force.to(s.ctrl.dtype)
+
+    def reward(self):
+        c, gap = self.config, self._gaps()
+        caught = (gap < c.catch_radius).sum(dim=1) >= c.catchers
+        terms = {"catch": caught.float()}
+        if c.approach_weight > 0:
+            # only pursuers that saw the evader on both sides of the step
+            seen = (self._prev_gap <= c.visibility_radius) & (gap <= c.visibility_radius)
+            closer = (self._prev_gap - gap).where(seen, 0.0).sum(dim=1)
+            terms["approach"] = (c.approach_weight * closer).float()
+        return terms, {"catches": caught.long(), "_gap": gap}
+
+    def update(self, events, generator):
+        s, caught = self.state, events["catches"].bool()
+        self._prev_gap = events["_gap"]
+        candidates = uniform_in_arena(
+            generator, (self.n_worlds, PURSUIT_CANDIDATES), self.task.robot_radius, self.device
+        )
+        others = torch.cat([s.agent_pos(), s.obstacle_xy()], dim=1).double()
+        new = farthest_candidate(candidates, others, self._clearance)
+        s.qpos[:, s.evader_qpos] = keep_where(caught, new, s.qpos[:, s.evader_qpos])
+        self._evader_at_rest(caught)
+        self._prev_gap = keep_where(caught, self._gaps(), self._prev_gap)
+
+    def slot(self):
+        rel = self.state.evader_pos()[:, None] - self.state.agent_pos()
+        visible = rel.norm(dim=-1, keepdim=True) <= self.config.visibility_radius
+        return rel.where(visible, 0.0)
+
+
+def _differential(direction: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """``swarm_mj.tasks.pursuit._differential``: wheel commands [W, 2] along ``direction``."""
+    speed = direction.norm(dim=-1).clamp_max(1.0)
+    error = torch.atan2(direction[:, 1], direction[:, 0]) - yaw
+    error = torch.atan2(error.sin(), error.cos())
+    forward = speed * error.cos().clamp_min(0.0)
+    turn = (2.0 * error / np.pi).clamp(-1.0, 1.0)
+    return torch.stack([forward - turn, forward + turn], dim=-1).clamp(-1.0, 1.0)
+
+
+DEVICE_TASKS: dict[str, type[DeviceTask]] = {
+    cls.task_cls.name: cls for cls in (DiscoveryOnDevice, FlockingOnDevice, PursuitOnDevice)
+}
 """Task name -> its device-resident terms; ``DeviceEnv`` refuses the others, naming these."""

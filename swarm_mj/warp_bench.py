@@ -6,12 +6,14 @@
   ``--steps`` control steps: the largest robot-position gap (m) and the share of (world,
   step) pairs whose contact counts are equal.
 - ``--device cpu`` (default): the control step of the C backend and of the Warp backend on
-  Warp's CPU device, at each ``--sizes`` world count, end to end (``env.step``) and physics
-  only, rounds interleaved (``bench.measure``: each figure the best of its rounds).
+  Warp's CPU device, at each ``--sizes`` world count, end to end (``env.step``, and
+  ``DeviceEnv.step`` where the task has device terms) and physics only, rounds interleaved
+  (``bench.measure``: each figure the best of its rounds).
 - ``--device cuda`` (or ``--sweep``, which on the CPU device is the GPU run's dry run): the
-  Warp backend's env-steps/s at each size from 256 to 65,536 worlds,
-  end to end and physics only (the captured substeps replayed on the device, no host copy),
-  and VMAS's on the same GPU; it stops starting new sizes when ``--budget-s`` is spent.
+  Warp backend's env-steps/s at each size from 256 to 65,536 worlds, device-resident
+  (``DeviceEnv.step``), through host copies (``env.step``) and physics only (the captured
+  substeps replayed on the device), and VMAS's on the same GPU; it stops starting new sizes
+  when ``--budget-s`` is spent.
 
 Every line is printed as it is measured, so a run cut short still reports what it did.
 """
@@ -54,6 +56,32 @@ def env_stepper(env: Any, seed: int = 0) -> Stepper:
 
     def step() -> None:
         env.step(pool[next(counter) % len(pool)])
+
+    return step
+
+
+def device_stepper(env: Any, seed: int = 0) -> Stepper | None:
+    """``DeviceEnv.step`` of a Warp env (``swarm_mj.device_env``: nothing leaves the
+    device) with pre-drawn random actions on the device, or None for a task without
+    device-resident terms."""
+    import torch
+
+    from swarm_mj.device_env import DeviceEnv
+    from swarm_mj.device_tasks import DEVICE_TASKS
+
+    if env.config.task not in DEVICE_TASKS:
+        return None
+    dev = DeviceEnv(env)
+    g = torch.Generator(device=dev.device).manual_seed(seed)
+    shape = (16, env.num_envs, env.n_agents, env.act_dim)
+    pool = torch.rand(shape, generator=g, device=dev.device) * 2 - 1
+    counter = iter(range(10**12))
+    dev.reset()
+    sync = torch.cuda.synchronize if dev.device.type == "cuda" else lambda: None
+
+    def step() -> None:
+        dev.step(pool[next(counter) % len(pool)])
+        sync()
 
     return step
 
@@ -130,12 +158,22 @@ def run_cpu(task: str, robot: str, sizes: list[int], seconds: float) -> None:
     import swarm_mj
 
     _say(f"\nCPU: {machine()}; task {task}, robot {robot}, 4 agents")
-    _say("| worlds | C env ms/step | Warp env ms/step | ratio | C physics ms | Warp physics ms |")
-    _say("|---:|---:|---:|---:|---:|---:|")
+    _say(
+        "| worlds | C env ms/step | Warp env ms/step | ratio | Warp device-resident ms/step "
+        "| C physics ms | Warp physics ms |"
+    )
+    _say("|---:|---:|---:|---:|---:|---:|---:|")
     for n in sizes:
+        backends = (
+            ("c", "c"),
+            ("warp", "warp"),
+            ("dev", "warp"),
+            ("c_phys", "c"),
+            ("w_phys", "warp"),
+        )
         envs = {
             name: swarm_mj.make_env(task, num_envs=n, seed=0, robot=robot, backend=backend)
-            for name, backend in (("c", "c"), ("warp", "warp"), ("c_phys", "c"), ("w_phys", "warp"))
+            for name, backend in backends
         }
         steppers = {
             "c": (n, env_stepper(envs["c"])),
@@ -143,11 +181,15 @@ def run_cpu(task: str, robot: str, sizes: list[int], seconds: float) -> None:
             "c_phys": (n, physics_stepper(envs["c_phys"])),
             "w_phys": (n, physics_stepper(envs["w_phys"])),
         }
+        on_device = device_stepper(envs["dev"])
+        if on_device is not None:
+            steppers["dev"] = (n, on_device)
         sps = measure(steppers, min_seconds=seconds, min_steps=20)
         ms = {k: 1e3 * n / v for k, v in sps.items()}
+        dev_text = f"{ms['dev']:.1f}" if "dev" in ms else "- (no device terms)"
         _say(
             f"| {n} | {ms['c']:.1f} | {ms['warp']:.1f} | {ms['warp'] / ms['c']:.2f}x | "
-            f"{ms['c_phys']:.1f} | {ms['w_phys']:.1f} |"
+            f"{dev_text} | {ms['c_phys']:.1f} | {ms['w_phys']:.1f} |"
         )
 
 
@@ -172,33 +214,44 @@ def run_gpu(task: str, robot: str, device: str, sizes: list[int], seconds: float
     start = time.perf_counter()
     _say(f"\nGPU: {wp.get_device(device).name} ({device}); host {machine()}")
     _say(
-        f"task {task}, robot {robot}, 4 agents. The env figure includes the stage-one host "
-        "copies (numpy observations); physics is the captured graph alone."
+        f"task {task}, robot {robot}, 4 agents. Device-resident: DeviceEnv.step, nothing "
+        "leaves the device; host-copy env: env.step (numpy observations); physics: the "
+        "captured graph alone."
     )
     t = time.perf_counter()
     warm = swarm_mj.make_env(task, num_envs=8, seed=0, robot=robot, backend="warp", device=device)
     env_stepper(warm)()
     _say(f"first build and step (kernel compile or cache load): {time.perf_counter() - t:.0f} s")
-    _say("| worlds | Warp env steps/s | Warp physics steps/s | VMAS steps/s | env / VMAS |")
-    _say("|---:|---:|---:|---:|---:|")
+    _say(
+        "| worlds | Warp device-resident steps/s | Warp host-copy env steps/s "
+        "| Warp physics steps/s | VMAS steps/s | device-resident / VMAS |"
+    )
+    _say("|---:|---:|---:|---:|---:|---:|")
     for n in sizes:
         if time.perf_counter() - start > budget:
-            _say(f"| {n} | (not run: the {budget:.0f} s budget is spent) | | | |")
+            _say(f"| {n} | (not run: the {budget:.0f} s budget is spent) | | | | |")
             continue
         kw: dict[str, Any] = dict(num_envs=n, seed=0, robot=robot, backend="warp", device=device)
         steppers = {
-            "env": (n, env_stepper(swarm_mj.make_env(task, **kw))),
+            "host": (n, env_stepper(swarm_mj.make_env(task, **kw))),
             "physics": (n, physics_stepper(swarm_mj.make_env(task, **kw))),
         }
+        on_device = device_stepper(swarm_mj.make_env(task, **kw))
+        if on_device is not None:
+            steppers["env"] = (n, on_device)
         vmas = vmas_gpu_stepper(VMAS_PEERS[task], n, device) if task in VMAS_PEERS else None
         if vmas is not None:
             steppers["vmas"] = (n, vmas)
         # a quarter episode a round (no world resets on either side): 65,536 worlds fit
         sps = measure(steppers, min_seconds=seconds, min_steps=EPISODE_STEPS // 4)
-        v = sps.get("vmas")
-        ratio = f"{sps['env'] / v:.2f}x" if v else "-"
+        v, env = sps.get("vmas"), sps.get("env")
+        ratio = f"{env / v:.2f}x" if v and env else "-"
         v_text = f"{v:,.0f}" if v else "- (no VMAS or no CUDA torch)"
-        _say(f"| {n} | {sps['env']:,.0f} | {sps['physics']:,.0f} | {v_text} | {ratio} |")
+        env_text = f"{env:,.0f}" if env else "- (no device terms)"
+        _say(
+            f"| {n} | {env_text} | {sps['host']:,.0f} | {sps['physics']:,.0f} | {v_text} "
+            f"| {ratio} |"
+        )
     _say(f"total {time.perf_counter() - start:.0f} s")
 
 

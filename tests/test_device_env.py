@@ -35,51 +35,77 @@ def _actions(generator: torch.Generator, shape: tuple[int, ...]) -> torch.Tensor
     return torch.rand(shape, generator=generator) * 2.4 - 1.2  # some beyond the bounds
 
 
+RESPAWN_EVENT = {"discovery": "targets_covered", "pursuit": "catches"}
+"""The event of a step that draws a respawn, by task (Flocking respawns nothing)."""
+LOCKSTEP = [
+    ("discovery", "disc", {}, 0.0),
+    ("discovery", "diffdrive", {}, 0.0),
+    ("flocking", "disc", {}, 0.0),
+    ("pursuit", "disc", {"wander_noise": 0.0}, 0.0),  # the evader's walk draws no numbers
+    # the wheeled evader's commands go through float64 atan2, sin and cos, whose last bit
+    # torch and numpy may round apart: its step then differs by about 1e-8 (measured 6e-8)
+    ("pursuit", "diffdrive", {"wander_noise": 0.0}, 1e-6),
+]
+"""(task, robot, rules, observation tolerance): bit for bit unless a tolerance is given."""
+
+
 @needs_warp
-@pytest.mark.parametrize("robot", ["disc", "diffdrive"])
-def test_the_same_state_gives_what_the_numpy_path_gives(robot):
-    dev, host = _pair(robot=robot, max_steps=12)
+@pytest.mark.parametrize(("task", "robot", "rules", "atol"), LOCKSTEP)
+def test_the_same_state_gives_what_the_numpy_path_gives(task, robot, rules, atol):
+    """Each step starts both paths from the device env's state; integers and ends agree
+    exactly, rewards within float32 rounding (torch may sum in another order than numpy)."""
+    dev, host = _pair(task=task, robot=robot, max_steps=12, **rules)
     dev.reset()
     host.reset()
     g = torch.Generator().manual_seed(1)
-    covered = 0
+    respawned = 0
     for t in range(30):
         host.set_state(dev.env.get_state())  # the twin starts each step from the same state
+        host.task.set_state(dev.task.get_state())
         host._step[...] = dev._step.numpy()
         host._return[...] = dev._return.numpy()
         a = _actions(g, (W, dev.n_agents, dev.act_dim))
         o1, r1, te1, tr1, i1 = host.step(a.numpy())
         o2, r2, te2, tr2, i2 = dev.step(a)
-        assert np.array_equal(r1, r2.numpy()), t
+        np.testing.assert_allclose(r2.numpy(), r1, rtol=1e-6, atol=1e-6, err_msg=str(t))
+        for name, term in i1["reward_terms"].items():
+            np.testing.assert_allclose(i2["reward_terms"][name].numpy(), term, atol=1e-6)
         assert np.array_equal(te1, te2.numpy()) and np.array_equal(tr1, tr2.numpy()), t
-        ev1, ev2 = i1["events"]["targets_covered"], i2["events"]["targets_covered"]
-        assert np.array_equal(ev1, ev2.numpy()), t
-        for key in ("episode_return", "episode_length", "diverged", "_final_obs"):
+        assert i1["events"].keys() == i2["events"].keys()
+        for name, event in i1["events"].items():
+            assert np.array_equal(event, i2["events"][name].numpy()), (t, name)
+        for key in ("episode_length", "diverged", "_final_obs"):
             assert np.array_equal(i1[key], i2[key].numpy()), (t, key)
         # a respawn or a reset draws other numbers on each path: compare the other worlds
-        same = (ev1 == 0) & ~(te1 | tr1)
-        _assert_same_obs(host, o1[same], o2.numpy()[same])
+        moved = np.zeros(W, bool)
+        if task in RESPAWN_EVENT:
+            moved = i1["events"][RESPAWN_EVENT[task]] > 0
+        same = ~moved & ~(te1 | tr1)
+        _assert_same_obs(host, o1[same], o2.numpy()[same], atol)
         ended = i1["_final_obs"]
-        _assert_same_obs(host, i1["final_obs"][ended], i2["final_obs"].numpy()[ended])
-        covered += int(ev1.sum())
+        _assert_same_obs(host, i1["final_obs"][ended], i2["final_obs"].numpy()[ended], atol)
+        respawned += int(np.sum(moved))
     assert tr1.dtype == bool and o2.dtype == torch.float32 and o2.shape == o1.shape
-    assert covered > 0  # the respawn path ran
+    assert task not in RESPAWN_EVENT or respawned > 0  # the respawn path ran
 
 
-def _assert_same_obs(env, numpy_obs: np.ndarray, device_obs: np.ndarray) -> None:
-    """Equal bit for bit, but for the heading's cos and sin: numpy's and torch's float32
-    functions may round the last bit differently (seen: 1 ulp)."""
+def _assert_same_obs(env, numpy_obs: np.ndarray, device_obs: np.ndarray, atol: float) -> None:
+    """Equal bit for bit (or within ``atol``), but for the heading's cos and sin: numpy's and
+    torch's float32 functions may round the last bit differently (seen: 1 ulp)."""
     heading = env.obs_fields.get("heading", slice(0, 0))
     rest = np.ones(numpy_obs.shape[-1], dtype=bool)
     rest[heading] = False
-    assert np.array_equal(numpy_obs[..., rest], device_obs[..., rest])
+    if atol == 0:
+        assert np.array_equal(numpy_obs[..., rest], device_obs[..., rest])
+    np.testing.assert_allclose(numpy_obs[..., rest], device_obs[..., rest], rtol=0, atol=atol)
     np.testing.assert_allclose(numpy_obs[..., heading], device_obs[..., heading], atol=3e-7)
 
 
 @needs_warp
-def test_the_same_seed_gives_the_same_tensors_bit_for_bit():
+@pytest.mark.parametrize("task", sorted(device_tasks.DEVICE_TASKS))
+def test_the_same_seed_gives_the_same_tensors_bit_for_bit(task):
     def run(seed):
-        dev, _ = _pair(seed=seed, max_steps=10)
+        dev, _ = _pair(seed=seed, max_steps=10, task=task)
         g = torch.Generator().manual_seed(0)
         out = [dev.reset()[0]]
         for _ in range(25):  # two autoresets
@@ -169,7 +195,7 @@ def test_the_device_env_refuses_what_it_cannot_step():
 @pytest.mark.parametrize(
     ("task", "kwargs", "match"),
     [
-        ("flocking", {}, "tasks with them: \\['discovery'\\]"),
+        ("transport", {}, "tasks with them: \\['discovery', 'flocking', 'pursuit'\\]"),
         ("discovery", {"robots": {"disc": 2, "square": 2}}, "one-kind teams"),
     ],
 )
