@@ -23,6 +23,13 @@ from swarm_mj.tasks.discovery import RESPAWN_CANDIDATES, Discovery, DiscoveryCon
 from swarm_mj.tasks.flocking import Flocking, FlockingConfig
 from swarm_mj.tasks.pursuit import RESPAWN_CANDIDATES as PURSUIT_CANDIDATES
 from swarm_mj.tasks.pursuit import Pursuit, PursuitConfig
+from swarm_mj.tasks.transport import (
+    GOAL_BOUND,
+    GOAL_CANDIDATES,
+    TOUCH_TOLERANCE,
+    Transport,
+    TransportConfig,
+)
 
 Generator = torch.Generator
 
@@ -387,6 +394,143 @@ class PursuitOnDevice(DeviceTask):
         return rel.where(visible, 0.0)
 
 
+class TransportOnDevice(DeviceTask):
+    """``swarm_mj.tasks.transport``: push the payload to the goal; progress, success and the
+    approach and push shaping; a success ends the episode."""
+
+    task_cls = Transport
+    config: TransportConfig
+
+    def __init__(self, task: Task, state: DeviceState):
+        super().__init__(task, state)
+        assert isinstance(task, Transport)
+        self._prev_dist = torch.zeros(self.n_worlds, device=self.device)
+        self._prev_gap = torch.zeros((self.n_worlds, self.n_agents), device=self.device)
+        self._payload_qpos = state.index(task._payload_qpos)
+        self._payload_dof = state.index(task._payload_dof)
+        self._goal_mocap = task._goal_mocap
+        self._radii = torch.as_tensor(task.agent_radii, device=self.device)
+        self._ctrl = state.index(state.sim.agent_ctrl)  # [N, act_dim]: one robot kind
+        self._drive = torch.as_tensor(task._drive[0], device=self.device)  # the same for each
+
+    def payload_xy(self) -> torch.Tensor:
+        return self.state.qpos[:, self._payload_qpos[:2]]
+
+    def payload_yaw(self) -> torch.Tensor:
+        return self.state.qpos[:, self._payload_qpos[2]]
+
+    def goal_xy(self) -> torch.Tensor:
+        return self.state.mocap_pos[:, self._goal_mocap, :2]
+
+    def _distance(self) -> torch.Tensor:
+        return (self.payload_xy() - self.goal_xy()).norm(dim=-1)
+
+    def _ahead(self, centre: torch.Tensor) -> torch.Tensor:
+        """[W, 2] the unit vector from the payload's centre to the goal."""
+        ahead = self.goal_xy() - centre
+        return ahead / ahead.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+
+    def push_gaps(self) -> torch.Tensor:
+        """``Transport.push_gaps``: [W, N] distance to the payload's push face."""
+        h, centre = self.config.payload_half_size, self.payload_xy()
+        ahead = self._ahead(centre)
+        across = torch.stack([-ahead[:, 1], ahead[:, 0]], -1)
+        rel = self.state.agent_pos() - centre[:, None]
+        along = (rel * ahead[:, None]).sum(-1) + h + self._radii
+        side = ((rel * across[:, None]).sum(-1).abs() - h).clamp_min(0.0)
+        return torch.hypot(along, side)
+
+    def drives(self) -> torch.Tensor:
+        """``Transport.drives``: [W, N, 2] each robot's commanded drive, length at most 1."""
+        forward = self.state.ctrl[:, self._ctrl].double() @ self._drive  # [W, N, 2 or 1]
+        if forward.shape[-1] == 1:  # a wheeled robot: along its heading
+            yaw = self.state.agent_yaw()
+            forward = forward * torch.stack([yaw.cos(), yaw.sin()], -1)
+        return forward / forward.norm(dim=-1, keepdim=True).clamp_min(1.0)
+
+    def pushes(self) -> torch.Tensor:
+        """``Transport.pushes``: [W, N] each robot's goal-ward push on the payload."""
+        h, centre, yaw = self.config.payload_half_size, self.payload_xy(), self.payload_yaw()
+        cos, sin = yaw.cos()[:, None], yaw.sin()[:, None]
+        rel = self.state.agent_pos() - centre[:, None]
+        x, y = rel[..., 0], rel[..., 1]
+        local = torch.stack([cos * x + sin * y, -sin * x + cos * y], -1)
+        out = local - local.clamp(-h, h)  # from the footprint's nearest point, box frame
+        gap = out.norm(dim=-1)
+        n = out / gap.clamp_min(1e-9)[..., None]
+        normal = torch.stack(
+            [cos * n[..., 0] - sin * n[..., 1], sin * n[..., 0] + cos * n[..., 1]], -1
+        )
+        ahead = self._ahead(centre)
+        touching = (gap > 0) & (gap <= self._radii + TOUCH_TOLERANCE)
+        into = (-(self.drives() * normal).sum(-1)).clamp(0.0, 1.0)
+        goalward = (-(normal * ahead[:, None]).sum(-1)).clamp_min(0.0)
+        return touching * into * goalward
+
+    def reset(self, mask, generator):
+        s = self.state
+        start = self.place(mask, generator)["payload"][:, 0]  # [W, 2]
+        xy = self._payload_qpos[:2]
+        s.qpos[:, xy] = keep_where(mask, start, s.qpos[:, xy])
+        unit = torch.rand(
+            self.n_worlds, generator=generator, device=self.device, dtype=torch.float64
+        )
+        yaw = self._payload_qpos[2]
+        s.qpos[:, yaw] = keep_where(mask, (2 * unit - 1) * np.pi, s.qpos[:, yaw])
+        dof = self._payload_dof
+        s.qvel[:, dof] = keep_where(mask, torch.zeros_like(s.qvel[:, dof]), s.qvel[:, dof])
+        first = (
+            2
+            * np.pi
+            * torch.rand(
+                self.n_worlds, generator=generator, device=self.device, dtype=torch.float64
+            )
+        )
+        spread = torch.arange(GOAL_CANDIDATES, device=self.device) * (2 * np.pi / GOAL_CANDIDATES)
+        angles = first[:, None] + spread
+        step = self.config.goal_distance * torch.stack([angles.cos(), angles.sin()], -1)
+        candidates = start[:, None] + step  # [W, K, 2]
+        inside = (candidates.abs() <= GOAL_BOUND).all(dim=-1)
+        pick = inside.to(torch.uint8).argmax(dim=1)  # the first inside
+        goal = candidates[torch.arange(self.n_worlds, device=self.device), pick]
+        m = s.mocap_pos
+        m[:, self._goal_mocap, :2] = keep_where(
+            mask, goal.clamp(-GOAL_BOUND, GOAL_BOUND), m[:, self._goal_mocap, :2]
+        )
+        self._prev_dist = keep_where(mask, self._distance(), self._prev_dist)
+        self._prev_gap = keep_where(mask, self.push_gaps(), self._prev_gap)
+
+    def reward(self):
+        c, dist = self.config, self._distance()
+        success = dist <= c.goal_radius
+        terms = {
+            "progress": (c.progress_weight * (self._prev_dist - dist)).float(),
+            "success": (c.success_reward * success).float(),
+        }
+        events = {"successes": success.long(), "_dist": dist}
+        if c.approach_weight > 0:
+            gap = self.push_gaps()
+            terms["approach"] = (c.approach_weight * (self._prev_gap - gap).sum(dim=1)).float()
+            events["_gap"] = gap
+        if c.push_weight > 0:
+            terms["push"] = (c.push_weight * self.pushes().sum(dim=1)).float()
+        return terms, events
+
+    def update(self, events, generator):
+        self._prev_dist = events["_dist"]
+        if "_gap" in events:
+            self._prev_gap = events["_gap"]
+
+    def terminated(self):
+        return self._distance() <= self.config.goal_radius
+
+    def slot(self):
+        return self.payload_xy()[:, None] - self.state.agent_pos()
+
+    def extra_obs(self):
+        return {"goal": self.goal_xy()[:, None] - self.state.agent_pos()}
+
+
 def _differential(direction: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
     """``swarm_mj.tasks.pursuit._differential``: wheel commands [W, 2] along ``direction``."""
     speed = direction.norm(dim=-1).clamp_max(1.0)
@@ -398,6 +542,7 @@ def _differential(direction: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
 
 
 DEVICE_TASKS: dict[str, type[DeviceTask]] = {
-    cls.task_cls.name: cls for cls in (DiscoveryOnDevice, FlockingOnDevice, PursuitOnDevice)
+    cls.task_cls.name: cls
+    for cls in (DiscoveryOnDevice, FlockingOnDevice, PursuitOnDevice, TransportOnDevice)
 }
 """Task name -> its device-resident terms; ``DeviceEnv`` refuses the others, naming these."""

@@ -45,6 +45,8 @@ LOCKSTEP = [
     # the wheeled evader's commands go through float64 atan2, sin and cos, whose last bit
     # torch and numpy may round apart: its step then differs by about 1e-8 (measured 6e-8)
     ("pursuit", "diffdrive", {"wander_noise": 0.0}, 1e-6),
+    ("transport", "disc", {}, 0.0),
+    ("transport", "diffdrive", {}, 0.0),
 ]
 """(task, robot, rules, observation tolerance): bit for bit unless a tolerance is given."""
 
@@ -192,19 +194,18 @@ def test_the_device_env_refuses_what_it_cannot_step():
 
 
 @needs_warp
-@pytest.mark.parametrize(
-    ("task", "kwargs", "match"),
-    [
-        ("transport", {}, "tasks with them: \\['discovery', 'flocking', 'pursuit'\\]"),
-        ("discovery", {"robots": {"disc": 2, "square": 2}}, "one-kind teams"),
-    ],
-)
-def test_the_device_env_names_what_it_steps(task, kwargs, match):
+def test_the_device_env_names_what_it_steps(monkeypatch):
     from swarm_mj.device_env import DeviceEnv, DeviceEnvError
 
-    env = swarm_mj.make_env(task, num_envs=2, backend="warp", device="cpu", **kwargs)
-    with pytest.raises(DeviceEnvError, match=match):
-        DeviceEnv(env)
+    def make(task, **kwargs):
+        return swarm_mj.make_env(task, num_envs=2, backend="warp", device="cpu", **kwargs)
+
+    assert sorted(device_tasks.DEVICE_TASKS) == ["discovery", "flocking", "pursuit", "transport"]
+    with pytest.raises(DeviceEnvError, match="one-kind teams"):
+        DeviceEnv(make("discovery", robots={"disc": 2, "square": 2}))
+    monkeypatch.delitem(device_tasks.DEVICE_TASKS, "flocking")  # as a plugin task would be
+    with pytest.raises(DeviceEnvError, match="tasks with them: .'discovery', 'pursuit', 'tra"):
+        DeviceEnv(make("flocking"))
 
 
 class _Draws:
