@@ -109,6 +109,15 @@ class DeviceEnv:
     def act_dim(self) -> int:
         return self.env.act_dim
 
+    @property
+    def obs_fields(self) -> dict[str, slice]:
+        return self.env.obs_fields
+
+    @property
+    def config(self) -> Any:
+        """The env's ``EnvConfig``."""
+        return self.env.config
+
     # --- the API ------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> tuple[torch.Tensor, dict[str, Any]]:
         """Reset every world; ``seed`` reseeds the env's device generator."""
@@ -120,8 +129,9 @@ class DeviceEnv:
         self._needs_reset = False
         return self._observe(), {}
 
-    def step(self, actions: torch.Tensor):
-        """One control step of every world; the tensors of ``SwarmEnv.step``, on the device:
+    def step(self, actions: torch.Tensor | np.ndarray):
+        """One control step of every world (``actions`` a tensor on the device, or an array,
+        copied there); the tensors of ``SwarmEnv.step``, on the device:
         ``obs`` [W, N, obs_dim] float32, ``rewards`` [W, N] float32, ``terminated`` and
         ``truncated`` [W] bool, and ``info`` with ``reward_terms``, ``events``,
         ``diverged``, ``final_obs`` / ``_final_obs``, ``episode_return`` and
@@ -176,10 +186,12 @@ class DeviceEnv:
     def _forces(self, actions: Any) -> torch.Tensor:
         """Actions, checked, -> [W, N * act_dim] forces."""
         w, n = self.num_envs, self.n_agents
+        if isinstance(actions, np.ndarray):
+            actions = torch.as_tensor(actions, device=self.device)  # no copy on the CPU
         if not isinstance(actions, torch.Tensor):
             raise ActionError(
-                f"DeviceEnv.step takes a torch tensor on {self.device}, got "
-                f"{type(actions).__name__}: torch.as_tensor(actions, device={str(self.device)!r})"
+                f"DeviceEnv.step takes a torch tensor on {self.device} or a numpy array, got "
+                f"{type(actions).__name__}"
             )
         if actions.device != self.device:
             raise ActionError(

@@ -10,14 +10,19 @@ seed, the same tensors bit for bit. Its placement and respawn rules are held to
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import unittest.mock
+
 import numpy as np
 import pytest
 import torch
-from test_warp_backend import needs_warp
+from test_warp_backend import HAVE_WARP, needs_warp
 
 import swarm_mj
 from swarm_mj import device_tasks, spawn
 from swarm_mj.env import ActionError
+from training.config import TrainConfig
 
 W = 32
 
@@ -157,7 +162,9 @@ def test_actions_are_written_to_the_warp_state_and_checked():
     with pytest.raises(ActionError, match="shaped"):
         dev.step(torch.zeros(W, 4, 3))
     with pytest.raises(ActionError, match="torch tensor"):
-        dev.step(np.zeros((W, 4, 2), np.float32))
+        dev.step([[0.0, 0.0]] * W)
+    dev.step(np.full((W, 4, 2), 0.25, np.float32))  # an array is taken as well
+    assert np.all(dev.env.sim.ctrl[:, dev.env.sim.agent_ctrl.reshape(-1)] == 0.25)
 
 
 @needs_warp
@@ -247,3 +254,72 @@ def test_the_device_respawn_picks_the_numpy_rule_candidate():
         candidates.reshape(15, 8, 2), others.reshape(15, 4, 2), clearance
     ).reshape(3, 5, 2)
     assert np.array_equal(got, want)
+
+
+# --- training with a device-resident rollout ----------------------------------------------
+def test_only_the_warp_backend_rolls_out_on_the_device():
+    from swarm_mj.device_env import DeviceEnv
+    from training.envs import device_rollout, policy_device
+
+    c_env = swarm_mj.make_env("discovery", num_envs=2)
+    assert device_rollout(c_env) is c_env
+    cfg = TrainConfig()
+    assert policy_device(cfg, c_env) == torch.device("cpu")
+    if not HAVE_WARP:
+        return
+    warp = swarm_mj.make_env("pursuit", num_envs=2, backend="warp", device="cpu")
+    assert isinstance(device_rollout(warp), DeviceEnv)
+    # on Warp's CPU device the policy stays where it is: the CPU
+    assert policy_device(TrainConfig(backend="warp"), device_rollout(warp)).type == "cpu"
+    team = swarm_mj.make_env("discovery", robots={"disc": 2, "square": 2}, backend="warp")
+    assert device_rollout(team) is team  # a mixed team rolls out on the host
+
+
+@needs_warp
+@pytest.mark.parametrize("comms", ["none", "specific"])
+def test_a_device_resident_run_is_deterministic_and_resumes_bit_for_bit(tmp_path, comms):
+    """``train --backend warp``: the rollout steps a DeviceEnv (the trainer's env is the
+    Warp env, its rollout the device's), and the run's weights, metrics and codec repeat
+    bit for bit, straight or resumed."""
+    from swarm_mj.device_env import DeviceEnv
+    from training import train as trainer
+
+    seen = []
+    real = trainer.collect_rollout
+
+    def spy(env, *args, **kwargs):
+        seen.append(type(env))
+        return real(env, *args, **kwargs)
+
+    cfg = TrainConfig.from_dict(
+        {
+            "num_envs": 4, "max_steps": 10, "rollout_steps": 10, "width": 8,
+            "minibatch_size": 20, "eval_every": 2, "eval_episodes": 2, "threads": 1,
+            "comms": comms, "backend": "warp", "steps": 160, "checkpoint_every": 2,
+        }
+    )  # fmt: skip
+    first, second, split = tmp_path / "a", tmp_path / "b", tmp_path / "split"
+    with unittest.mock.patch.object(trainer, "collect_rollout", spy):
+        trainer.train(cfg, first, progress=False)
+    assert seen == [DeviceEnv] * 4
+    trainer.train(cfg, second, progress=False)
+    trainer.train(dataclasses.replace(cfg, steps=80), split, progress=False)
+    trainer.train(cfg, split, resume=True, progress=False)
+    load = lambda run: torch.load(run / "checkpoint.pt", weights_only=True)  # noqa: E731
+    a = load(first)
+    for other in (second, split):
+        b = load(other)
+        assert all(torch.equal(a["agent"][k], b["agent"][k]) for k in a["agent"])
+        if comms == "specific":
+            for k, x in a["codec"].items():  # an uncalibrated codec keeps NaN error stats
+                y = b["codec"][k]
+                assert bool(((x == y) | (x.isnan() & y.isnan())).all()), k
+        drop = ("rollout_sps", "update_sps", "sps")
+        rows = [
+            [{k: v for k, v in json.loads(line).items() if k not in drop} for line in lines]
+            for lines in (
+                (run / "metrics.jsonl").read_text().splitlines() for run in (first, other)
+            )
+        ]
+        assert rows[0] == rows[1] and len(rows[0]) == 4
+    assert np.isfinite(rows[0][-1]["episode_return"])

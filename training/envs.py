@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
+import torch
+
 from swarm_mj.errors import UserError
 from training.config import TrainConfig
 
@@ -71,3 +73,30 @@ def on_engine(backend: str | None, device: str | None = None) -> MakeEnv:
         return default_make_env(dataclasses.replace(cfg, **changes), num_envs, seed, n_agents)
 
     return make
+
+
+def device_rollout(env):
+    """The env a training rollout steps: on the Warp backend, its ``DeviceEnv``
+    (``swarm_mj.device_env``: observations, rewards and resets on the Warp device, read as
+    torch tensors with no host copy) when its task has device terms and its team is one
+    kind; else the env itself (numpy on the host: the C backend, a mixed team, a task from
+    a plugin, a custom ``make_env``'s env)."""
+    from swarm_mj.env import SwarmEnv
+
+    if not isinstance(env, SwarmEnv) or env.config.backend != "warp" or env.mixed:
+        return env
+    from swarm_mj.device_env import DeviceEnv
+    from swarm_mj.device_tasks import DEVICE_TASKS
+
+    return DeviceEnv(env) if env.config.task in DEVICE_TASKS else env
+
+
+def policy_device(cfg: TrainConfig, rollout_env) -> torch.device:
+    """Where the policy, its storage and its update run: the GPU of a device-resident
+    rollout (``--backend warp --device cuda``), else the CPU (a host rollout on a GPU
+    backend copies its observations to the host anyway)."""
+    from swarm_mj.device_env import DeviceEnv
+
+    if cfg.device != "cpu" and isinstance(rollout_env, DeviceEnv):
+        return rollout_env.device
+    return torch.device("cpu")

@@ -101,7 +101,7 @@ class GaussianHead:
 
     def sample(self, params: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
         mean, log_std = self._split(params)
-        noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
+        noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
         return mean + log_std.exp() * noise
 
     def mode(self, params: torch.Tensor) -> torch.Tensor:
@@ -123,7 +123,12 @@ class GaussianHead:
         ratio = torch.exp(2 * (s0 - s1))
         return (s1 - s0 + 0.5 * (ratio + (m0 - m1).square() * torch.exp(-2 * s1)) - 0.5).sum(-1)
 
-    def to_env(self, actions: torch.Tensor) -> np.ndarray:
+    def to_env(self, actions: torch.Tensor) -> np.ndarray | torch.Tensor:
+        """The env's actions: a clipped numpy array of CPU ``actions``; on another device, a
+        tensor there (what ``swarm_mj.device_env.DeviceEnv`` takes, no copy to the host)."""
+        if actions.device.type != "cpu":
+            low, high = (torch.as_tensor(b, device=actions.device) for b in (self.low, self.high))
+            return actions.clamp(low, high)
         return np.clip(actions.numpy(), self.low, self.high)
 
     def random(self, shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
@@ -161,7 +166,10 @@ class CategoricalHead:
         lp0, lp1 = F.log_softmax(old, -1), F.log_softmax(new, -1)
         return (lp0.exp() * (lp0 - lp1)).sum(-1)
 
-    def to_env(self, actions: torch.Tensor) -> np.ndarray:
+    def to_env(self, actions: torch.Tensor) -> np.ndarray | torch.Tensor:
+        """The env's actions: an int64 numpy array, or on another device a tensor there."""
+        if actions.device.type != "cpu":
+            return actions.long()
         return actions.numpy().astype(np.int64)
 
     def random(self, shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
@@ -194,25 +202,27 @@ class RolloutStorage:
         store_sets: bool = False,
         set_size: int | None = None,
         element_dim: int | None = None,
+        device: torch.device | str = "cpu",
     ):
         T, B, N = steps, num_envs, n_agents
         S = N if set_size is None else set_size  # a group's agents hear the whole team
         E = obs_dim if element_dim is None else element_dim  # a mixed team's message size
         self.shape = (T, B, N)
-        self.obs = torch.zeros(T, B, N, obs_dim)
-        self.inputs = torch.zeros(T, B, N, in_dim)
-        self.set_x = torch.zeros(T, B, N, S, E) if store_sets else None
-        self.set_mask = torch.zeros(T, B, N, S, dtype=torch.bool) if store_sets else None
-        self.actions = torch.zeros(T, B, N, *action_shape, dtype=action_dtype)
-        self.dist_params = torch.zeros(T, B, N, param_dim)
-        self.logprobs = torch.zeros(T, B, N)
-        self.values = torch.zeros(T, B, N)
-        self.next_values = torch.zeros(T, B, N)
-        self.rewards = torch.zeros(T, B, N)
-        self.terminated = torch.zeros(T, B, dtype=torch.bool)
-        self.truncated = torch.zeros(T, B, dtype=torch.bool)
-        self.advantages = torch.zeros(T, B, N)
-        self.returns = torch.zeros(T, B, N)
+        with torch.device(device):  # every buffer on the rollout's device
+            self.obs = torch.zeros(T, B, N, obs_dim)
+            self.inputs = torch.zeros(T, B, N, in_dim)
+            self.set_x = torch.zeros(T, B, N, S, E) if store_sets else None
+            self.set_mask = torch.zeros(T, B, N, S, dtype=torch.bool) if store_sets else None
+            self.actions = torch.zeros(T, B, N, *action_shape, dtype=action_dtype)
+            self.dist_params = torch.zeros(T, B, N, param_dim)
+            self.logprobs = torch.zeros(T, B, N)
+            self.values = torch.zeros(T, B, N)
+            self.next_values = torch.zeros(T, B, N)
+            self.rewards = torch.zeros(T, B, N)
+            self.terminated = torch.zeros(T, B, dtype=torch.bool)
+            self.truncated = torch.zeros(T, B, dtype=torch.bool)
+            self.advantages = torch.zeros(T, B, N)
+            self.returns = torch.zeros(T, B, N)
 
     @property
     def num_samples(self) -> int:
@@ -261,7 +271,8 @@ class RolloutStorage:
     def shuffle(self, size: int, rng: np.random.Generator) -> tuple[torch.Tensor, int]:
         """``(permutation, number of minibatches)`` of one epoch (see ``minibatches``)."""
         n = self.num_samples
-        return torch.from_numpy(rng.permutation(n)), max(1, n // size)
+        perm = torch.from_numpy(rng.permutation(n)).to(self.rewards.device)
+        return perm, max(1, n // size)
 
 
 # ---------------------------------------------------------------------- GAE and loss

@@ -214,9 +214,9 @@ class Comms:
         """
         B, N = obs.shape[:2]
         if self.codec is None:
-            return torch.zeros(B * N, self.latent_dim), None
+            return torch.zeros(B * N, self.latent_dim, device=obs.device), None
         if self.links.everyone_hears_everyone and not self.trained:
-            x, mask = obs, torch.ones(B, N, dtype=torch.bool)
+            x, mask = obs, torch.ones(B, N, dtype=torch.bool, device=obs.device)
             with torch.no_grad():
                 return self.encode(x, mask).repeat_interleave(N, dim=0), (x, mask)
         x, mask = self.sets(obs, positions, generator)
@@ -293,7 +293,7 @@ class Policy:
         0..M-1, of a [..., B, N] flattening) is agent k % N."""
         parts = [latents, obs]
         if self.agent_id:
-            rows = torch.arange(obs.shape[0]) if rows is None else rows
+            rows = torch.arange(obs.shape[0], device=obs.device) if rows is None else rows
             ids = rows % self.n_agents
             parts.append(torch.nn.functional.one_hot(ids, self.n_agents).to(obs.dtype))
         return torch.cat(parts, dim=-1)
@@ -306,9 +306,9 @@ class Policy:
         generator: torch.Generator,
         details: dict | None = None,
     ) -> torch.Tensor:
-        """Policy inputs ``[B*N, in_dim]`` of every agent of every world."""
-        obs_t = torch.from_numpy(np.asarray(obs, dtype=np.float32))
-        pos_t = torch.from_numpy(np.asarray(positions, dtype=np.float32))
+        """Policy inputs ``[B*N, in_dim]`` of every agent of every world (``obs`` and
+        ``positions`` arrays, or tensors on the policy's device)."""
+        obs_t, pos_t = on_device(obs, self.device), on_device(positions, self.device)
         B, N, D = obs_t.shape
         latents, sets = self.comms.latents(obs_t, pos_t, generator)
         if details is not None:
@@ -350,10 +350,18 @@ class Policy:
         """V of many input rows, in large chunks (big matmuls are the fast ones)."""
         return torch.cat([self.agent.value(part) for part in torch.split(x, chunk)])
 
+    @property
+    def device(self) -> torch.device:
+        """Where the networks are (a GPU with a device-resident rollout, else the CPU)."""
+        return next(self.agent.parameters()).device
+
     def deterministic_act(self, seed: int) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-        """An ``act`` for ``run_episodes``: mean action / argmax, message dropout seeded."""
-        generator = torch.Generator().manual_seed(seed)
-        return lambda obs, pos: self.step(obs, pos, generator, deterministic=True)["env_actions"]
+        """An ``act`` for ``run_episodes``: mean action / argmax, message dropout seeded;
+        numpy actions wherever the policy is (``run_episodes`` steps a host env)."""
+        generator = torch.Generator(device=self.device).manual_seed(seed)
+        return lambda obs, pos: _host(
+            self.step(obs, pos, generator, deterministic=True)["env_actions"]
+        )
 
     def random_env_actions(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Uniform random env actions for ``obs`` ``[B, N, D]`` (the random baseline)."""
@@ -487,15 +495,16 @@ class TeamPolicy:
         if not self.mixed:
             ((group, policy),) = self.policies.items()
             return {group: policy.observe(obs, positions, generator, details)}
-        messages = torch.from_numpy(self._messages(obs))
+        device = self.device
+        messages = torch.from_numpy(self._messages(obs)).to(device)
         B, N = messages.shape[:2]
-        pos_t = torch.from_numpy(np.asarray(positions, dtype=np.float32))
+        pos_t = on_device(positions, device)
         latents, sets = self.comms.latents(messages, pos_t, generator)
         latents = latents.reshape(B, N, -1)
         inputs, parts = {}, {}
         for group, policy in self.policies.items():
-            idx = torch.from_numpy(self.groups[group])
-            obs_g = torch.from_numpy(np.asarray(obs[group], dtype=np.float32))
+            idx = torch.from_numpy(self.groups[group]).to(device)
+            obs_g = on_device(obs[group], device)
             z = latents[:, idx].reshape(B * len(idx), -1)
             inputs[group] = policy.inputs(z, obs_g.reshape(B * len(idx), -1))
             own = None
@@ -537,8 +546,13 @@ class TeamPolicy:
         """An ``act`` for ``run_episodes`` (see ``Policy.deterministic_act``)."""
         if not self.mixed:
             return self.only.deterministic_act(seed)
-        generator = torch.Generator().manual_seed(seed)
-        return lambda obs, pos: self.step(obs, pos, generator, deterministic=True)["env_actions"]
+        generator = torch.Generator(device=self.device).manual_seed(seed)
+
+        def act(obs: Any, pos: np.ndarray) -> Any:
+            actions = self.step(obs, pos, generator, deterministic=True)["env_actions"]
+            return {group: _host(a) for group, a in actions.items()}
+
+        return act
 
     def random_env_actions(self, obs: Any, rng: np.random.Generator) -> Any:
         """Uniform random env actions of every group (the random baseline)."""
@@ -547,9 +561,22 @@ class TeamPolicy:
         return {g: p.random_env_actions(obs[g], rng) for g, p in self.policies.items()}
 
     # --- the update ---------------------------------------------------------------------
+    @property
+    def device(self) -> torch.device:
+        """Where the networks are (every group's on one device)."""
+        return next(iter(self.policies.values())).device
+
+    def to(self, device: torch.device | str) -> TeamPolicy:
+        """Every group's networks and the team's codec moved to ``device``, in place."""
+        for policy in self.policies.values():
+            policy.agent.to(device)
+        if self.comms.codec is not None:
+            self.comms.codec.to(device)
+        return self
+
     def storages(self, steps: int, num_envs: int) -> dict[str, RolloutStorage]:
-        """One ``RolloutStorage`` per group: its agents' rows, each holding its received set
-        of all N robots' elements when the encoder trains."""
+        """One ``RolloutStorage`` per group, on the team's device: its agents' rows, each
+        holding its received set of all N robots' elements when the encoder trains."""
         out = {}
         for group, policy in self.policies.items():
             head = policy.head
@@ -565,6 +592,7 @@ class TeamPolicy:
                 store_sets=self.comms.trained,
                 set_size=self.n_agents,
                 element_dim=self.element_dim,
+                device=self.device,
             )
         return out
 
@@ -691,3 +719,16 @@ def check_same_team(cfg: TrainConfig, env) -> None:
 def _canonical(robot: str) -> str:
     """A ``robot`` setting in its canonical form (a one-kind team as the plain name)."""
     return canonical_team(robot)[0] if is_team(robot) else robot
+
+
+def on_device(array: Any, device: torch.device) -> torch.Tensor:
+    """A float32 tensor of ``array`` on ``device``: a CPU array's memory is shared (no
+    copy), a tensor already there is itself."""
+    if isinstance(array, torch.Tensor):
+        return array.to(device=device, dtype=torch.float32)
+    return torch.from_numpy(np.asarray(array, dtype=np.float32)).to(device)
+
+
+def _host(actions: Any) -> Any:
+    """Env actions as numpy, for an env on the host (``run_episodes``)."""
+    return actions.cpu().numpy() if isinstance(actions, torch.Tensor) else actions

@@ -3,6 +3,9 @@
 ``collect_rollout`` runs only the policy per step and leaves the values to ``fill_values``,
 one batched critic pass over every visited state (big matmuls are the fast ones). A mixed
 team (``TeamPolicy``) fills one storage per group; ``fill_values`` then runs per group.
+
+The env is a ``SwarmEnv`` (numpy arrays) or a ``swarm_mj.device_env.DeviceEnv`` (tensors on
+its device, with the policy and the storage there too): the bookkeeping is torch on either.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ def collect_rollout(
     comms = team.comms
     obs, info = env.reset(seed=reset_seed)
     returns, lengths, term_totals = [], [], defaultdict(list)
-    term_running: dict[str, np.ndarray] = {}
+    term_running: dict[str, torch.Tensor] = {}
     codec_rows: list[dict[str, float]] = []
     final_inputs: list[tuple[int, torch.Tensor]] = []
     for t in range(T):
@@ -58,24 +61,24 @@ def collect_rollout(
         with timer("env step"):
             obs, rewards, terminated, truncated, info = env.step(out["env_actions"])
         with timer("bookkeeping"):
-            terminated, truncated = np.asarray(terminated), np.asarray(truncated)
-            rewards = np.asarray(rewards, dtype=np.float32)
+            terminated, truncated = as_tensor(terminated), as_tensor(truncated)
+            rewards = as_tensor(rewards, np.float32)
             for group, part in storages.items():  # a one-kind team's group is every agent
                 own = rewards if not team.mixed else rewards[:, team.groups[group]]
-                part.rewards[t] = torch.from_numpy(own)
-                part.terminated[t] = torch.from_numpy(terminated)
-                part.truncated[t] = torch.from_numpy(truncated)
+                part.rewards[t] = own
+                part.terminated[t] = terminated
+                part.truncated[t] = truncated
         if truncated.any():  # time-limit ends bootstrap with V(final obs)
             with timer("final-obs inputs"):
                 final_pos = _final_positions(info, env, comms.links.comm_range)
                 final_inputs.append((t, team.observe(info["final_obs"], final_pos, generator)))
         with timer("bookkeeping"):
             for name, term in info.get("reward_terms", {}).items():
-                term_running[name] = term_running.get(name, 0.0) + np.asarray(term)
+                term_running[name] = term_running.get(name, 0.0) + as_tensor(term)
             done = terminated | truncated
             if done.any():
-                returns += np.asarray(info["episode_return"])[done].tolist()
-                lengths += np.asarray(info["episode_length"])[done].tolist()
+                returns += as_tensor(info["episode_return"])[done].tolist()
+                lengths += as_tensor(info["episode_length"])[done].tolist()
                 for name, running in term_running.items():
                     term_totals[name] += running[done].tolist()
                     running[done] = 0.0
@@ -95,6 +98,14 @@ def collect_rollout(
         for group in storages
     }
     return episodes, bootstrap if isinstance(storage, dict) else next(iter(bootstrap.values()))
+
+
+def as_tensor(value, dtype=None) -> torch.Tensor:
+    """An env output as a tensor where it lies: a ``DeviceEnv``'s tensor as it is, a numpy
+    array's memory shared (no copy)."""
+    if isinstance(value, torch.Tensor):
+        return value
+    return torch.from_numpy(np.asarray(value, dtype=dtype))
 
 
 def _store(storage: RolloutStorage, t: int, out: dict, head) -> None:

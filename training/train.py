@@ -42,7 +42,13 @@ from swarm_mj.outputs import hold
 from training import checkpoint as files
 from training.checkpoint import CHECKPOINT, load_checkpoint, resolve_checkpoint  # noqa: F401
 from training.config import PRESETS, TrainConfig, add_config_arguments, config_overrides
-from training.envs import MakeEnv, build_env, default_make_env  # noqa: F401
+from training.envs import (  # noqa: F401
+    MakeEnv,
+    build_env,
+    default_make_env,
+    device_rollout,
+    policy_device,
+)
 from training.evaluate import episodes_record, evaluate_checkpoint, summary  # noqa: F401
 from training.ippo import RolloutStorage, ppo_loss, update_kl_coeff
 from training.loggers import MetricSink, RunLog, default_sinks
@@ -113,11 +119,14 @@ def _train(
         build_env(make_env, cfg, cfg.eval_episodes, cfg.eval_seed) if cfg.eval_every else None
     )
     B, T = env.num_envs, cfg.rollout_steps
+    # on the Warp backend the rollout stays on its device where it can (training.envs)
+    rollout_env = device_rollout(env)
     # one policy per robot kind (a one-kind team: one group, one policy)
     team = build_team(cfg, env, codec_state=ckpt["codec"] if ckpt else None, seed=cfg.seed)
+    team.to(policy_device(cfg, rollout_env))
     comms = team.comms
     optimizer = torch.optim.Adam(team.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
-    generator = torch.Generator().manual_seed(_seed(cfg.seed, STREAM_ACTIONS))
+    generator = torch.Generator(device=team.device).manual_seed(_seed(cfg.seed, STREAM_ACTIONS))
     rng = np.random.default_rng(_seed(cfg.seed, STREAM_MINIBATCH))
     kl_coeffs = {group: cfg.kl_coeff for group in team.policies}
     start, global_step = 0, 0
@@ -186,7 +195,9 @@ def _train(
         # --- rollout: T steps of all B worlds from a reset seeded by (seed, iteration)
         t_start = time.perf_counter()
         reset_seed = _seed(cfg.seed, STREAM_RESET, iteration)
-        episodes, bootstrap = collect_rollout(env, team, storages, generator, reset_seed, cfg)
+        episodes, bootstrap = collect_rollout(
+            rollout_env, team, storages, generator, reset_seed, cfg
+        )
         rollout_time = time.perf_counter() - t_start
 
         # --- update, group by group: values in one batched pass, GAE, then the PPO epochs
@@ -298,7 +309,8 @@ def ppo_update(
     names = ["set_x", "set_mask", "obs"] if comms.trained else ["inputs"]
     names += ["actions", "logprobs", "advantages", "returns", "dist_params"]
     # bf16: the matmuls on the CPU's matrix units, the outputs back in fp32 before the loss
-    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.precision == "bf16")
+    device_type = storage.rewards.device.type
+    autocast = torch.autocast(device_type, dtype=torch.bfloat16, enabled=cfg.precision == "bf16")
     sums: dict[str, float] = defaultdict(float)
     count, last_kl = 0, []
     for epoch in range(cfg.num_epochs):
