@@ -2,8 +2,8 @@
 # The Warp backend's GPU check, in one run of at most 10 minutes (issue #36): env-steps/s of
 # Discovery (4 disc robots) on the Warp backend from 256 to 65,536 worlds, end to end and
 # physics only, and VMAS on the same GPU in the same run; then training's end-to-end
-# env-steps/s with the env on Warp (bench_train --quick: the policy and the update on the
-# CPU) and the default's time to return (no comms, seed 0) in the time left.
+# env-steps/s with the env, the policy and the update on the device (bench_train --quick)
+# and the default's time to return (no comms, seed 0) in the time left.
 #
 #   bash scripts/gpu_check.sh            # on a machine with an NVIDIA GPU (device cuda)
 #   DEVICE=cpu bash scripts/gpu_check.sh # the dry run here: the same code on Warp's CPU
@@ -49,7 +49,7 @@ timeout 330 "$PYTHON" -m swarm_mj.warp_bench --device "$DEVICE" --sweep \
 status=$?
 [ $status -eq 124 ] && echo "gpu_check: the sweep ran past 330 s and was stopped"
 
-echo "gpu_check: training with the env on Warp ($DEVICE), the policy and the update on the CPU"
+echo "gpu_check: training with the env, the policy and the update on $DEVICE (Warp backend)"
 timeout 120 "$PYTHON" -m training.bench_train --backend warp --device "$DEVICE" --quick
 [ $? -eq 124 ] && echo "gpu_check: bench_train ran past 120 s and was stopped"
 

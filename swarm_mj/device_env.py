@@ -129,6 +129,23 @@ class DeviceEnv:
         self._needs_reset = False
         return self._observe(), {}
 
+    def reset_worlds(self, worlds: torch.Tensor | np.ndarray) -> torch.Tensor:
+        """Start a new episode in ``worlds`` only (a [W] bool mask or world indices); returns
+        the observation of every world (``SwarmEnv.reset_worlds``, for TorchRL's
+        ``"_reset"``)."""
+        if self._needs_reset:
+            raise ResetNeededError("call reset() before reset_worlds()")
+        worlds = torch.as_tensor(worlds, device=self.device)
+        mask = (
+            worlds.bool()
+            if worlds.dtype == torch.bool
+            else torch.zeros(self.num_envs, dtype=torch.bool, device=self.device).index_fill_(
+                0, worlds.long().reshape(-1), True
+            )
+        )
+        self._reset_worlds(mask.reshape(self.num_envs))
+        return self._observe()
+
     def step(self, actions: torch.Tensor | np.ndarray):
         """One control step of every world (``actions`` a tensor on the device, or an array,
         copied there); the tensors of ``SwarmEnv.step``, on the device:
@@ -178,9 +195,15 @@ class DeviceEnv:
         return self.state.agent_pos()
 
     def pull_host(self) -> None:
-        """Copy the device state into the env's host arrays (a GPU; nothing to do on the
-        CPU device), before ``env.get_state()``, a recording or a switch back to ``env.step``."""
+        """Bring the wrapped env up to the device: its host arrays (a copy on a GPU; the same
+        memory on the CPU device), its task's memory and its episode counters. Call it before
+        ``env.get_state()``, a recording or a switch back to ``env.step``; on a GPU they are
+        refused until then."""
         self.sim.pull_host()
+        self.env.task.set_state(self.task.get_state())
+        self.env._step[...] = self._step.cpu().numpy()
+        self.env._return[...] = self._return.cpu().numpy()
+        self.env._needs_reset = self._needs_reset
 
     # --- internals ----------------------------------------------------------------------
     def _forces(self, actions: Any) -> torch.Tensor:

@@ -405,7 +405,10 @@ class TransportOnDevice(DeviceTask):
         super().__init__(task, state)
         assert isinstance(task, Transport)
         self._prev_dist = torch.zeros(self.n_worlds, device=self.device)
-        self._prev_gap = torch.zeros((self.n_worlds, self.n_agents), device=self.device)
+        # float64, as push_gaps gives it (the robots' radii are): a reset keeps the dtype
+        self._prev_gap = torch.zeros(
+            (self.n_worlds, self.n_agents), dtype=torch.float64, device=self.device
+        )
         self._payload_qpos = state.index(task._payload_qpos)
         self._payload_dof = state.index(task._payload_dof)
         self._goal_mocap = task._goal_mocap

@@ -28,6 +28,10 @@ over return that observation without resetting twice; any other masked world is 
 then. ``reset()`` without a mask starts every world over. ``set_seed(s)`` makes the next
 full reset reseed the env's generator with ``s``.
 
+On the Warp backend (``backend="warp"``, ``device="cuda"`` or ``"cpu"``: the Warp device
+is the TorchRL device) a one-kind team steps through ``swarm_mj.device_env.DeviceEnv``:
+the tensordicts are built from tensors on the device, with no numpy in between.
+
 Needs the ``torchrl`` extra: ``pip install -e '.[torchrl]'``.
 """
 
@@ -76,6 +80,7 @@ class SwarmTorchRLEnv(EnvBase):
         robots: Any = None,
         **cfg: Any,
     ):
+        warp = cfg.get("backend") == "warp"
         self.swarm: SwarmEnv = make_env(
             task,
             num_envs=num_envs,
@@ -83,9 +88,13 @@ class SwarmTorchRLEnv(EnvBase):
             robot=robot,
             seed=seed,
             robots=robots,
+            **({"device": str(device)} if warp else {}),  # the Warp device is TorchRL's
             **cfg,
         )
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.device_env = _device_env(self.swarm) if warp else None
+        """The ``DeviceEnv`` the view steps on the Warp backend (a one-kind team whose task
+        has device terms), else None: the numpy env, its arrays copied to ``device``."""
         # group key -> agent indices: "agents" for one kind, each kind's name for a team
         self._groups = dict(self.swarm.groups) if self.swarm.mixed else {GROUP: None}
         self.agent_names = [f"agent_{k}" for k in range(self.swarm.n_agents)]
@@ -96,8 +105,8 @@ class SwarmTorchRLEnv(EnvBase):
         self._make_specs()
         self._seed: int | None = None
         # worlds that SwarmEnv already started over, and the observation of every world now
-        self._restarted = np.zeros(num_envs, dtype=bool)
-        self._obs: Observation | None = None
+        self._restarted = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
+        self._obs: Observation | torch.Tensor | None = None
 
     # --- specs ----------------------------------------------------------------------------
     @property
@@ -175,23 +184,32 @@ class SwarmTorchRLEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
+        env = self.device_env or self.swarm
+        obs: Any
         if mask is None or self._obs is None or self._seed is not None:
-            obs, _ = self.swarm.reset(seed=self._seed)
+            obs, _ = env.reset(seed=self._seed)
             self._seed = None
             self._restarted[:] = False
         else:
-            mask = mask.reshape(self.num_envs).cpu().numpy()
-            ids = np.nonzero(mask & ~self._restarted)[0]
-            obs = self._obs if len(ids) == 0 else self.swarm.reset_worlds(ids)
+            mask = mask.reshape(self.num_envs).to(self.device)
+            ids = mask & ~self._restarted
+            if not ids.any():
+                obs = self._obs
+            elif self.device_env is not None:
+                obs = self.device_env.reset_worlds(ids)
+            else:
+                obs = self.swarm.reset_worlds(torch.nonzero(ids)[:, 0].cpu().numpy())
             self._restarted[mask] = False
         self._obs = obs
-        terms = {t: np.zeros(self.num_envs, np.float32) for t in self.term_names}
+        terms = {t: torch.zeros(self.num_envs) for t in self.term_names}
         out = self._group_td(obs, terms, reward=None)
         false = torch.zeros((self.num_envs, 1), dtype=torch.bool, device=self.device)
         out.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.device_env is not None:
+            return self._step_on_device(tensordict.get((GROUP, "action")))
         action: np.ndarray | dict[str, np.ndarray]
         if self.swarm.mixed:
             action = {
@@ -202,7 +220,7 @@ class SwarmTorchRLEnv(EnvBase):
         obs, rewards, terminated, truncated, info = self.swarm.step(action)
         done = terminated | truncated
         self._obs = obs
-        self._restarted = done.copy()
+        self._restarted = torch.as_tensor(done, device=self.device).clone()
         if self.swarm.mixed:
             final = info["final_obs"]
             shown = {g: np.where(done[:, None, None], final[g], o) for g, o in obs.items()}
@@ -218,6 +236,19 @@ class SwarmTorchRLEnv(EnvBase):
             out.set(key, torch.as_tensor(value, device=self.device).reshape(self.num_envs, 1))
         return out
 
+    def _step_on_device(self, action: torch.Tensor) -> TensorDictBase:
+        """``_step`` through the ``DeviceEnv``: every tensor stays on the device."""
+        assert self.device_env is not None
+        obs, rewards, terminated, truncated, info = self.device_env.step(action.detach())
+        done = terminated | truncated
+        self._obs = obs
+        self._restarted = done.clone()
+        shown = info["final_obs"].where(done[:, None, None], obs)
+        out = self._group_td(shown, info["reward_terms"], reward=rewards)
+        for key, value in (("terminated", terminated), ("truncated", truncated), ("done", done)):
+            out.set(key, value.reshape(self.num_envs, 1))
+        return out
+
     def _group_td(self, obs, terms, reward) -> TensorDict:
         b, dev = self.num_envs, self.device
         groups = {}
@@ -226,16 +257,15 @@ class SwarmTorchRLEnv(EnvBase):
             n = len(idx)
 
             def per_agent(world_values, n=n):  # [B] -> [B, n, 1]: one value per world
-                col = np.asarray(world_values, np.float32).reshape(b, 1, 1)
-                return torch.as_tensor(np.repeat(col, n, axis=1), device=dev)
+                col = _float32(world_values, dev).reshape(b, 1, 1)
+                return col.repeat(1, n, 1)
 
             values = obs[key] if self.swarm.mixed else obs
-            group = {"observation": torch.as_tensor(np.array(values, np.float32), device=dev)}
+            group = {"observation": _float32(values, dev).clone()}
             if reward is not None:
-                r = np.asarray(reward, np.float32)[:, idx] if self.swarm.mixed else reward
-                group["reward"] = torch.as_tensor(
-                    np.asarray(r, np.float32).reshape(b, n, 1), device=dev
-                )
+                r = _float32(reward, dev)
+                r = r[:, torch.as_tensor(idx, device=dev)] if self.swarm.mixed else r
+                group["reward"] = r.reshape(b, n, 1).clone()
             if self.term_names:
                 info = {t: per_agent(terms[t]) for t in self.term_names}
                 group["info"] = TensorDict(info, batch_size=(b, n), device=dev)
@@ -252,3 +282,21 @@ class SwarmTorchRLEnv(EnvBase):
             f"{type(self).__name__}(task={c.task!r}, num_envs={c.num_envs}, "
             f"n_agents={c.n_agents}, robot={c.robot!r}, batch_size={self.batch_size})"
         )
+
+
+def _float32(values: Any, device: Any) -> torch.Tensor:
+    """A float32 tensor of a numpy array or a tensor, on ``device``."""
+    if isinstance(values, torch.Tensor):
+        return values.to(device=device, dtype=torch.float32)
+    return torch.as_tensor(np.asarray(values, np.float32), device=device)
+
+
+def _device_env(swarm: SwarmEnv) -> Any:
+    """The ``DeviceEnv`` of a Warp env that has one (``training.envs.device_rollout``'s
+    rule: a one-kind team, a task with device terms), else None."""
+    from swarm_mj.device_env import DeviceEnv
+    from swarm_mj.device_tasks import DEVICE_TASKS
+
+    if swarm.mixed or swarm.config.task not in DEVICE_TASKS:
+        return None
+    return DeviceEnv(swarm)

@@ -9,8 +9,8 @@ On Warp's CPU device ``qpos``, ``qvel``, ``ctrl``, ``mocap_pos`` and ``time`` ar
 of the Warp arrays themselves (no copies), so the tasks' numpy code reads and writes the
 device state directly. On a CUDA device they are host mirrors, copied to the device before a
 step, a ray cast or a state read and back after a step, a reset or a state write: correct,
-but the copies cost what a device-resident rollout would save (not built yet, see
-docs/warp.md).
+but the copies cost what the device-resident path (``*_on_device`` below, which
+``swarm_mj.device_env.DeviceEnv`` steps) saves.
 
 A control step's ``nstep`` physics substeps are captured once as a Warp graph and replayed
 (``wp.ScopedCapture`` / ``wp.capture_launch``): the Python launch overhead of the hundred or
@@ -319,6 +319,8 @@ class WarpSim(SimViews):
         self.mocap_pos, self.time = views["mocap_pos"], views["time"]
         self._graphs: dict[int, Any] = {}
         self._rays: dict[str, Any] | None = None
+        self._device_ahead = False
+        """Device-resident steps changed the state since the host arrays last followed it."""
         self._bind_names(scene)
         self._warnings_seen = np.zeros(num_worlds, dtype=np.int64)
         overflow = mjw.OverflowType
@@ -336,9 +338,16 @@ class WarpSim(SimViews):
 
     # --- host mirrors (a CUDA device only) ------------------------------------------------
     def _push(self, *names: str) -> None:
-        """Host arrays -> device (nothing to do on the CPU device: they are the same)."""
+        """Host arrays -> device (nothing to do on the CPU device: they are the same). Refused
+        while device-resident steps have left the host arrays behind: the copy would undo
+        them."""
         if self.on_host:
             return
+        if self._device_ahead:
+            raise WarpBackendError(
+                "the device state is ahead of the host arrays (DeviceEnv stepped it): call "
+                "DeviceEnv.pull_host() before env.step, env.get_state or a recording"
+            )
         for name in names or tuple(self._fields):
             array = self._fields[name]
             self._wp.copy(array, self._wp.array(getattr(self, name), dtype=array.dtype))
@@ -520,6 +529,7 @@ class WarpSim(SimViews):
     def step_on_device(self, nstep: int) -> Any:
         """``step`` without host copies: [W] torch bool tensor on the device, the diverged
         worlds (a fatal overflow or a non-finite state)."""
+        self._device_ahead = True
         self._launch_substeps(nstep, self.torch_stream())
         views = self._device_views()
         failed = (views["overflow"] & self._fatal) != 0
@@ -529,6 +539,7 @@ class WarpSim(SimViews):
     def reset_on_device(self, mask: Any) -> None:
         """``reset`` of the worlds where the [W] torch bool ``mask`` is set, on the device."""
         wp = self._wp
+        self._device_ahead = True
         self._device_views()["reset_mask"].copy_(mask)
         stream = self.torch_stream()
         on_stream = wp.ScopedStream(stream) if stream is not None else contextlib.nullcontext()
@@ -556,6 +567,7 @@ class WarpSim(SimViews):
         """Bring the host mirrors up to the device state (a GPU after device-resident steps;
         nothing to do on the CPU device), before ``physics``, a recording or ``env.step``."""
         self._pull()
+        self._device_ahead = False
 
     def _device_views(self) -> dict[str, Any]:
         """torch views of the state, the overflow flags and the reset mask (made once)."""

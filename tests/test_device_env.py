@@ -126,6 +126,23 @@ def test_the_same_seed_gives_the_same_tensors_bit_for_bit(task):
 
 
 @needs_warp
+@pytest.mark.parametrize("task", sorted(device_tasks.DEVICE_TASKS))
+def test_a_reset_forgets_what_came_before_it(task):
+    """A reset after some steps gives what a fresh env's reset gives, step for step: the
+    task's memory keeps one dtype (a float32 memory after a float64 one would round)."""
+    used, fresh = _pair(task=task)[0], _pair(task=task)[0]
+    g = torch.Generator().manual_seed(0)
+    used.reset(seed=1)
+    for _ in range(3):
+        used.step(_actions(g, (W, 4, 2)))
+    assert torch.equal(used.reset(seed=2)[0], fresh.reset(seed=2)[0])
+    for _ in range(4):
+        a = _actions(g, (W, 4, 2))
+        for x, y in zip(used.step(a)[:4], fresh.step(a)[:4], strict=True):
+            assert torch.equal(x, y)
+
+
+@needs_warp
 def test_an_ended_episode_resets_in_the_same_step_with_its_final_obs():
     dev, _ = _pair(max_steps=5)
     obs, _ = dev.reset()
@@ -191,6 +208,31 @@ def test_a_world_outside_the_walls_is_diverged_and_reset():
     assert info["diverged"].sum() == 1
     assert obs[2, :, :2].abs().max() < 1.0  # started over
     assert info["final_obs"][2].eq(0).all()  # a diverged world's last state is not shown
+
+
+@needs_warp
+def test_pull_host_brings_the_env_up_to_the_device(monkeypatch):
+    """On a GPU the host arrays lag behind device-resident steps: a host read is refused until
+    ``pull_host``, which also hands over the task's memory and the episode counters."""
+    from swarm_mj.warp_sim import WarpBackendError
+
+    dev, twin = _pair(task="flocking", max_steps=50)
+    dev.reset()
+    g = torch.Generator().manual_seed(0)
+    for _ in range(3):
+        dev.step(_actions(g, (W, 4, 2)))
+    monkeypatch.setattr(dev.sim, "on_host", False)  # the host arrays of a GPU
+    with pytest.raises(WarpBackendError, match="pull_host"):
+        dev.env.get_state()
+    dev.pull_host()
+    state = dev.env.get_state()
+    assert np.array_equal(state["step"], np.full(W, 3))
+    assert np.array_equal(state["task"]["_prev_spacing"], dev.task._prev_spacing.numpy())
+    twin.reset()
+    twin.set_state(state)
+    a = _actions(g, (W, 4, 2)).numpy()
+    ours, theirs = dev.env.step(a), twin.step(a)  # the numpy path goes on from the device's
+    assert all(np.array_equal(x, y) for x, y in zip(ours[:4], theirs[:4], strict=True))
 
 
 def test_the_device_env_refuses_what_it_cannot_step():

@@ -1,5 +1,6 @@
 """The TorchRL env: VMAS-wrapper key layout, specs, autoreset by mask, seeding."""
 
+import importlib.util
 import subprocess
 import sys
 
@@ -128,3 +129,41 @@ def test_without_torchrl_a_user_error_names_the_extra():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "pip install -e '.[torchrl]'" in out.stdout
+
+
+HAVE_WARP = all(
+    importlib.util.find_spec(m) for m in ("warp", "mujoco_warp")
+)  # the device-resident view below
+
+
+@pytest.mark.skipif(not HAVE_WARP, reason="the warp extra is not installed")
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_on_warp_the_view_steps_the_device_env(task):
+    """``backend="warp"``: the tensordicts come from ``DeviceEnv`` (every tensor on the Warp
+    device, here its CPU device): specs hold, and the data are the DeviceEnv's own, the final
+    observation at an episode's end, then the new episode's first."""
+    from swarm_mj.device_env import DeviceEnv
+
+    kwargs = dict(num_envs=3, n_agents=3, seed=4, max_steps=4, backend="warp")
+    env = SwarmTorchRLEnv(task, **kwargs)
+    assert isinstance(env.device_env, DeviceEnv)
+    check_env_specs(env, break_when_any_done="both", seed=1)
+    ref = DeviceEnv(swarm_mj.make_env(task, device="cpu", **kwargs))
+    env.set_seed(2)
+    td = env.reset()
+    obs_ref, _ = ref.reset(seed=2)
+    g = torch.Generator().manual_seed(0)
+    ends = 0
+    for _ in range(9):
+        assert torch.equal(td["agents", "observation"], obs_ref)
+        action = torch.rand((3, 3, 2), generator=g) * 2 - 1
+        td["agents", "action"] = action
+        step_td, td = env.step_and_maybe_reset(td)
+        obs_ref, rew, term, trunc, info = ref.step(action)
+        done = term | trunc
+        last = info["final_obs"].where(done[:, None, None], obs_ref)
+        assert torch.equal(step_td["next", "agents", "observation"], last)
+        assert torch.equal(step_td["next", "agents", "reward"][..., 0], rew)
+        assert torch.equal(step_td["next", "truncated"][:, 0], trunc)
+        ends += int(done.any())
+    assert ends >= 2

@@ -41,7 +41,7 @@ from torch import nn
 from swarm_mj import flags
 from training import time_to_return
 from training.config import PRESETS, TrainConfig, bf16_is_fast
-from training.envs import default_make_env
+from training.envs import default_make_env, device_rollout, policy_device
 from training.ippo import ActorCritic, RolloutStorage
 from training.policy import build_policy
 from training.rollout import collect_rollout, fill_values
@@ -84,6 +84,10 @@ class Setup:
 
     cfg: TrainConfig
     env: Any
+    """The host env (its parts are timed alone in ``env_split``)."""
+    rollout_env: Any
+    """What the rollout steps: the env, or its ``DeviceEnv`` on the Warp backend (as in
+    ``train``: ``training.envs.device_rollout``)."""
     policy: Any
     storage: RolloutStorage
     optimizer: torch.optim.Optimizer
@@ -103,7 +107,12 @@ def random_codec(folder: Path, obs_dim: int, latent: int = 72) -> str:
 
 def build(cfg: TrainConfig) -> Setup:
     env = default_make_env(cfg, cfg.num_envs, cfg.seed)  # physics on every core, as in train
+    rollout_env = device_rollout(env)
     policy = build_policy(cfg, env, seed=cfg.seed)
+    device = policy_device(cfg, rollout_env)
+    policy.agent.to(device)
+    if policy.comms.codec is not None:
+        policy.comms.codec.to(device)
     head = policy.head
     storage = RolloutStorage(
         cfg.rollout_steps,
@@ -115,27 +124,39 @@ def build(cfg: TrainConfig) -> Setup:
         head.action_shape,
         head.action_dtype,
         store_sets=policy.comms.trained,
+        device=device,
     )
     params = policy.parameters()
     optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps)
-    generator = torch.Generator().manual_seed(_seed(cfg.seed, STREAM_ACTIONS))
-    return Setup(cfg, env, policy, storage, optimizer, params, generator, np.random.default_rng(0))
+    generator = torch.Generator(device=device).manual_seed(_seed(cfg.seed, STREAM_ACTIONS))
+    rng = np.random.default_rng(0)
+    return Setup(cfg, env, rollout_env, policy, storage, optimizer, params, generator, rng)
+
+
+def _synchronise(device: torch.device) -> None:
+    """Wait for a GPU's queued work, so that a wall-clock figure includes it."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
 
 
 def iteration(s: Setup, reset_seed: int, timer: PhaseTimer | None = None) -> dict[str, float]:
     """One training iteration as ``train`` runs it; seconds of rollout, values, update."""
     timer = timer or PhaseTimer()
+    device = s.policy.device
     t0 = time.perf_counter()
     _, bootstrap = collect_rollout(
-        s.env, s.policy, s.storage, s.generator, reset_seed, s.cfg, timer=timer
+        s.rollout_env, s.policy, s.storage, s.generator, reset_seed, s.cfg, timer=timer
     )
+    _synchronise(device)
     t1 = time.perf_counter()
     with timer("value pass"):
         fill_values(s.policy, s.storage, *bootstrap)
     with timer("GAE"):
         s.storage.compute_returns(s.cfg.gamma, s.cfg.gae_lambda)
+    _synchronise(device)
     t2 = time.perf_counter()
     ppo_update(s.policy, s.optimizer, s.params, s.storage, s.cfg, s.cfg.kl_coeff, s.rng, timer)
+    _synchronise(device)
     t3 = time.perf_counter()
     return {"rollout": t1 - t0, "values": t2 - t1, "update": t3 - t2, "total": t3 - t0}
 
@@ -153,16 +174,23 @@ def best_iteration(s: Setup, rounds: int) -> tuple[dict[str, float], PhaseTimer]
 
 
 def bare_env_sps(cfg: TrainConfig, steps: int) -> float:
-    env = default_make_env(cfg, cfg.num_envs, cfg.seed)
+    """The env alone as the rollout steps it (its ``DeviceEnv`` on the Warp backend, the
+    actions already on its device), random actions."""
+    env = device_rollout(default_make_env(cfg, cfg.num_envs, cfg.seed))
+    device = getattr(env, "device", torch.device("cpu"))
     rng = np.random.default_rng(0)
     env.reset(seed=0)
     shape = (env.num_envs, env.n_agents, env.act_dim)
     actions = [rng.uniform(-1, 1, shape).astype(np.float32) for _ in range(8)]
+    if device.type != "cpu":
+        actions = [torch.from_numpy(a).to(device) for a in actions]
     for t in range(steps // 4):  # warm-up: the first steps of a process run slow
         env.step(actions[t % 8])
+    _synchronise(device)
     start = time.perf_counter()
     for t in range(steps):
         env.step(actions[t % 8])
+    _synchronise(device)
     return steps * env.num_envs / (time.perf_counter() - start)
 
 
@@ -193,9 +221,10 @@ def policy_split(s: Setup, steps: int) -> dict[str, float]:
     """Seconds per ``steps`` calls of the policy's parts on one real observation."""
     env, policy, comms = s.env, s.policy, s.policy.comms
     obs, _ = env.reset(seed=0)
-    obs_t = torch.from_numpy(obs)
-    pos_t = torch.from_numpy(env.agent_positions().astype(np.float32))
-    generator = torch.Generator().manual_seed(0)
+    device = policy.device
+    obs_t = torch.from_numpy(obs).to(device)
+    pos_t = torch.from_numpy(env.agent_positions().astype(np.float32)).to(device)
+    generator = torch.Generator(device=device).manual_seed(0)
     out = {}
     with torch.no_grad():
         if comms.codec is not None:
@@ -218,8 +247,9 @@ def policy_split(s: Setup, steps: int) -> dict[str, float]:
 def bare_flops(agent: nn.Module, rows: int, reps: int, precision: str) -> float:
     """FLOP/s of a bare forward+backward of copies of the actor and critic at ``rows``."""
     actor, critic = copy.deepcopy(agent.actor), copy.deepcopy(agent.critic)
-    x = torch.randn(rows, agent.in_dim, generator=torch.Generator().manual_seed(0))
-    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
+    device = next(actor.parameters()).device
+    x = torch.randn(rows, agent.in_dim, generator=torch.Generator().manual_seed(0)).to(device)
+    autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
 
     def step():
         with autocast:
@@ -228,9 +258,11 @@ def bare_flops(agent: nn.Module, rows: int, reps: int, precision: str) -> float:
 
     for _ in range(3):
         step()
+    _synchronise(device)
     start = time.perf_counter()
     for _ in range(reps):
         step()
+    _synchronise(device)
     elapsed = time.perf_counter() - start
     flops = linear_flops(actor, rows, True) + linear_flops(critic, rows, True)
     return reps * flops / elapsed

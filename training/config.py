@@ -65,13 +65,14 @@ class TrainConfig:
     """Episode length; episodes end by time-limit truncation, bootstrapped with the value."""
     backend: str = "c"
     """Physics engine of the env: c (MuJoCo's C engine, mujoco.batch) or warp (MuJoCo Warp,
-    float32; the warp extra, docs/warp.md). The policy and the PPO update run on the CPU
-    with either: a rollout resident on a GPU is not built yet."""
+    float32; the warp extra, docs/warp.md). On warp the rollout steps the env's DeviceEnv:
+    observations, rewards and resets on the Warp device, read as torch tensors (a mixed
+    team, or a task without device terms, through host arrays)."""
     device: str = "cpu"
     """Warp device of --backend warp: cpu (Warp's CPU device), or cuda / cuda:N, where the
-    env steps on the GPU and is copied to the host each step for the policy, which stays on
-    the CPU (slower than a device-resident rollout would be; not built yet). The c backend
-    runs on the cpu only."""
+    env, the policy, its rollout storage and the PPO update all run on that GPU (the policy
+    stays on the CPU when the rollout goes through host arrays). The c backend runs on the
+    cpu only."""
     num_envs: int = 64
     """Worlds simulated in parallel. Paper: 300 (60000 frames / 200 steps), see PAPER."""
     rollout_steps: int = 200
