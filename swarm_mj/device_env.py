@@ -17,7 +17,8 @@ autoreset with ``final_obs``, divergence handling), with two differences:
   until ``pull_host()``; call it before ``env.get_state()`` or a recording. Do not interleave
   ``env.step`` and ``DeviceEnv.step`` on one env.
 
-Which tasks run here is ``swarm_mj.device_tasks.DEVICE_TASKS``; one-kind teams only, so far.
+Which tasks run here is ``swarm_mj.device_tasks.DEVICE_TASKS``; any team, a mixed one's
+observations and actions dicts by group, as ``SwarmEnv``'s.
 """
 
 from __future__ import annotations
@@ -35,9 +36,14 @@ if TYPE_CHECKING:
     from swarm_mj.warp_sim import WarpSim
 
 
+DeviceObservation = torch.Tensor | dict[str, torch.Tensor]
+"""Every world's observation on the device: [W, N, obs_dim]; of a mixed team, a dict group
+-> [W, n_in_group, obs_dim] (``swarm_mj.env.Observation``'s shapes)."""
+
+
 class DeviceEnvError(UserError):
-    """An env the device-resident path cannot step: the C backend, a mixed team, a task
-    without device terms."""
+    """An env the device-resident path cannot step: the C backend, a task without device
+    terms."""
 
 
 class DeviceEnv:
@@ -50,11 +56,6 @@ class DeviceEnv:
                 f"DeviceEnv needs backend='warp' (this env: backend={config.backend!r}): make "
                 "the env with backend='warp', device='cuda' (or 'cpu' for Warp's CPU device)"
             )
-        if env.mixed:
-            raise DeviceEnvError(
-                f"DeviceEnv steps one-kind teams so far (this env: {env.team.describe()}): use "
-                "env.step, which steps mixed teams on the Warp backend through host arrays"
-            )
         if config.task not in DEVICE_TASKS:
             raise DeviceEnvError(
                 f"task {config.task!r} has no device-resident terms yet (tasks with them: "
@@ -66,12 +67,9 @@ class DeviceEnv:
         self.device = self._torch_device(str(self.sim.device))
         self.state = DeviceState(env.sim, self.device)
         self.task = DEVICE_TASKS[config.task](env.task, self.state)
-        w, n = env.num_envs, env.n_agents
-        robot = env.robot
-        assert env.sim.agent_ctrl is not None  # one robot kind: the same actuators each
-        self._ctrl_cols = self.state.index(env.sim.agent_ctrl.reshape(-1))
-        self._ctrl_low = torch.as_tensor(np.tile(robot.ctrl_low, n), device=self.device)
-        self._ctrl_high = torch.as_tensor(np.tile(robot.ctrl_high, n), device=self.device)
+        w = env.num_envs
+        self._groups = {group: self._group(group, idx) for group, idx in env.groups.items()}
+        """Each group's agents, actuator columns and control bounds (a one-kind team: one)."""
         self._discrete = torch.as_tensor(DISCRETE_FORCES, device=self.device)
         qpos, dof = env._mobile
         self._mobile_qpos, self._mobile_dof = self.state.index(qpos), self.state.index(dof)
@@ -92,6 +90,21 @@ class DeviceEnv:
     def _torch_device(warp_device: str) -> torch.device:
         return torch.device("cpu" if warp_device == "cpu" else warp_device)
 
+    def _group(self, group: str, agents: np.ndarray) -> dict[str, Any]:
+        env, index = self.env, self.state.index
+        kind = env.team.kind(group)
+        columns = np.stack([env.sim.agent_ctrl_of[k] for k in agents])  # [n, act_dim]
+        n = len(agents)
+        return {
+            "agents": index(agents),
+            "columns": index(columns.reshape(-1)),
+            "act_dim": kind.act_dim,
+            "low": torch.as_tensor(np.tile(kind.ctrl_low, n), device=self.device),
+            "high": torch.as_tensor(np.tile(kind.ctrl_high, n), device=self.device),
+            "fields": env.group_obs_fields[group],
+            "obs_dim": env.obs_dims[group],
+        }
+
     # --- what SwarmEnv says about itself ------------------------------------------------
     @property
     def num_envs(self) -> int:
@@ -103,11 +116,30 @@ class DeviceEnv:
 
     @property
     def obs_dim(self) -> int:
+        """One agent's observation size (a one-kind team; a mixed team's: ``obs_dims``)."""
         return self.env.obs_dim
 
     @property
     def act_dim(self) -> int:
         return self.env.act_dim
+
+    @property
+    def mixed(self) -> bool:
+        """More than one robot kind: observations and actions are dicts by group."""
+        return self.env.mixed
+
+    @property
+    def groups(self) -> dict[str, np.ndarray]:
+        return self.env.groups
+
+    @property
+    def message_fields(self) -> dict[str, slice]:
+        return self.env.message_fields
+
+    def messages(self, obs: DeviceObservation) -> torch.Tensor:
+        """Every robot's message from a (mixed team's) observation, on the device
+        (``SwarmEnv.messages``)."""
+        return self.env.messages(obs)
 
     @property
     def obs_fields(self) -> dict[str, slice]:
@@ -119,7 +151,7 @@ class DeviceEnv:
         return self.env.config
 
     # --- the API ------------------------------------------------------------------------
-    def reset(self, seed: int | None = None) -> tuple[torch.Tensor, dict[str, Any]]:
+    def reset(self, seed: int | None = None) -> tuple[DeviceObservation, dict[str, Any]]:
         """Reset every world; ``seed`` reseeds the env's device generator."""
         if seed is not None:
             from swarm_mj.env import check_seed
@@ -129,7 +161,7 @@ class DeviceEnv:
         self._needs_reset = False
         return self._observe(), {}
 
-    def reset_worlds(self, worlds: torch.Tensor | np.ndarray) -> torch.Tensor:
+    def reset_worlds(self, worlds: torch.Tensor | np.ndarray) -> DeviceObservation:
         """Start a new episode in ``worlds`` only (a [W] bool mask or world indices); returns
         the observation of every world (``SwarmEnv.reset_worlds``, for TorchRL's
         ``"_reset"``)."""
@@ -156,7 +188,7 @@ class DeviceEnv:
         if self._needs_reset:
             raise ResetNeededError("call reset() before step()")
         cfg = self.env.config
-        self.state.ctrl[:, self._ctrl_cols] = self._forces(actions)
+        self._write_actions(actions)
         self.task.control(self._step, self._generator)
         diverged = self.sim.step_on_device(cfg.substeps) | self._impossible()
 
@@ -180,13 +212,13 @@ class DeviceEnv:
             "events": {k: v for k, v in events.items() if not k.startswith("_")},
             "diverged": diverged,
             "_final_obs": done,
-            "final_obs": obs.where(shown, zero),
+            "final_obs": _map(obs, lambda o: o.where(shown, zero)),
             "episode_return": self._return.where(done, 0.0).float(),
             "episode_length": self._step.where(done, 0),
         }
         if bool(done.any()):  # one synchronisation a step; resets are rare
             self._reset_worlds(done)
-            obs = self._observe().where(done[:, None, None], obs)
+            obs = _merge(self._observe(), obs, done)
         rewards = reward[:, None].expand(self.num_envs, self.n_agents).clone()
         return obs, rewards, terminated, truncated, info
 
@@ -206,45 +238,62 @@ class DeviceEnv:
         self.env._needs_reset = self._needs_reset
 
     # --- internals ----------------------------------------------------------------------
-    def _forces(self, actions: Any) -> torch.Tensor:
-        """Actions, checked, -> [W, N * act_dim] forces."""
-        w, n = self.num_envs, self.n_agents
+    def _write_actions(self, actions: Any) -> None:
+        """Each group's actions, checked, into its actuators' controls (a one-kind team's
+        actions are one tensor, a mixed team's a dict group -> tensor, as ``SwarmEnv``'s)."""
+        if self.mixed:
+            if not isinstance(actions, dict) or set(actions) != set(self._groups):
+                given = sorted(actions) if isinstance(actions, dict) else type(actions).__name__
+                raise ActionError(
+                    f"a mixed team's actions are a dict of group -> [num_envs, n_in_group, "
+                    f"act_dim] with the groups {list(self._groups)}, got {given}"
+                )
+            named = {group: (actions[group], f"actions[{group!r}]") for group in self._groups}
+        else:
+            named = {next(iter(self._groups)): (actions, "actions")}
+        for group, (given, name) in named.items():
+            spec = self._groups[group]
+            self.state.ctrl[:, spec["columns"]] = self._forces(given, spec, name)
+
+    def _forces(self, actions: Any, spec: dict[str, Any], name: str) -> torch.Tensor:
+        """One group's actions, checked, -> [W, n * act_dim] forces."""
+        w, n = self.num_envs, len(spec["agents"])
         if isinstance(actions, np.ndarray):
             actions = torch.as_tensor(actions, device=self.device)  # no copy on the CPU
         if not isinstance(actions, torch.Tensor):
             raise ActionError(
-                f"DeviceEnv.step takes a torch tensor on {self.device} or a numpy array, got "
-                f"{type(actions).__name__}"
+                f"DeviceEnv.step takes {name} as a torch tensor on {self.device} or a numpy "
+                f"array, got {type(actions).__name__}"
             )
         if actions.device != self.device:
             raise ActionError(
-                f"actions are on {actions.device}, the env on {self.device}: "
-                f"actions.to({str(self.device)!r})"
+                f"{name} are on {actions.device}, the env on {self.device}: "
+                f"{name}.to({str(self.device)!r})"
             )
         if self.env.config.discrete_actions:
             if actions.shape[-1:] == (1,) and actions.ndim == 3:
                 actions = actions[..., 0]
             if actions.shape != (w, n) or actions.is_floating_point():
                 raise ActionError(
-                    f"discrete actions must be integers shaped {(w, n)} (num_envs, n_agents), "
+                    f"discrete {name} must be integers shaped {(w, n)} (num_envs, agents), "
                     f"got {actions.dtype} {tuple(actions.shape)}"
                 )
             if bool(((actions < 0) | (actions >= len(DISCRETE_FORCES))).any()):
-                raise ActionError(f"discrete actions must be in 0..{len(DISCRETE_FORCES) - 1}")
+                raise ActionError(f"discrete {name} must be in 0..{len(DISCRETE_FORCES) - 1}")
             return self._discrete[actions].reshape(w, -1).to(self.state.ctrl.dtype)
-        want = (w, n, self.act_dim)
+        want = (w, n, spec["act_dim"])
         if tuple(actions.shape) != want:
             raise ActionError(
-                f"actions must be shaped {want} (num_envs, n_agents, act_dim), got "
+                f"{name} must be shaped {want} (num_envs, agents, act_dim), got "
                 f"{tuple(actions.shape)}"
             )
         forces = actions.reshape(w, -1).double()
         if not bool(forces.isfinite().all()):
             bad = torch.nonzero(~forces.isfinite().all(dim=1))[:5, 0].tolist()
             raise ActionError(
-                f"actions contain NaN or inf (worlds {bad}); check the policy's outputs"
+                f"{name} contain NaN or inf (worlds {bad}); check the policy's outputs"
             )
-        return forces.clamp(self._ctrl_low, self._ctrl_high).to(self.state.ctrl.dtype)
+        return forces.clamp(spec["low"], spec["high"]).to(self.state.ctrl.dtype)
 
     def _impossible(self) -> torch.Tensor:
         """[W] worlds outside the walls or faster than the env's ``speed_limit``."""
@@ -259,25 +308,54 @@ class DeviceEnv:
         self._step.masked_fill_(mask, 0)
         self._return.masked_fill_(mask, 0.0)
 
-    def _observe(self) -> torch.Tensor:
+    def _observe(self) -> DeviceObservation:
+        """Every agent's observation: [W, N, obs_dim]; of a mixed team, a dict group ->
+        [W, n_in_group, its obs_dim] (each kind's own fields, the heading for a kind that
+        observes it)."""
         env, state = self.env, self.state
-        f = env.obs_fields
+        f = env.obs_fields  # the shared layout
         pos = state.agent_pos()
-        obs = torch.empty(
-            (self.num_envs, self.n_agents, self.obs_dim), dtype=torch.float32, device=self.device
+        dim = max(s.stop for s in f.values())
+        shared = torch.empty(
+            (self.num_envs, self.n_agents, dim), dtype=torch.float32, device=self.device
         )
-        obs[..., f["pos"]] = pos
-        obs[..., f["vel"]] = state.agent_vel()
-        obs[..., f["slot"]] = self.task.slot()
-        obs[..., f["lidar"]] = self.sim.lidar_on_device(
+        shared[..., f["pos"]] = pos
+        shared[..., f["vel"]] = state.agent_vel()
+        shared[..., f["slot"]] = self.task.slot()
+        shared[..., f["lidar"]] = self.sim.lidar_on_device(
             pos, env._rays, env._lidar_mask, env.config.lidar_range
         )
         for name, value in self.task.extra_obs().items():
-            obs[..., f[name]] = value
-        if "heading" in f:
-            yaw = state.agent_yaw()
-            obs[..., f["heading"]] = torch.stack([yaw.cos(), yaw.sin()], dim=-1)
-        return obs
+            shared[..., f[name]] = value
+        out = {}
+        for group, spec in self._groups.items():
+            fields, agents = spec["fields"], spec["agents"]
+            if "heading" not in fields and not self.mixed:
+                return shared
+            obs = torch.empty(
+                (self.num_envs, len(agents), spec["obs_dim"]),
+                dtype=torch.float32,
+                device=self.device,
+            )
+            obs[..., :dim] = shared[:, agents]
+            if "heading" in fields:
+                yaw = state.agent_yaw()[:, agents]
+                obs[..., fields["heading"]] = torch.stack([yaw.cos(), yaw.sin()], dim=-1)
+            out[group] = obs
+        return out if self.mixed else out[next(iter(out))]
+
+
+def _map(obs: Any, fn: Any) -> Any:
+    """``fn`` of an observation tensor, or of each group's (a mixed team's dict)."""
+    return {group: fn(o) for group, o in obs.items()} if isinstance(obs, dict) else fn(obs)
+
+
+def _merge(fresh: Any, old: Any, mask: torch.Tensor) -> Any:
+    """``fresh`` observations in the worlds of the [W] ``mask``, ``old`` elsewhere."""
+    rows = mask[:, None, None]
+    if isinstance(old, dict):
+        return {group: fresh[group].where(rows, o) for group, o in old.items()}
+    return fresh.where(rows, old)
 
 
 def _seed(seed: int | None) -> int:

@@ -413,8 +413,18 @@ class TransportOnDevice(DeviceTask):
         self._payload_dof = state.index(task._payload_dof)
         self._goal_mocap = task._goal_mocap
         self._radii = torch.as_tensor(task.agent_radii, device=self.device)
-        self._ctrl = state.index(state.sim.agent_ctrl)  # [N, act_dim]: one robot kind
-        self._drive = torch.as_tensor(task._drive[0], device=self.device)  # the same for each
+        kinds: dict[int, list[int]] = {}  # the agents of each robot kind (a mixed team's)
+        for k, robot in enumerate(task.robots):
+            kinds.setdefault(id(robot), []).append(k)
+        self._drives = [
+            (
+                state.index(np.array(agents)),
+                state.index(np.stack([state.sim.agent_ctrl_of[k] for k in agents])),
+                torch.as_tensor(task._drive[agents[0]], device=self.device),
+            )
+            for agents in kinds.values()
+        ]
+        """Per robot kind: its agents, their actuators [n, act_dim] and its drive map."""
 
     def payload_xy(self) -> torch.Tensor:
         return self.state.qpos[:, self._payload_qpos[:2]]
@@ -445,11 +455,17 @@ class TransportOnDevice(DeviceTask):
 
     def drives(self) -> torch.Tensor:
         """``Transport.drives``: [W, N, 2] each robot's commanded drive, length at most 1."""
-        forward = self.state.ctrl[:, self._ctrl].double() @ self._drive  # [W, N, 2 or 1]
-        if forward.shape[-1] == 1:  # a wheeled robot: along its heading
-            yaw = self.state.agent_yaw()
-            forward = forward * torch.stack([yaw.cos(), yaw.sin()], -1)
-        return forward / forward.norm(dim=-1, keepdim=True).clamp_min(1.0)
+        s = self.state
+        out = torch.empty(
+            (self.n_worlds, self.n_agents, 2), dtype=torch.float64, device=self.device
+        )
+        for agents, ctrl, matrix in self._drives:
+            forward = s.ctrl[:, ctrl].double() @ matrix  # [W, n, 2], or [W, n, 1] along the heading
+            if forward.shape[-1] == 1:  # a wheeled robot
+                yaw = s.agent_yaw()[:, agents]
+                forward = forward * torch.stack([yaw.cos(), yaw.sin()], -1)
+            out[:, agents] = forward
+        return out / out.norm(dim=-1, keepdim=True).clamp_min(1.0)
 
     def pushes(self) -> torch.Tensor:
         """``Transport.pushes``: [W, N] each robot's goal-ward push on the payload."""

@@ -567,14 +567,21 @@ class SwarmEnv:
             out[idx] = np.asarray(rows[group], np.float32) * self.KIND_UNITS
         return out
 
-    def messages(self, obs: Any) -> np.ndarray:
+    def messages(self, obs: Any) -> Any:
         """``[num_envs, n_agents, message_dim]`` float32: every robot's message, in agent
         order, from ``obs`` (a mixed team's group dict, or one kind's array): its shared
-        fields and its kind features, the same layout for every kind."""
+        fields and its kind features, the same layout for every kind. Of torch tensors (a
+        ``DeviceEnv``'s), a tensor on their device."""
         f = self.message_fields
         width = f["kind"].stop
         groups = obs if isinstance(obs, dict) else {self.robot.name: obs}
         first = next(iter(groups.values()))
+        if not isinstance(first, np.ndarray) and hasattr(first, "new_empty"):  # torch
+            out = first.new_empty((first.shape[0], self.n_agents, width))
+            for group, idx in self.groups.items():
+                out[:, idx, : f["lidar"].stop] = groups[group][..., : f["lidar"].stop]
+            out[..., f["kind"]] = first.new_tensor(self.kind_features)
+            return out
         out = np.empty((first.shape[0], self.n_agents, width), np.float32)
         for group, idx in self.groups.items():
             out[:, idx, : f["lidar"].stop] = groups[group][..., : f["lidar"].stop]

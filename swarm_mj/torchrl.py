@@ -209,6 +209,10 @@ class SwarmTorchRLEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.device_env is not None:
+            if self.swarm.mixed:
+                return self._step_on_device(
+                    {k: tensordict.get((k, "action")) for k in self._groups}
+                )
             return self._step_on_device(tensordict.get((GROUP, "action")))
         action: np.ndarray | dict[str, np.ndarray]
         if self.swarm.mixed:
@@ -236,14 +240,23 @@ class SwarmTorchRLEnv(EnvBase):
             out.set(key, torch.as_tensor(value, device=self.device).reshape(self.num_envs, 1))
         return out
 
-    def _step_on_device(self, action: torch.Tensor) -> TensorDictBase:
+    def _step_on_device(self, action: Any) -> TensorDictBase:
         """``_step`` through the ``DeviceEnv``: every tensor stays on the device."""
         assert self.device_env is not None
-        obs, rewards, terminated, truncated, info = self.device_env.step(action.detach())
+        if isinstance(action, dict):
+            action = {key: a.detach() for key, a in action.items()}
+        else:
+            action = action.detach()
+        obs, rewards, terminated, truncated, info = self.device_env.step(action)
         done = terminated | truncated
         self._obs = obs
         self._restarted = done.clone()
-        shown = info["final_obs"].where(done[:, None, None], obs)
+        rows = done[:, None, None]
+        final = info["final_obs"]
+        if isinstance(obs, dict):
+            shown = {g: final[g].where(rows, o) for g, o in obs.items()}
+        else:
+            shown = final.where(rows, obs)
         out = self._group_td(shown, info["reward_terms"], reward=rewards)
         for key, value in (("terminated", terminated), ("truncated", truncated), ("done", done)):
             out.set(key, value.reshape(self.num_envs, 1))
@@ -292,11 +305,11 @@ def _float32(values: Any, device: Any) -> torch.Tensor:
 
 
 def _device_env(swarm: SwarmEnv) -> Any:
-    """The ``DeviceEnv`` of a Warp env that has one (``training.envs.device_rollout``'s
-    rule: a one-kind team, a task with device terms), else None."""
+    """The ``DeviceEnv`` of a Warp env whose task has device terms
+    (``training.envs.device_rollout``'s rule), else None."""
     from swarm_mj.device_env import DeviceEnv
     from swarm_mj.device_tasks import DEVICE_TASKS
 
-    if swarm.mixed or swarm.config.task not in DEVICE_TASKS:
+    if swarm.config.task not in DEVICE_TASKS:
         return None
     return DeviceEnv(swarm)

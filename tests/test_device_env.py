@@ -42,26 +42,52 @@ def _actions(generator: torch.Generator, shape: tuple[int, ...]) -> torch.Tensor
 
 RESPAWN_EVENT = {"discovery": "targets_covered", "pursuit": "catches"}
 """The event of a step that draws a respawn, by task (Flocking respawns nothing)."""
+TEAM = {"disc": 2, "diffdrive": 2}
+"""A mixed team: a holonomic kind and a wheeled one that observes its heading."""
 LOCKSTEP = [
     ("discovery", "disc", {}, 0.0),
     ("discovery", "diffdrive", {}, 0.0),
+    ("discovery", TEAM, {}, 0.0),
     ("flocking", "disc", {}, 0.0),
+    ("flocking", TEAM, {}, 0.0),
     ("pursuit", "disc", {"wander_noise": 0.0}, 0.0),  # the evader's walk draws no numbers
     # the wheeled evader's commands go through float64 atan2, sin and cos, whose last bit
     # torch and numpy may round apart: its step then differs by about 1e-8 (measured 6e-8)
     ("pursuit", "diffdrive", {"wander_noise": 0.0}, 1e-6),
+    ("pursuit", {"disc": 2, "square": 2}, {"wander_noise": 0.0}, 0.0),
     ("transport", "disc", {}, 0.0),
     ("transport", "diffdrive", {}, 0.0),
+    ("transport", TEAM, {}, 0.0),
 ]
-"""(task, robot, rules, observation tolerance): bit for bit unless a tolerance is given."""
+"""(task, robot or team, rules, observation tolerance): bit for bit unless a tolerance is
+given."""
+
+
+def _team_kwargs(robot) -> dict:
+    return {"robots": robot} if isinstance(robot, dict) else {"robot": robot}
+
+
+def _team_actions(env, generator: torch.Generator):
+    """Random actions of every group (a tensor, or a mixed team's dict)."""
+    shape = {g: (W, len(idx), env.env.act_dims[g]) for g, idx in env.groups.items()}
+    actions = {g: _actions(generator, sh) for g, sh in shape.items()}
+    return actions if env.mixed else next(iter(actions.values()))
+
+
+def _numpy(actions):
+    return (
+        {g: a.numpy() for g, a in actions.items()} if isinstance(actions, dict) else actions.numpy()
+    )
 
 
 @needs_warp
 @pytest.mark.parametrize(("task", "robot", "rules", "atol"), LOCKSTEP)
 def test_the_same_state_gives_what_the_numpy_path_gives(task, robot, rules, atol):
     """Each step starts both paths from the device env's state; integers and ends agree
-    exactly, rewards within float32 rounding (torch may sum in another order than numpy)."""
-    dev, host = _pair(task=task, robot=robot, max_steps=12, **rules)
+    exactly, rewards within float32 rounding: torch may sum in another order than numpy, and
+    a shaping term is a difference of potentials of up to a few units (float32's last bit:
+    about 2.4e-7 at 2) summed over the robots, so 5e-6."""
+    dev, host = _pair(task=task, max_steps=12, **_team_kwargs(robot), **rules)
     dev.reset()
     host.reset()
     g = torch.Generator().manual_seed(1)
@@ -71,12 +97,12 @@ def test_the_same_state_gives_what_the_numpy_path_gives(task, robot, rules, atol
         host.task.set_state(dev.task.get_state())
         host._step[...] = dev._step.numpy()
         host._return[...] = dev._return.numpy()
-        a = _actions(g, (W, dev.n_agents, dev.act_dim))
-        o1, r1, te1, tr1, i1 = host.step(a.numpy())
+        a = _team_actions(dev, g)
+        o1, r1, te1, tr1, i1 = host.step(_numpy(a))
         o2, r2, te2, tr2, i2 = dev.step(a)
-        np.testing.assert_allclose(r2.numpy(), r1, rtol=1e-6, atol=1e-6, err_msg=str(t))
+        np.testing.assert_allclose(r2.numpy(), r1, rtol=0, atol=5e-6, err_msg=str(t))
         for name, term in i1["reward_terms"].items():
-            np.testing.assert_allclose(i2["reward_terms"][name].numpy(), term, atol=1e-6)
+            np.testing.assert_allclose(i2["reward_terms"][name].numpy(), term, atol=5e-6)
         assert np.array_equal(te1, te2.numpy()) and np.array_equal(tr1, tr2.numpy()), t
         assert i1["events"].keys() == i2["events"].keys()
         for name, event in i1["events"].items():
@@ -87,25 +113,31 @@ def test_the_same_state_gives_what_the_numpy_path_gives(task, robot, rules, atol
         moved = np.zeros(W, bool)
         if task in RESPAWN_EVENT:
             moved = i1["events"][RESPAWN_EVENT[task]] > 0
-        same = ~moved & ~(te1 | tr1)
-        _assert_same_obs(host, o1[same], o2.numpy()[same], atol)
-        ended = i1["_final_obs"]
-        _assert_same_obs(host, i1["final_obs"][ended], i2["final_obs"].numpy()[ended], atol)
+        _assert_same_obs(host, o1, o2, atol, ~moved & ~(te1 | tr1))
+        _assert_same_obs(host, i1["final_obs"], i2["final_obs"], atol, i1["_final_obs"])
         respawned += int(np.sum(moved))
-    assert tr1.dtype == bool and o2.dtype == torch.float32 and o2.shape == o1.shape
+    assert tr1.dtype == bool and r2.shape == r1.shape
     assert task not in RESPAWN_EVENT or respawned > 0  # the respawn path ran
 
 
-def _assert_same_obs(env, numpy_obs: np.ndarray, device_obs: np.ndarray, atol: float) -> None:
-    """Equal bit for bit (or within ``atol``), but for the heading's cos and sin: numpy's and
-    torch's float32 functions may round the last bit differently (seen: 1 ulp)."""
-    heading = env.obs_fields.get("heading", slice(0, 0))
-    rest = np.ones(numpy_obs.shape[-1], dtype=bool)
-    rest[heading] = False
-    if atol == 0:
-        assert np.array_equal(numpy_obs[..., rest], device_obs[..., rest])
-    np.testing.assert_allclose(numpy_obs[..., rest], device_obs[..., rest], rtol=0, atol=atol)
-    np.testing.assert_allclose(numpy_obs[..., heading], device_obs[..., heading], atol=3e-7)
+def _assert_same_obs(env, numpy_obs, device_obs, atol: float, worlds: np.ndarray) -> None:
+    """The observations of ``worlds`` (every group's, for a team) equal bit for bit (or
+    within ``atol``), but for the heading's cos and sin: numpy's and torch's float32
+    functions may round the last bit differently (seen: 1 ulp)."""
+    if not isinstance(numpy_obs, dict):
+        numpy_obs, device_obs = {"all": numpy_obs}, {"all": device_obs}
+    for group, theirs in numpy_obs.items():
+        ours = device_obs[group]
+        assert ours.dtype == torch.float32 and ours.shape == theirs.shape
+        ours, theirs = ours.numpy()[worlds], theirs[worlds]
+        fields = env.group_obs_fields.get(group, env.obs_fields) if env.mixed else env.obs_fields
+        heading = fields.get("heading", slice(0, 0))
+        rest = np.ones(theirs.shape[-1], dtype=bool)
+        rest[heading] = False
+        if atol == 0:
+            assert np.array_equal(theirs[..., rest], ours[..., rest]), group
+        np.testing.assert_allclose(theirs[..., rest], ours[..., rest], rtol=0, atol=atol)
+        np.testing.assert_allclose(theirs[..., heading], ours[..., heading], atol=3e-7)
 
 
 @needs_warp
@@ -246,15 +278,22 @@ def test_the_device_env_refuses_what_it_cannot_step():
 def test_the_device_env_names_what_it_steps(monkeypatch):
     from swarm_mj.device_env import DeviceEnv, DeviceEnvError
 
-    def make(task, **kwargs):
-        return swarm_mj.make_env(task, num_envs=2, backend="warp", device="cpu", **kwargs)
-
     assert sorted(device_tasks.DEVICE_TASKS) == ["discovery", "flocking", "pursuit", "transport"]
-    with pytest.raises(DeviceEnvError, match="one-kind teams"):
-        DeviceEnv(make("discovery", robots={"disc": 2, "square": 2}))
     monkeypatch.delitem(device_tasks.DEVICE_TASKS, "flocking")  # as a plugin task would be
+    env = swarm_mj.make_env("flocking", num_envs=2, backend="warp", device="cpu")
     with pytest.raises(DeviceEnvError, match="tasks with them: .'discovery', 'pursuit', 'tra"):
-        DeviceEnv(make("flocking"))
+        DeviceEnv(env)
+
+
+@needs_warp
+def test_a_mixed_team_steps_by_group_and_refuses_a_wrong_dict():
+    dev, _ = _pair(robots=TEAM)
+    obs, _ = dev.reset()
+    assert set(obs) == {"disc", "diffdrive"} and obs["diffdrive"].shape == (W, 2, 20)
+    with pytest.raises(ActionError, match="groups \\['disc', 'diffdrive'\\]"):
+        dev.step({"disc": torch.zeros(W, 2, 2)})
+    with pytest.raises(ActionError, match="actions\\['diffdrive'\\] must be shaped"):
+        dev.step({"disc": torch.zeros(W, 2, 2), "diffdrive": torch.zeros(W, 3, 2)})
 
 
 class _Draws:
@@ -314,12 +353,14 @@ def test_only_the_warp_backend_rolls_out_on_the_device():
     # on Warp's CPU device the policy stays where it is: the CPU
     assert policy_device(TrainConfig(backend="warp"), device_rollout(warp)).type == "cpu"
     team = swarm_mj.make_env("discovery", robots={"disc": 2, "square": 2}, backend="warp")
-    assert device_rollout(team) is team  # a mixed team rolls out on the host
+    assert isinstance(device_rollout(team), DeviceEnv)  # a mixed team too
 
 
 @needs_warp
-@pytest.mark.parametrize("comms", ["none", "specific"])
-def test_a_device_resident_run_is_deterministic_and_resumes_bit_for_bit(tmp_path, comms):
+@pytest.mark.parametrize(
+    ("comms", "robot"), [("none", "disc"), ("specific", "disc"), ("specific", "disc:2,diffdrive:2")]
+)
+def test_a_device_resident_run_is_deterministic_and_resumes_bit_for_bit(tmp_path, comms, robot):
     """``train --backend warp``: the rollout steps a DeviceEnv (the trainer's env is the
     Warp env, its rollout the device's), and the run's weights, metrics and codec repeat
     bit for bit, straight or resumed."""
@@ -338,6 +379,7 @@ def test_a_device_resident_run_is_deterministic_and_resumes_bit_for_bit(tmp_path
             "num_envs": 4, "max_steps": 10, "rollout_steps": 10, "width": 8,
             "minibatch_size": 20, "eval_every": 2, "eval_episodes": 2, "threads": 1,
             "comms": comms, "backend": "warp", "steps": 160, "checkpoint_every": 2,
+            "robot": robot, "n_agents": 4,
         }
     )  # fmt: skip
     first, second, split = tmp_path / "a", tmp_path / "b", tmp_path / "split"
@@ -351,7 +393,8 @@ def test_a_device_resident_run_is_deterministic_and_resumes_bit_for_bit(tmp_path
     a = load(first)
     for other in (second, split):
         b = load(other)
-        assert all(torch.equal(a["agent"][k], b["agent"][k]) for k in a["agent"])
+        ours, theirs = _flat(a["agent"]), _flat(b["agent"])
+        assert ours.keys() == theirs.keys() and all(torch.equal(ours[k], theirs[k]) for k in ours)
         if comms == "specific":
             for k, x in a["codec"].items():  # an uncalibrated codec keeps NaN error stats
                 y = b["codec"][k]
@@ -365,3 +408,14 @@ def test_a_device_resident_run_is_deterministic_and_resumes_bit_for_bit(tmp_path
         ]
         assert rows[0] == rows[1] and len(rows[0]) == 4
     assert np.isfinite(rows[0][-1]["episode_return"])
+
+
+def _flat(state: dict) -> dict:
+    """A checkpoint's weights, a mixed team's (group -> state dict) flattened."""
+    out = {}
+    for key, value in state.items():
+        if isinstance(value, dict):
+            out.update({f"{key}/{k}": v for k, v in value.items()})
+        else:
+            out[key] = value
+    return out

@@ -136,34 +136,55 @@ HAVE_WARP = all(
 )  # the device-resident view below
 
 
+WARP_CASES = [(task, None) for task in TASK_NAMES] + [
+    ("discovery", {"disc": 2, "diffdrive": 1}),
+    ("transport", {"disc": 2, "diffdrive": 1}),
+]
+"""Every task on one kind, and mixed teams (one group per kind)."""
+
+
 @pytest.mark.skipif(not HAVE_WARP, reason="the warp extra is not installed")
-@pytest.mark.parametrize("task", TASK_NAMES)
-def test_on_warp_the_view_steps_the_device_env(task):
+@pytest.mark.parametrize(("task", "robots"), WARP_CASES)
+def test_on_warp_the_view_steps_the_device_env(task, robots):
     """``backend="warp"``: the tensordicts come from ``DeviceEnv`` (every tensor on the Warp
     device, here its CPU device): specs hold, and the data are the DeviceEnv's own, the final
     observation at an episode's end, then the new episode's first."""
     from swarm_mj.device_env import DeviceEnv
 
-    kwargs = dict(num_envs=3, n_agents=3, seed=4, max_steps=4, backend="warp")
+    team = {"robots": robots} if robots else {"n_agents": 3}
+    kwargs = dict(num_envs=3, seed=4, max_steps=4, backend="warp", **team)
     env = SwarmTorchRLEnv(task, **kwargs)
     assert isinstance(env.device_env, DeviceEnv)
     check_env_specs(env, break_when_any_done="both", seed=1)
     ref = DeviceEnv(swarm_mj.make_env(task, device="cpu", **kwargs))
+    keys = list(env.group_map)
+    groups = dict(zip(keys, ref.groups.values(), strict=True))  # view key -> agents
     env.set_seed(2)
     td = env.reset()
     obs_ref, _ = ref.reset(seed=2)
+
+    def by_key(obs):  # the reference's observation under the view's group keys
+        return dict(zip(keys, obs.values(), strict=True)) if robots else {keys[0]: obs}
+
     g = torch.Generator().manual_seed(0)
     ends = 0
     for _ in range(9):
-        assert torch.equal(td["agents", "observation"], obs_ref)
-        action = torch.rand((3, 3, 2), generator=g) * 2 - 1
-        td["agents", "action"] = action
+        for key, want in by_key(obs_ref).items():
+            assert torch.equal(td[key, "observation"], want)
+        action = {k: torch.rand((3, len(idx), 2), generator=g) * 2 - 1 for k, idx in groups.items()}
+        for key, a in action.items():
+            td[key, "action"] = a
         step_td, td = env.step_and_maybe_reset(td)
-        obs_ref, rew, term, trunc, info = ref.step(action)
+        obs_ref, rew, term, trunc, info = ref.step(
+            dict(zip(ref.groups, action.values(), strict=True)) if robots else action[keys[0]]
+        )
         done = term | trunc
-        last = info["final_obs"].where(done[:, None, None], obs_ref)
-        assert torch.equal(step_td["next", "agents", "observation"], last)
-        assert torch.equal(step_td["next", "agents", "reward"][..., 0], rew)
+        final = by_key(info["final_obs"])
+        for key, now in by_key(obs_ref).items():
+            last = final[key].where(done[:, None, None], now)
+            assert torch.equal(step_td["next", key, "observation"], last)
+            agents = torch.as_tensor(groups[key])
+            assert torch.equal(step_td["next", key, "reward"][..., 0], rew[:, agents])
         assert torch.equal(step_td["next", "truncated"][:, 0], trunc)
         ends += int(done.any())
     assert ends >= 2

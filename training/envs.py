@@ -78,12 +78,11 @@ def on_engine(backend: str | None, device: str | None = None) -> MakeEnv:
 def device_rollout(env):
     """The env a training rollout steps: on the Warp backend, its ``DeviceEnv``
     (``swarm_mj.device_env``: observations, rewards and resets on the Warp device, read as
-    torch tensors with no host copy) when its task has device terms and its team is one
-    kind; else the env itself (numpy on the host: the C backend, a mixed team, a task from
-    a plugin, a custom ``make_env``'s env)."""
+    torch tensors with no host copy) when its task has device terms; else the env itself
+    (numpy on the host: the C backend, a task from a plugin, a custom ``make_env``'s env)."""
     from swarm_mj.env import SwarmEnv
 
-    if not isinstance(env, SwarmEnv) or env.config.backend != "warp" or env.mixed:
+    if not isinstance(env, SwarmEnv) or env.config.backend != "warp":
         return env
     from swarm_mj.device_env import DeviceEnv
     from swarm_mj.device_tasks import DEVICE_TASKS

@@ -496,7 +496,7 @@ class TeamPolicy:
             ((group, policy),) = self.policies.items()
             return {group: policy.observe(obs, positions, generator, details)}
         device = self.device
-        messages = torch.from_numpy(self._messages(obs)).to(device)
+        messages = on_device(self._messages(obs), device)
         B, N = messages.shape[:2]
         pos_t = on_device(positions, device)
         latents, sets = self.comms.latents(messages, pos_t, generator)
