@@ -29,7 +29,15 @@ import numpy as np
 import torch
 
 from swarm_mj.device_tasks import DEVICE_TASKS, DeviceState
-from swarm_mj.env import DISCRETE_FORCES, OUTSIDE_ARENA, ActionError, ResetNeededError, SwarmEnv
+from swarm_mj.env import (
+    DISCRETE_FORCES,
+    OUTSIDE_ARENA,
+    ActionError,
+    ResetNeededError,
+    SwarmEnv,
+    check_seed,
+    make_env,
+)
 from swarm_mj.errors import UserError
 
 if TYPE_CHECKING:
@@ -82,8 +90,6 @@ class DeviceEnv:
     @classmethod
     def make(cls, task: str, *, device: str = "cpu", **kwargs: Any) -> DeviceEnv:
         """``DeviceEnv(make_env(task, backend="warp", device=device, **kwargs))``."""
-        from swarm_mj.env import make_env
-
         return cls(make_env(task, backend="warp", device=device, **kwargs))
 
     @staticmethod
@@ -154,8 +160,6 @@ class DeviceEnv:
     def reset(self, seed: int | None = None) -> tuple[DeviceObservation, dict[str, Any]]:
         """Reset every world; ``seed`` reseeds the env's device generator."""
         if seed is not None:
-            from swarm_mj.env import check_seed
-
             self._generator.manual_seed(check_seed(seed))
         self._reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
         self._needs_reset = False
@@ -178,13 +182,13 @@ class DeviceEnv:
         self._reset_worlds(mask.reshape(self.num_envs))
         return self._observe()
 
-    def step(self, actions: torch.Tensor | np.ndarray):
+    def step(self, actions: Any):
         """One control step of every world (``actions`` a tensor on the device, or an array,
-        copied there); the tensors of ``SwarmEnv.step``, on the device:
-        ``obs`` [W, N, obs_dim] float32, ``rewards`` [W, N] float32, ``terminated`` and
-        ``truncated`` [W] bool, and ``info`` with ``reward_terms``, ``events``,
-        ``diverged``, ``final_obs`` / ``_final_obs``, ``episode_return`` and
-        ``episode_length``."""
+        copied there; a mixed team's a dict by group); the tensors of ``SwarmEnv.step``, on
+        the device: ``obs`` [W, N, obs_dim] float32 (a mixed team's: a dict by group),
+        ``rewards`` [W, N] float32, ``terminated`` and ``truncated`` [W] bool, and ``info``
+        with ``reward_terms``, ``events``, ``diverged``, ``final_obs`` / ``_final_obs``,
+        ``episode_return`` and ``episode_length``."""
         if self._needs_reset:
             raise ResetNeededError("call reset() before step()")
         cfg = self.env.config

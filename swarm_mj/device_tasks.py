@@ -163,8 +163,12 @@ class DeviceTask:
         return {name: getattr(self, name).cpu().numpy() for name in self.task.state_attrs}
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore ``get_state``'s arrays (or the numpy task's), in this memory's own dtypes."""
         for name in self.task.state_attrs:
-            setattr(self, name, torch.as_tensor(np.array(state[name]), device=self.device))
+            dtype = getattr(self, name).dtype
+            setattr(
+                self, name, torch.as_tensor(np.array(state[name]), dtype=dtype, device=self.device)
+            )
 
     def place(self, mask: torch.Tensor, generator: Generator) -> dict[str, torch.Tensor]:
         """``Task.place`` in the worlds of ``mask``: agents, obstacles and targets without

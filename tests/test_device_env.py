@@ -287,7 +287,9 @@ def test_the_device_env_names_what_it_steps(monkeypatch):
 
 @needs_warp
 def test_a_mixed_team_steps_by_group_and_refuses_a_wrong_dict():
-    dev, _ = _pair(robots=TEAM)
+    from swarm_mj.device_env import DeviceEnv
+
+    dev = DeviceEnv.make("discovery", num_envs=W, robots=TEAM)  # Warp's CPU device
     obs, _ = dev.reset()
     assert set(obs) == {"disc", "diffdrive"} and obs["diffdrive"].shape == (W, 2, 20)
     with pytest.raises(ActionError, match="groups \\['disc', 'diffdrive'\\]"):

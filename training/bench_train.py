@@ -110,9 +110,7 @@ def build(cfg: TrainConfig) -> Setup:
     rollout_env = device_rollout(env)
     policy = build_policy(cfg, env, seed=cfg.seed)
     device = policy_device(cfg, rollout_env)
-    policy.agent.to(device)
-    if policy.comms.codec is not None:
-        policy.comms.codec.to(device)
+    policy.to(device)
     head = policy.head
     storage = RolloutStorage(
         cfg.rollout_steps,

@@ -66,8 +66,8 @@ class TrainConfig:
     backend: str = "c"
     """Physics engine of the env: c (MuJoCo's C engine, mujoco.batch) or warp (MuJoCo Warp,
     float32; the warp extra, docs/warp.md). On warp the rollout steps the env's DeviceEnv:
-    observations, rewards and resets on the Warp device, read as torch tensors (a mixed
-    team, or a task without device terms, through host arrays)."""
+    observations, rewards and resets on the Warp device, read as torch tensors (a task
+    without device terms, a plugin's, through host arrays)."""
     device: str = "cpu"
     """Warp device of --backend warp: cpu (Warp's CPU device), or cuda / cuda:N, where the
     env, the policy, its rollout storage and the PPO update all run on that GPU (the policy

@@ -355,6 +355,13 @@ class Policy:
         """Where the networks are (a GPU with a device-resident rollout, else the CPU)."""
         return next(self.agent.parameters()).device
 
+    def to(self, device: torch.device | str) -> Policy:
+        """The networks and the codec moved to ``device``, in place."""
+        self.agent.to(device)
+        if self.comms.codec is not None:
+            self.comms.codec.to(device)
+        return self
+
     def deterministic_act(self, seed: int) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
         """An ``act`` for ``run_episodes``: mean action / argmax, message dropout seeded;
         numpy actions wherever the policy is (``run_episodes`` steps a host env)."""
@@ -569,9 +576,7 @@ class TeamPolicy:
     def to(self, device: torch.device | str) -> TeamPolicy:
         """Every group's networks and the team's codec moved to ``device``, in place."""
         for policy in self.policies.values():
-            policy.agent.to(device)
-        if self.comms.codec is not None:
-            self.comms.codec.to(device)
+            policy.to(device)  # the codec is the team's: moved once, then already there
         return self
 
     def storages(self, steps: int, num_envs: int) -> dict[str, RolloutStorage]:
