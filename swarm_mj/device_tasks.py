@@ -287,7 +287,8 @@ class FlockingOnDevice(DeviceTask):
         reach = (self._radii[:, None] + self._radii[None, :]) + 1e-3
         touching = (gap < reach).sum(dim=2) - 1  # minus itself
         terms = {
-            "collision": -self.config.collision_penalty * touching.sum(dim=1),
+            # in float64, as numpy multiplies the count (then both round to float32)
+            "collision": -self.config.collision_penalty * touching.sum(dim=1).double(),
             "spacing": (self._prev_spacing - spacing).sum(dim=1),
             "target": (self._prev_target - target).sum(dim=1),
         }
