@@ -539,11 +539,16 @@ def test_a_ctrl_c_python_would_drop_still_stops_the_command(capsys):
     record = other.append
     hook = sys.unraisablehook
     sys.unraisablehook = record
+    # Python's own SIGINT handler, as a command started from a terminal has it: a process
+    # started in the background of a script inherits SIGINT ignored, and an ignored signal
+    # is not raised again (``_thread.interrupt_main`` does nothing then)
+    handler = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         code = run_reporting("swarm-mj record", command)
         assert sys.unraisablehook is record  # the hook there before is back
     finally:
         sys.unraisablehook = hook
+        signal.signal(signal.SIGINT, handler)
     err = capsys.readouterr().err
     assert code == 130 and len(steps) < 10, (code, len(steps), err)
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
