@@ -331,11 +331,11 @@ class DeviceEnv:
         )
         for name, value in self.task.extra_obs().items():
             shared[..., f[name]] = value
+        if not self.mixed and "heading" not in f:
+            return shared  # one kind without a heading: the shared layout is all of it
         out = {}
         for group, spec in self._groups.items():
             fields, agents = spec["fields"], spec["agents"]
-            if "heading" not in fields and not self.mixed:
-                return shared
             obs = torch.empty(
                 (self.num_envs, len(agents), spec["obs_dim"]),
                 dtype=torch.float32,
@@ -347,6 +347,15 @@ class DeviceEnv:
                 obs[..., fields["heading"]] = torch.stack([yaw.cos(), yaw.sin()], dim=-1)
             out[group] = obs
         return out if self.mixed else out[next(iter(out))]
+
+
+def device_env_of(env: Any) -> DeviceEnv | None:
+    """The ``DeviceEnv`` of ``env`` where it can have one (a Warp-backend ``SwarmEnv`` whose
+    task has device terms), else None: the one rule the trainer's rollout, the TorchRL view
+    and the Warp bench pick the device-resident path by."""
+    if not isinstance(env, SwarmEnv) or env.config.backend != "warp":
+        return None
+    return DeviceEnv(env) if env.config.task in DEVICE_TASKS else None
 
 
 def _map(obs: Any, fn: Any) -> Any:

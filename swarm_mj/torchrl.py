@@ -55,6 +55,7 @@ except ImportError as err:  # pragma: no cover - exercised only without the extr
         "pip install -e '.[torchrl]' (keeps torch==2.13.0)"
     ) from err
 
+from swarm_mj.device_env import device_env_of
 from swarm_mj.env import Observation, SwarmEnv, make_env
 
 GROUP = "agents"
@@ -92,9 +93,9 @@ class SwarmTorchRLEnv(EnvBase):
             **cfg,
         )
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
-        self.device_env = _device_env(self.swarm) if warp else None
-        """The ``DeviceEnv`` the view steps on the Warp backend (a one-kind team whose task
-        has device terms), else None: the numpy env, its arrays copied to ``device``."""
+        self.device_env = device_env_of(self.swarm)
+        """The ``DeviceEnv`` the view steps on the Warp backend (a task with device terms),
+        else None: the numpy env, its arrays copied to ``device``."""
         # group key -> agent indices: "agents" for one kind, each kind's name for a team
         self._groups = dict(self.swarm.groups) if self.swarm.mixed else {GROUP: None}
         self.agent_names = [f"agent_{k}" for k in range(self.swarm.n_agents)]
@@ -302,14 +303,3 @@ def _float32(values: Any, device: Any) -> torch.Tensor:
     if isinstance(values, torch.Tensor):
         return values.to(device=device, dtype=torch.float32)
     return torch.as_tensor(np.asarray(values, np.float32), device=device)
-
-
-def _device_env(swarm: SwarmEnv) -> Any:
-    """The ``DeviceEnv`` of a Warp env whose task has device terms
-    (``training.envs.device_rollout``'s rule), else None."""
-    from swarm_mj.device_env import DeviceEnv
-    from swarm_mj.device_tasks import DEVICE_TASKS
-
-    if swarm.config.task not in DEVICE_TASKS:
-        return None
-    return DeviceEnv(swarm)

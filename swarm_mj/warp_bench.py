@@ -66,12 +66,11 @@ def device_stepper(env: Any, seed: int = 0) -> Stepper | None:
     device-resident terms."""
     import torch
 
-    from swarm_mj.device_env import DeviceEnv
-    from swarm_mj.device_tasks import DEVICE_TASKS
+    from swarm_mj.device_env import device_env_of
 
-    if env.config.task not in DEVICE_TASKS:
+    dev = device_env_of(env)
+    if dev is None:
         return None
-    dev = DeviceEnv(env)
     g = torch.Generator(device=dev.device).manual_seed(seed)
     shape = (16, env.num_envs, env.n_agents, env.act_dim)
     pool = torch.rand(shape, generator=g, device=dev.device) * 2 - 1

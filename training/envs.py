@@ -80,14 +80,9 @@ def device_rollout(env):
     (``swarm_mj.device_env``: observations, rewards and resets on the Warp device, read as
     torch tensors with no host copy) when its task has device terms; else the env itself
     (numpy on the host: the C backend, a task from a plugin, a custom ``make_env``'s env)."""
-    from swarm_mj.env import SwarmEnv
+    from swarm_mj.device_env import device_env_of
 
-    if not isinstance(env, SwarmEnv) or env.config.backend != "warp":
-        return env
-    from swarm_mj.device_env import DeviceEnv
-    from swarm_mj.device_tasks import DEVICE_TASKS
-
-    return DeviceEnv(env) if env.config.task in DEVICE_TASKS else env
+    return device_env_of(env) or env
 
 
 def policy_device(cfg: TrainConfig, rollout_env) -> torch.device:
