@@ -8,9 +8,11 @@
 #   bash scripts/gpu_check.sh            # on a machine with an NVIDIA GPU (device cuda)
 #   DEVICE=cpu bash scripts/gpu_check.sh # the dry run here: the same code on Warp's CPU
 #
-# It installs nothing (a GPU machine may have no network): it needs a Python with this
-# package, the warp extra (mujoco-warp, warp-lang) and, for the VMAS column, vmas and a CUDA
-# build of torch; what is missing is said, and that column or step is skipped. The first
+# It downloads nothing (a GPU machine may have no network): it needs a Python with a CUDA
+# build of torch, the warp extra (mujoco-warp, warp-lang), this package's dependencies and,
+# for the VMAS column, vmas. Where they are not installed, scripts/gpu_wheelhouse.sh packs
+# them here into .gpu/, to be copied beside this script's checkout there; what is missing
+# is said, and that column or step is skipped. The first
 # run compiles MuJoCo Warp's kernels for the GPU (minutes; the line "first build and step"
 # says how long); they are kept in ~/.cache/swarm-mj/warp for the next run.
 set -uo pipefail
@@ -22,6 +24,29 @@ BUDGET_S="${BUDGET_S:-240}"  # no new world count after this; the agreement come
 START=$SECONDS
 LIMIT_S=570  # the whole script, with a margin under 10 minutes
 export PYTHONPATH="${PYTHONPATH:+$PYTHONPATH:}$PWD"
+
+# The packages scripts/gpu_wheelhouse.sh packed, where they were copied into .gpu/: checked
+# against its manifest, unpacked into a folder of their own, put first on the path
+if [ -f .gpu/1/MANIFEST ]; then
+    site="${GPU_SITE:-${TMPDIR:-/tmp}/swarm-mj-gpu-site}"
+    want=$(awk '$1 == "parts" {print $2}' .gpu/1/MANIFEST)
+    if ! (cd .gpu && tail -n +3 1/MANIFEST | sha256sum --check --quiet --strict); then
+        echo "gpu_check: .gpu/ holds $(find .gpu -name 'site.tar.xz.part*' | wc -l) of the" \
+            "$want parts its MANIFEST lists, or a damaged one: copy them all again" \
+            "(scripts/gpu_wheelhouse.sh made them)"
+        exit 2
+    fi
+    have=$("$PYTHON" -c 'import sys; print("python %d.%d" % sys.version_info[:2])')
+    if [ "$have" != "$(head -1 .gpu/1/MANIFEST)" ]; then
+        echo "gpu_check: .gpu/ was packed for $(head -1 .gpu/1/MANIFEST), this is $have:" \
+            "pack it again with PYVER=${have#python } bash scripts/gpu_wheelhouse.sh"
+        exit 2
+    fi
+    rm -rf "$site" && mkdir -p "$site"
+    (cd .gpu && tail -n +3 1/MANIFEST | awk '{print $2}' | xargs cat) | xz -d | tar -C "$site" -xf -
+    export PYTHONPATH="$site:$PYTHONPATH"
+    echo "gpu_check: the packages of .gpu/ ($want parts, $(head -1 .gpu/1/MANIFEST)) in $site"
+fi
 
 echo "gpu_check: $(date -u +%FT%TZ), python $("$PYTHON" -c 'import sys; print(sys.version.split()[0])')"
 "$PYTHON" - <<'EOF'

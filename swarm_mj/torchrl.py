@@ -202,7 +202,7 @@ class SwarmTorchRLEnv(EnvBase):
                 obs = self.swarm.reset_worlds(torch.nonzero(ids)[:, 0].cpu().numpy())
             self._restarted[mask] = False
         self._obs = obs
-        terms = {t: torch.zeros(self.num_envs) for t in self.term_names}
+        terms = {t: torch.zeros(self.num_envs, device=self.device) for t in self.term_names}
         out = self._group_td(obs, terms, reward=None)
         false = torch.zeros((self.num_envs, 1), dtype=torch.bool, device=self.device)
         out.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})

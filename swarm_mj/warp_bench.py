@@ -116,14 +116,41 @@ def physics_stepper(env: Any, seed: int = 0) -> Stepper:
     return warp_step
 
 
+MIXED_TEAMS = ({"disc": 2, "square": 2}, {"disc": 2, "diffdrive": 2})
+"""The mixed teams the agreement table adds to every task's single-kind rows."""
+
+
+def _random_actions(env: Any, rng: np.random.Generator) -> Any:
+    """Uniform actions within each kind's bounds: an array, or a dict by group."""
+    if not env.mixed:
+        space = env.action_space
+        return rng.uniform(space.low, space.high, (env.num_envs, env.n_agents, 2)).astype(
+            np.float32
+        )
+    return {
+        group: rng.uniform(
+            env.group_action_spaces[group].low,
+            env.group_action_spaces[group].high,
+            (env.num_envs, len(agents), env.act_dims[group]),
+        ).astype(np.float32)
+        for group, agents in env.groups.items()
+    }
+
+
 def agreement(
-    task: str, robot: str, num_envs: int = 8, steps: int = 40, seed: int = 3
+    task: str,
+    robot: str | dict[str, int],
+    num_envs: int = 8,
+    steps: int = 40,
+    seed: int = 3,
 ) -> tuple[float, float]:
     """(largest robot-position gap in m, share of equal contact counts) between the C and
-    Warp backends over ``steps`` control steps of the same random actions."""
+    Warp backends over ``steps`` control steps of the same random actions; ``robot`` a
+    built-in robot, or a mixed team ``{kind: count}``."""
     import swarm_mj
 
-    kw: dict[str, Any] = dict(num_envs=num_envs, seed=seed, robot=robot, max_steps=10**6)
+    team = {"robots": robot} if isinstance(robot, dict) else {"robot": robot}
+    kw: dict[str, Any] = dict(num_envs=num_envs, seed=seed, max_steps=10**6, **team)
     c: Any = swarm_mj.make_env(task, **kw)  # Any: BatchSim's batch and WarpSim's counts
     w: Any = swarm_mj.make_env(task, backend="warp", **kw)
     c.reset()
@@ -131,9 +158,9 @@ def agreement(
     rng = np.random.default_rng(seed + 2)
     gap, same = 0.0, 0
     for _ in range(steps):
-        actions = rng.uniform(c.action_space.low, c.action_space.high, (num_envs, c.n_agents, 2))
-        c.step(actions.astype(np.float32))
-        w.step(actions.astype(np.float32))
+        actions = _random_actions(c, rng)
+        c.step(actions)
+        w.step(actions)
         gap = max(gap, float(np.abs(w.agent_positions() - c.agent_positions()).max()))
         same += int((w.sim.contact_counts() == c.sim.batch.bind("ncon")).sum())
     return gap, same / (steps * num_envs)
@@ -147,9 +174,14 @@ def run_agreement(steps: int) -> None:
     _say("| task | robot | max position gap (m) | equal contact counts |")
     _say("|---|---|---:|---:|")
     for task in sorted(TASKS):
-        for robot in builtin_robots():
+        for robot in [*builtin_robots(), *MIXED_TEAMS]:
             gap, same = agreement(task, robot, steps=steps)
-            _say(f"| {task} | {robot} | {gap:.1e} | {same:.1%} |")
+            name = (
+                robot
+                if isinstance(robot, str)
+                else " + ".join(f"{n} {k}" for k, n in robot.items())
+            )
+            _say(f"| {task} | {name} | {gap:.1e} | {same:.1%} |")
 
 
 def run_cpu(task: str, robot: str, sizes: list[int], seconds: float) -> None:

@@ -237,8 +237,12 @@ def test_the_gpu_scripts_sweep_runs_on_the_cpu_device(capsys):
 
 
 @needs_warp
-def test_a_mixed_team_on_warp_follows_the_c_engine():
-    kw = dict(num_envs=3, seed=3, robots={"disc": 2, "square": 2}, max_steps=500)
+@pytest.mark.parametrize("team", [{"disc": 2, "square": 2}, {"disc": 2, "diffdrive": 2}])
+def test_a_mixed_team_on_warp_follows_the_c_engine(team):
+    """Each kind its actuators and bounds on both engines; a team is held to the tolerance of
+    its loosest kind (a wheeled member: its wheels' stick-slip)."""
+    tolerance = max(TOLERANCE[kind] for kind in team)
+    kw = dict(num_envs=3, seed=3, robots=team, max_steps=500)
     c = swarm_mj.make_env("pursuit", **kw)
     w = swarm_mj.make_env("pursuit", backend="warp", **kw)
     c.reset()
@@ -251,11 +255,11 @@ def test_a_mixed_team_on_warp_follows_the_c_engine():
         }
         obs_c, *_ = c.step(actions)
         obs_w, *_ = w.step(actions)
-        assert np.abs(w.agent_positions() - c.agent_positions()).max() < TOLERANCE["square"]
+        assert np.abs(w.agent_positions() - c.agent_positions()).max() < tolerance
     assert obs_w.keys() == obs_c.keys()
     for group in obs_c:
         assert obs_w[group].shape == obs_c[group].shape and obs_w[group].dtype == np.float32
-        np.testing.assert_allclose(obs_w[group], obs_c[group], atol=10 * TOLERANCE["square"])
+        np.testing.assert_allclose(obs_w[group], obs_c[group], atol=10 * tolerance)
 
 
 @needs_warp
