@@ -20,10 +20,11 @@ cd "$(dirname "$0")/.."
 
 PYTHON="${PYTHON:-$([ -x .venv/bin/python ] && echo .venv/bin/python || echo python3)}"
 DEVICE="${DEVICE:-cuda}"
-BUDGET_S="${BUDGET_S:-240}"  # no new world count after this; the agreement comes after
+BUDGET_S="${BUDGET_S:-200}"  # the sweep starts no new world count after this (compile aside)
 START=$SECONDS
-LIMIT_S=570  # the whole script, with a margin under 10 minutes
+LIMIT_S="${LIMIT_S:-570}"  # the whole script, with a margin under 10 minutes
 export PYTHONPATH="${PYTHONPATH:+$PYTHONPATH:}$PWD"
+export PYTHONUNBUFFERED=1  # a step stopped by its timeout still shows what it printed
 
 # The packages scripts/gpu_wheelhouse.sh packed, where they were copied into .gpu/: checked
 # against its manifest, unpacked into a folder of their own, put first on the path
@@ -69,14 +70,14 @@ else
     sizes=(256 1024 4096 16384 65536)
     seconds=1.5
 fi
-timeout 330 "$PYTHON" -m swarm_mj.warp_bench --device "$DEVICE" --sweep \
+timeout 360 "$PYTHON" -m swarm_mj.warp_bench --device "$DEVICE" --sweep \
     --sizes "${sizes[@]}" --seconds "$seconds" --budget-s "$BUDGET_S"
 status=$?
-[ $status -eq 124 ] && echo "gpu_check: the sweep ran past 330 s and was stopped"
+[ $status -eq 124 ] && echo "gpu_check: the sweep ran past 360 s and was stopped"
 
 echo "gpu_check: training with the env, the policy and the update on $DEVICE (Warp backend)"
-timeout 120 "$PYTHON" -m training.bench_train --backend warp --device "$DEVICE" --quick
-[ $? -eq 124 ] && echo "gpu_check: bench_train ran past 120 s and was stopped"
+timeout 150 "$PYTHON" -m training.bench_train --backend warp --device "$DEVICE" --quick
+[ $? -eq 124 ] && echo "gpu_check: bench_train ran past 150 s and was stopped"
 
 left=$((LIMIT_S - (SECONDS - START)))
 config=$([ "$DEVICE" = cpu ] && echo smoke || echo default)  # the dry run: the plumbing only

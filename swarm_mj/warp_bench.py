@@ -236,23 +236,62 @@ def vmas_gpu_stepper(scenario: str, num_envs: int, device: str) -> Stepper | Non
     return vmas_stepper(scenario, num_envs, 4, EPISODE_STEPS, device)[1]
 
 
+def _vmas_stepper(task: str, n: int, device: str) -> Stepper | None:
+    """VMAS's peer of ``task`` on ``device``, stepped once; None (said) where it fails: the
+    Warp columns do not depend on it."""
+    if task not in VMAS_PEERS:
+        return None
+    try:
+        vmas = vmas_gpu_stepper(VMAS_PEERS[task], n, device)
+        if vmas is not None:
+            vmas()
+        return vmas
+    except Exception as exc:
+        _say(f"  (VMAS at {n} worlds failed, left out: {type(exc).__name__}: {exc})")
+        return None
+
+
+def _gpu_row(task: str, robot: str, device: str, n: int, seconds: float) -> str:
+    """One size's row of ``run_gpu``'s table."""
+    import swarm_mj
+
+    kw: dict[str, Any] = dict(num_envs=n, seed=0, robot=robot, backend="warp", device=device)
+    steppers = {
+        "host": (n, env_stepper(swarm_mj.make_env(task, **kw))),
+        "physics": (n, physics_stepper(swarm_mj.make_env(task, **kw))),
+    }
+    on_device = device_stepper(swarm_mj.make_env(task, **kw))
+    if on_device is not None:
+        steppers["env"] = (n, on_device)
+    vmas = _vmas_stepper(task, n, device)
+    if vmas is not None:
+        steppers["vmas"] = (n, vmas)
+    # a quarter episode a round (no world resets on either side): 65,536 worlds fit
+    sps = measure(steppers, min_seconds=seconds, min_steps=EPISODE_STEPS // 4)
+    v, env = sps.get("vmas"), sps.get("env")
+    ratio = f"{env / v:.2f}x" if v and env else "-"
+    v_text = f"{v:,.0f}" if v else "- (no VMAS or no CUDA torch)"
+    env_text = f"{env:,.0f}" if env else "- (no device terms)"
+    return f"| {n} | {env_text} | {sps['host']:,.0f} | {sps['physics']:,.0f} | {v_text} | {ratio} |"
+
+
 def run_gpu(task: str, robot: str, device: str, sizes: list[int], seconds: float, budget: float):
     """Warp env and physics env-steps/s on ``device``, and VMAS on the same device."""
     import swarm_mj
     from swarm_mj.warp_sim import load_warp
 
     wp, _ = load_warp()
-    start = time.perf_counter()
+    t = time.perf_counter()
     _say(f"\nGPU: {wp.get_device(device).name} ({device}); host {machine()}")
     _say(
         f"task {task}, robot {robot}, 4 agents. Device-resident: DeviceEnv.step, nothing "
         "leaves the device; host-copy env: env.step (numpy observations); physics: the "
         "captured graph alone."
     )
-    t = time.perf_counter()
     warm = swarm_mj.make_env(task, num_envs=8, seed=0, robot=robot, backend="warp", device=device)
     env_stepper(warm)()
     _say(f"first build and step (kernel compile or cache load): {time.perf_counter() - t:.0f} s")
+    start = time.perf_counter()  # the budget is the sizes' own, after the compile
     _say(
         "| worlds | Warp device-resident steps/s | Warp host-copy env steps/s "
         "| Warp physics steps/s | VMAS steps/s | device-resident / VMAS |"
@@ -262,28 +301,11 @@ def run_gpu(task: str, robot: str, device: str, sizes: list[int], seconds: float
         if time.perf_counter() - start > budget:
             _say(f"| {n} | (not run: the {budget:.0f} s budget is spent) | | | | |")
             continue
-        kw: dict[str, Any] = dict(num_envs=n, seed=0, robot=robot, backend="warp", device=device)
-        steppers = {
-            "host": (n, env_stepper(swarm_mj.make_env(task, **kw))),
-            "physics": (n, physics_stepper(swarm_mj.make_env(task, **kw))),
-        }
-        on_device = device_stepper(swarm_mj.make_env(task, **kw))
-        if on_device is not None:
-            steppers["env"] = (n, on_device)
-        vmas = vmas_gpu_stepper(VMAS_PEERS[task], n, device) if task in VMAS_PEERS else None
-        if vmas is not None:
-            steppers["vmas"] = (n, vmas)
-        # a quarter episode a round (no world resets on either side): 65,536 worlds fit
-        sps = measure(steppers, min_seconds=seconds, min_steps=EPISODE_STEPS // 4)
-        v, env = sps.get("vmas"), sps.get("env")
-        ratio = f"{env / v:.2f}x" if v and env else "-"
-        v_text = f"{v:,.0f}" if v else "- (no VMAS or no CUDA torch)"
-        env_text = f"{env:,.0f}" if env else "- (no device terms)"
-        _say(
-            f"| {n} | {env_text} | {sps['host']:,.0f} | {sps['physics']:,.0f} | {v_text} "
-            f"| {ratio} |"
-        )
-    _say(f"total {time.perf_counter() - start:.0f} s")
+        try:
+            _say(_gpu_row(task, robot, device, n, seconds))
+        except Exception as exc:  # out of memory at a large size, say: the rows before stand
+            _say(f"| {n} | (failed: {type(exc).__name__}: {exc}) | | | | |")
+    _say(f"the sizes took {time.perf_counter() - start:.0f} s")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -299,6 +299,9 @@ class WarpSim(SimViews):
                 f"device={device!r} is not a Warp device here ({exc}); devices: {have}"
             ) from exc
         self.on_host = self.device.is_cpu
+        """The host arrays are the device's memory (the CPU device): no copies, nothing lags.
+        Tests set it False on the CPU device to hold the code to a GPU's copies and refusals
+        (``tests/helpers.gpu_mirrors``)."""
         with wp.ScopedDevice(self.device):
             self.wmodel = mjw.put_model(warp_model(self.model))
             nconmax, njmax = buffer_sizes(scene)
@@ -350,7 +353,8 @@ class WarpSim(SimViews):
             )
         for name in names or tuple(self._fields):
             array = self._fields[name]
-            self._wp.copy(array, self._wp.array(getattr(self, name), dtype=array.dtype))
+            host = self._wp.array(getattr(self, name), dtype=array.dtype, device=self.device)
+            self._wp.copy(array, host)
 
     def _pull(self, *names: str) -> None:
         """Device arrays -> host mirrors."""
@@ -522,7 +526,7 @@ class WarpSim(SimViews):
         """The Warp stream of torch's current CUDA stream, so that Warp's launches and
         torch's operations on the same state run in order without a synchronisation; None on
         the CPU device (every launch there is synchronous)."""
-        if self.on_host:
+        if self.device.is_cpu:
             return None
         return self._wp.stream_from_torch(self.device.alias)
 

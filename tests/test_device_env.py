@@ -6,6 +6,9 @@ same float32 state and cast the same lidar). Its own random draws (placements, r
 come from a torch generator, so its trajectories are compared with themselves: the same
 seed, the same tensors bit for bit. Its placement and respawn rules are held to
 ``swarm_mj.spawn``'s on the same draws.
+
+Every test here runs under a GPU's host-mirror rules (``helpers.gpu_mirrors``): a host read
+while the device is ahead is refused, so a ``pull_host`` the GPU needs cannot be missing.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import unittest.mock
 import numpy as np
 import pytest
 import torch
+from helpers import gpu_mirrors
 from test_warp_backend import HAVE_WARP, needs_warp
 
 import swarm_mj
@@ -25,6 +29,11 @@ from swarm_mj.env import ActionError
 from training.config import TrainConfig
 
 W = 32
+
+
+@pytest.fixture(autouse=True)
+def _gpu_rules(monkeypatch):
+    gpu_mirrors(monkeypatch)
 
 
 def _pair(seed: int = 0, **kwargs):
@@ -93,6 +102,7 @@ def test_the_same_state_gives_what_the_numpy_path_gives(task, robot, rules, atol
     g = torch.Generator().manual_seed(1)
     respawned = 0
     for t in range(30):
+        dev.pull_host()
         host.set_state(dev.env.get_state())  # the twin starts each step from the same state
         host.task.set_state(dev.task.get_state())
         host._step[...] = dev._step.numpy()
@@ -221,6 +231,7 @@ def test_discrete_actions_match_the_numpy_path():
     dev, host = _pair(discrete_actions=True)
     dev.reset()
     host.reset()
+    dev.pull_host()
     host.set_state(dev.env.get_state())
     a = torch.randint(0, 5, (W, 4), generator=torch.Generator().manual_seed(0))
     o1, r1, *_ = host.step(a.numpy())

@@ -182,3 +182,26 @@ def test_time_to_return_jobs_train_on_the_warp_backend(tmp_path):
     path.parent.mkdir(parents=True)
     path.write_text(json.dumps(record))
     assert "| smoke | none | threshold, env on warp cpu | 1 |" in ttr.table(tmp_path)
+
+
+@needs_warp
+def test_the_commands_keep_a_gpus_host_mirror_rules(tmp_path, monkeypatch):
+    """Under a GPU's rules (``helpers.gpu_mirrors``: the host arrays copied, a host read
+    refused while the device is ahead), a device-resident run trains, resumes and evaluates,
+    and bench_train's phase split steps the host env after its device-resident iteration
+    (it did not: on a GPU that refusal stopped the bench after its first table)."""
+    from helpers import gpu_mirrors
+
+    gpu_mirrors(monkeypatch)
+    run = tmp_path / "run"
+    assert train_cli.main(["--out", str(run), "--backend", "warp", "--steps", "40", *TINY_RUN]) == 0
+    assert train_cli.main(["--out", str(run), "--resume", "--steps", "60", "--quiet"]) == 0
+    assert evaluate_cli.main([str(run), "--episodes", "2"]) == 0
+    cfg = TrainConfig.from_dict(
+        {"backend": "warp", "num_envs": 2, "rollout_steps": 5, "width": 8, "minibatch_size": 10}
+    )
+    s = bench_train.build(cfg)
+    assert s.rollout_env is not s.env and not s.env.sim.on_host  # device-resident, GPU rules
+    bench_train.best_iteration(s, 1)
+    assert set(bench_train.env_split(s, 2)) == {"env step", "physics", "lidar and observations"}
+    assert bench_train.policy_split(s, 2)

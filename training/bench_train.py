@@ -192,10 +192,18 @@ def bare_env_sps(cfg: TrainConfig, steps: int) -> float:
     return steps * env.num_envs / (time.perf_counter() - start)
 
 
+def _host_env(s: Setup) -> Any:
+    """The host env, brought up to the device-resident rollout's state first (on a GPU its
+    host arrays lag behind until then, and a host step is refused)."""
+    if s.rollout_env is not s.env:
+        s.rollout_env.pull_host()
+    return s.env
+
+
 def env_split(s: Setup, steps: int) -> dict[str, float]:
     """Seconds per ``steps`` control steps of the env's parts: physics, lidar and
     observations (``_observe``), and the whole step; the rest is tasks, rewards, resets."""
-    env = s.env
+    env = _host_env(s)
     env.reset(seed=0)
     actions = np.zeros((env.num_envs, env.n_agents, env.act_dim), np.float32)
     out = {}
@@ -217,7 +225,7 @@ def env_split(s: Setup, steps: int) -> dict[str, float]:
 
 def policy_split(s: Setup, steps: int) -> dict[str, float]:
     """Seconds per ``steps`` calls of the policy's parts on one real observation."""
-    env, policy, comms = s.env, s.policy, s.policy.comms
+    env, policy, comms = _host_env(s), s.policy, s.policy.comms
     obs, _ = env.reset(seed=0)
     device = policy.device
     obs_t = torch.from_numpy(obs).to(device)
