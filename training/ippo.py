@@ -95,6 +95,8 @@ class GaussianHead:
         self.action_dtype = torch.float32
         self.low = np.broadcast_to(np.asarray(low, dtype=np.float32), (act_dim,))
         self.high = np.broadcast_to(np.asarray(high, dtype=np.float32), (act_dim,))
+        self._bounds: dict[torch.device, tuple[torch.Tensor, torch.Tensor]] = {}
+        """(low, high) as tensors on a device that actions came from: made once there."""
 
     def _split(self, params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return params[..., : self.act_dim], params[..., self.act_dim :]
@@ -127,8 +129,12 @@ class GaussianHead:
         """The env's actions: a clipped numpy array of CPU ``actions``; on another device, a
         tensor there (what ``swarm_mj.device_env.DeviceEnv`` takes, no copy to the host)."""
         if actions.device.type != "cpu":
-            low, high = (torch.as_tensor(b, device=actions.device) for b in (self.low, self.high))
-            return actions.clamp(low, high)
+            if actions.device not in self._bounds:  # not a host copy every step
+                self._bounds[actions.device] = (
+                    torch.tensor(np.array(self.low), device=actions.device),
+                    torch.tensor(np.array(self.high), device=actions.device),
+                )
+            return actions.clamp(*self._bounds[actions.device])
         return np.clip(actions.numpy(), self.low, self.high)
 
     def random(self, shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
