@@ -205,3 +205,17 @@ def test_the_commands_keep_a_gpus_host_mirror_rules(tmp_path, monkeypatch):
     bench_train.best_iteration(s, 1)
     assert set(bench_train.env_split(s, 2)) == {"env step", "physics", "lidar and observations"}
     assert bench_train.policy_split(s, 2)
+
+
+@pytest.mark.parametrize("gpu_bf16", [True, False])
+def test_auto_precision_on_a_gpu_follows_the_gpu_not_the_cpu(monkeypatch, gpu_bf16):
+    import torch
+
+    from training import config
+
+    monkeypatch.setattr(config, "bf16_is_fast", lambda: not gpu_bf16)  # the CPU says otherwise
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: gpu_bf16)
+    gpu = TrainConfig(backend="warp", device="cuda")
+    assert gpu.precision == ("bf16" if gpu_bf16 else "fp32")
+    assert TrainConfig(backend="warp").precision == ("fp32" if gpu_bf16 else "bf16")

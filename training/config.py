@@ -44,7 +44,13 @@ def bf16_is_fast() -> bool:
     return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
 
 
-def fastest_precision() -> str:
+def fastest_precision(device: str = "cpu") -> str:
+    """bf16 where the update's device runs it natively: a CPU with bf16 units, a GPU that
+    supports bf16 (Ampere and later); else fp32."""
+    if device.startswith("cuda"):
+        import torch
+
+        return "bf16" if torch.cuda.is_available() and torch.cuda.is_bf16_supported() else "fp32"
     return "bf16" if bf16_is_fast() else "fp32"
 
 
@@ -133,8 +139,9 @@ class TrainConfig:
     Adam and loss), about 1.4x faster updates on a CPU with AMX; it learnt as well as fp32
     in the learning check (``python -m training.experiments precision``, results/learning/).
     On a CPU without bf16 units (AVX2 only) bf16 is 8-10x slower than fp32. auto: bf16 where
-    the CPU has those units, else fp32, decided when the config is built, so the saved
-    config names what ran. Acting (rollouts, evaluation) and the codec run in fp32."""
+    the CPU has those units (with --device cuda: where the GPU supports bf16), else fp32,
+    decided when the config is built, so the saved config names what ran. Acting (rollouts,
+    evaluation) and the codec run in fp32."""
 
     # ------------------------------------------------------------------ PPO
     lr: float = 2e-3
@@ -198,7 +205,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.precision == AUTO:  # fixed for the run's life: a resume keeps the saved one
-            object.__setattr__(self, "precision", fastest_precision())
+            object.__setattr__(self, "precision", fastest_precision(str(self.device)))
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             kind = flags.base_type(f.type)
