@@ -116,7 +116,7 @@ def physics_stepper(env: Any, seed: int = 0) -> Stepper:
     return warp_step
 
 
-MIXED_TEAMS = ({"disc": 2, "square": 2}, {"disc": 2, "diffdrive": 2})
+MIXED_TEAMS: tuple[dict[str, int], ...] = ({"disc": 2, "square": 2}, {"disc": 2, "diffdrive": 2})
 """The mixed teams the agreement table adds to every task's single-kind rows."""
 
 
@@ -174,7 +174,8 @@ def run_agreement(steps: int) -> None:
     _say("| task | robot | max position gap (m) | equal contact counts |")
     _say("|---|---|---:|---:|")
     for task in sorted(TASKS):
-        for robot in [*builtin_robots(), *MIXED_TEAMS]:
+        teams: list[str | dict[str, int]] = [*builtin_robots(), *MIXED_TEAMS]
+        for robot in teams:
             gap, same = agreement(task, robot, steps=steps)
             name = (
                 robot
@@ -236,7 +237,7 @@ def vmas_gpu_stepper(scenario: str, num_envs: int, device: str) -> Stepper | Non
     return vmas_stepper(scenario, num_envs, 4, EPISODE_STEPS, device)[1]
 
 
-def _vmas_stepper(task: str, n: int, device: str) -> Stepper | None:
+def _checked_vmas_stepper(task: str, n: int, device: str) -> Stepper | None:
     """VMAS's peer of ``task`` on ``device``, stepped once; None (said) where it fails: the
     Warp columns do not depend on it."""
     if task not in VMAS_PEERS:
@@ -263,7 +264,7 @@ def _gpu_row(task: str, robot: str, device: str, n: int, seconds: float) -> str:
     on_device = device_stepper(swarm_mj.make_env(task, **kw))
     if on_device is not None:
         steppers["env"] = (n, on_device)
-    vmas = _vmas_stepper(task, n, device)
+    vmas = _checked_vmas_stepper(task, n, device)
     if vmas is not None:
         steppers["vmas"] = (n, vmas)
     # a quarter episode a round (no world resets on either side): 65,536 worlds fit

@@ -9,6 +9,7 @@ import importlib.util
 import json
 
 import pytest
+from helpers import gpu_mirrors
 
 from swarm_mj import bench
 from swarm_mj.cli import build_parser
@@ -150,7 +151,10 @@ def test_a_warp_recording_from_the_command_replays_exactly(tmp_path, capsys):
 
 
 @needs_warp
-def test_a_warp_run_names_its_engine_resumes_on_it_and_evaluates(tmp_path, capsys):
+def test_a_warp_run_names_its_engine_resumes_on_it_and_evaluates(tmp_path, capsys, monkeypatch):
+    """Under a GPU's host-mirror rules (``helpers.gpu_mirrors``): a device-resident run that
+    read the host without ``pull_host`` would be refused, as on a GPU."""
+    gpu_mirrors(monkeypatch)
     run = tmp_path / "run"
     assert train_cli.main(["--out", str(run), "--backend", "warp", "--steps", "40", *TINY_RUN]) == 0
     saved = json.loads((run / "config.json").read_text())
@@ -185,18 +189,11 @@ def test_time_to_return_jobs_train_on_the_warp_backend(tmp_path):
 
 
 @needs_warp
-def test_the_commands_keep_a_gpus_host_mirror_rules(tmp_path, monkeypatch):
-    """Under a GPU's rules (``helpers.gpu_mirrors``: the host arrays copied, a host read
-    refused while the device is ahead), a device-resident run trains, resumes and evaluates,
-    and bench_train's phase split steps the host env after its device-resident iteration
-    (it did not: on a GPU that refusal stopped the bench after its first table)."""
-    from helpers import gpu_mirrors
-
+def test_bench_trains_phase_split_keeps_a_gpus_host_mirror_rules(monkeypatch):
+    """bench_train steps the host env after its device-resident iteration: under a GPU's
+    rules it must pull the device state first (it did not, and on a GPU the refusal stopped
+    the bench after its first table)."""
     gpu_mirrors(monkeypatch)
-    run = tmp_path / "run"
-    assert train_cli.main(["--out", str(run), "--backend", "warp", "--steps", "40", *TINY_RUN]) == 0
-    assert train_cli.main(["--out", str(run), "--resume", "--steps", "60", "--quiet"]) == 0
-    assert evaluate_cli.main([str(run), "--episodes", "2"]) == 0
     cfg = TrainConfig.from_dict(
         {"backend": "warp", "num_envs": 2, "rollout_steps": 5, "width": 8, "minibatch_size": 10}
     )
