@@ -26,28 +26,9 @@ LIMIT_S="${LIMIT_S:-570}"  # the whole script, with a margin under 10 minutes
 export PYTHONPATH="${PYTHONPATH:+$PYTHONPATH:}$PWD"
 export PYTHONUNBUFFERED=1  # a step stopped by its timeout still shows what it printed
 
-# The packages scripts/gpu_wheelhouse.sh packed, where they were copied into .gpu/: checked
-# against its manifest, unpacked into a folder of their own, put first on the path
-if [ -f .gpu/1/MANIFEST ]; then
-    site="${GPU_SITE:-${TMPDIR:-/tmp}/swarm-mj-gpu-site}"
-    want=$(awk '$1 == "parts" {print $2}' .gpu/1/MANIFEST)
-    if ! (cd .gpu && tail -n +3 1/MANIFEST | sha256sum --check --quiet --strict); then
-        echo "gpu_check: .gpu/ holds $(find .gpu -name 'site.tar.xz.part*' | wc -l) of the" \
-            "$want parts its MANIFEST lists, or a damaged one: copy them all again" \
-            "(scripts/gpu_wheelhouse.sh made them)"
-        exit 2
-    fi
-    have=$("$PYTHON" -c 'import sys; print("python %d.%d" % sys.version_info[:2])')
-    if [ "$have" != "$(head -1 .gpu/1/MANIFEST)" ]; then
-        echo "gpu_check: .gpu/ was packed for $(head -1 .gpu/1/MANIFEST), this is $have:" \
-            "pack it again with PYVER=${have#python } bash scripts/gpu_wheelhouse.sh"
-        exit 2
-    fi
-    rm -rf "$site" && mkdir -p "$site"
-    (cd .gpu && tail -n +3 1/MANIFEST | awk '{print $2}' | xargs cat) | xz -d | tar -C "$site" -xf -
-    export PYTHONPATH="$site:$PYTHONPATH"
-    echo "gpu_check: the packages of .gpu/ ($want parts, $(head -1 .gpu/1/MANIFEST)) in $site"
-fi
+# The packages scripts/gpu_wheelhouse.sh packed, where their parts were copied into .gpu/
+source scripts/gpu_site.sh
+gpu_site || exit 2
 
 echo "gpu_check: $(date -u +%FT%TZ), python $("$PYTHON" -c 'import sys; print(sys.version.split()[0])')"
 "$PYTHON" - <<'EOF'
