@@ -26,8 +26,12 @@ gpu_site() {
         return 2
     fi
     rm -rf "$site" && mkdir -p "$site"
-    (cd "$parts" && tail -n +3 1/MANIFEST | awk '{print $2}' | xargs cat) | xz -d |
-        tar -C "$site" -xf - || return 2
+    # Python's lzma and tarfile, not the xz program, which a bare image may lack
+    (cd "$parts" && tail -n +3 1/MANIFEST | awk '{print $2}' | xargs cat) | "$PYTHON" -c '
+import lzma, sys, tarfile
+with tarfile.open(fileobj=lzma.open(sys.stdin.buffer), mode="r|") as tar:
+    tar.extractall(sys.argv[1], **({"filter": "data"} if hasattr(tarfile, "data_filter") else {}))
+' "$site" || return 2
     export PYTHONPATH="$site${PYTHONPATH:+:$PYTHONPATH}"
     echo "gpu_check: the packages of $parts ($want parts, $packed) in $site"
 }
