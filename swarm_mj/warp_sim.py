@@ -291,10 +291,16 @@ class WarpSim(SimViews):
         self.scene = scene
         self.model = scene.model
         self.num_worlds = num_worlds
+        have = ", ".join(str(d) for d in wp.get_devices())
+        if str(device).startswith("cuda") and not wp.is_cuda_available():
+            # asked before wp.get_device, which would print Warp's driver errors first
+            raise WarpBackendError(
+                f"device={device!r} is not a Warp device here: Warp finds no NVIDIA GPU and "
+                f"driver; devices: {have}"
+            )
         try:
             self.device = wp.get_device(device)
         except (RuntimeError, ValueError) as exc:
-            have = ", ".join(str(d) for d in wp.get_devices())
             raise WarpBackendError(
                 f"device={device!r} is not a Warp device here ({exc}); devices: {have}"
             ) from exc

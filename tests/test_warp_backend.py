@@ -85,6 +85,19 @@ def test_backend_and_device_are_checked():
         swarm_mj.make_env("discovery", device="cuda")
 
 
+@needs_warp
+def test_cuda_without_a_gpu_is_one_error_naming_the_devices_there(capfd):
+    from swarm_mj.warp_sim import WarpBackendError, load_warp
+
+    wp, _ = load_warp()
+    if wp.is_cuda_available():
+        pytest.skip("this machine has a GPU")
+    capfd.readouterr()
+    with pytest.raises(WarpBackendError, match="Warp finds no NVIDIA GPU and driver; devices: cpu"):
+        swarm_mj.make_env("discovery", num_envs=2, backend="warp", device="cuda")
+    assert "CUDA error" not in capfd.readouterr().err  # not Warp's driver errors first
+
+
 def test_the_c_backend_stays_the_default():
     env = swarm_mj.make_env("discovery", num_envs=2, seed=0)
     assert env.config.backend == "c" and type(env.sim) is BatchSim
