@@ -139,8 +139,8 @@ def _synchronise(device: torch.device) -> None:
 
 def iteration(s: Setup, reset_seed: int, timer: PhaseTimer | None = None) -> dict[str, float]:
     """One training iteration as ``train`` runs it; seconds of rollout, values, update."""
-    timer = timer or PhaseTimer()
     device = s.policy.device
+    timer = timer or PhaseTimer(lambda: _synchronise(device))
     t0 = time.perf_counter()
     _, bootstrap = collect_rollout(
         s.rollout_env, s.policy, s.storage, s.generator, reset_seed, s.cfg, timer=timer
@@ -164,7 +164,7 @@ def best_iteration(s: Setup, rounds: int) -> tuple[dict[str, float], PhaseTimer]
     iteration(s, 0)
     best, best_timer = None, None
     for k in range(rounds):
-        timer = PhaseTimer()
+        timer = PhaseTimer(lambda: _synchronise(s.policy.device))
         times = iteration(s, k + 1, timer)
         if best is None or times["total"] < best["total"]:
             best, best_timer = times, timer
