@@ -39,8 +39,9 @@ if [ -e "$OUT" ] && [ -n "$(ls -A "$OUT")" ] && [ ! -f "$OUT/1/MANIFEST" ]; then
         "folder with GPU_PARTS" >&2
     exit 2
 fi
-tree_mb=$(git ls-files -z --cached --others --exclude-standard | xargs -0 du -cb 2>/dev/null \
-    | tail -1 | awk '{print int($1 / 1048576) + 1}')
+# (a tracked file deleted from the working tree does not travel either: du skips it)
+tree_mb=$(git ls-files -z --cached --others --exclude-standard \
+    | { xargs -0 du -cb 2>/dev/null || true; } | tail -1 | awk '{print int($1 / 1048576) + 1}')
 PART_MB="${PART_MB:-$((62 - tree_mb))}"
 if [ "$PART_MB" -lt 1 ]; then
     echo "gpu_wheelhouse: the checkout is ${tree_mb} MiB, which leaves no room for a part" \

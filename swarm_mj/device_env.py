@@ -222,7 +222,7 @@ class DeviceEnv:
         }
         if bool(done.any()):  # one synchronisation a step; resets are rare
             self._reset_worlds(done)
-            obs = _merge(self._observe(), obs, done)
+            obs = merge_observations(self._observe(), obs, done)
         rewards = reward[:, None].expand(self.num_envs, self.n_agents).clone()
         return obs, rewards, terminated, truncated, info
 
@@ -363,7 +363,7 @@ def _map(obs: Any, fn: Any) -> Any:
     return {group: fn(o) for group, o in obs.items()} if isinstance(obs, dict) else fn(obs)
 
 
-def _merge(fresh: Any, old: Any, mask: torch.Tensor) -> Any:
+def merge_observations(fresh: Any, old: Any, mask: torch.Tensor) -> Any:
     """``fresh`` observations in the worlds of the [W] ``mask``, ``old`` elsewhere."""
     rows = mask[:, None, None]
     if isinstance(old, dict):

@@ -576,16 +576,14 @@ class SwarmEnv:
         width = f["kind"].stop
         groups = obs if isinstance(obs, dict) else {self.robot.name: obs}
         first = next(iter(groups.values()))
+        shape = (first.shape[0], self.n_agents, width)
         if not isinstance(first, np.ndarray) and hasattr(first, "new_empty"):  # torch
-            out = first.new_empty((first.shape[0], self.n_agents, width))
-            for group, idx in self.groups.items():
-                out[:, idx, : f["lidar"].stop] = groups[group][..., : f["lidar"].stop]
-            out[..., f["kind"]] = first.new_tensor(self.kind_features)
-            return out
-        out = np.empty((first.shape[0], self.n_agents, width), np.float32)
+            out, kind = first.new_empty(shape), first.new_tensor(self.kind_features)
+        else:
+            out, kind = np.empty(shape, np.float32), self.kind_features
         for group, idx in self.groups.items():
             out[:, idx, : f["lidar"].stop] = groups[group][..., : f["lidar"].stop]
-        out[..., f["kind"]] = self.kind_features
+        out[..., f["kind"]] = kind
         return out
 
     @property

@@ -55,7 +55,7 @@ except ImportError as err:  # pragma: no cover - exercised only without the extr
         "pip install -e '.[torchrl]' (keeps torch==2.13.0)"
     ) from err
 
-from swarm_mj.device_env import device_env_of
+from swarm_mj.device_env import device_env_of, merge_observations
 from swarm_mj.env import Observation, SwarmEnv, make_env
 
 GROUP = "agents"
@@ -252,12 +252,7 @@ class SwarmTorchRLEnv(EnvBase):
         done = terminated | truncated
         self._obs = obs
         self._restarted = done.clone()
-        rows = done[:, None, None]
-        final = info["final_obs"]
-        if isinstance(obs, dict):
-            shown = {g: final[g].where(rows, o) for g, o in obs.items()}
-        else:
-            shown = final.where(rows, obs)
+        shown = merge_observations(info["final_obs"], obs, done)
         out = self._group_td(shown, info["reward_terms"], reward=rewards)
         for key, value in (("terminated", terminated), ("truncated", truncated), ("done", done)):
             out.set(key, value.reshape(self.num_envs, 1))

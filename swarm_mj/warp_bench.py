@@ -122,19 +122,12 @@ MIXED_TEAMS: tuple[dict[str, int], ...] = ({"disc": 2, "square": 2}, {"disc": 2,
 
 def _random_actions(env: Any, rng: np.random.Generator) -> Any:
     """Uniform actions within each kind's bounds: an array, or a dict by group."""
-    if not env.mixed:
-        space = env.action_space
-        return rng.uniform(space.low, space.high, (env.num_envs, env.n_agents, 2)).astype(
-            np.float32
-        )
-    return {
-        group: rng.uniform(
-            env.group_action_spaces[group].low,
-            env.group_action_spaces[group].high,
-            (env.num_envs, len(agents), env.act_dims[group]),
-        ).astype(np.float32)
-        for group, agents in env.groups.items()
-    }
+    if env.mixed:  # imported here: the recorder needs mcap, which a GPU check goes without
+        from swarm_mj.record.writer import random_group_actions
+
+        return random_group_actions(env, rng)
+    space = env.action_space
+    return rng.uniform(space.low, space.high, (env.num_envs, env.n_agents, 2)).astype(np.float32)
 
 
 def agreement(

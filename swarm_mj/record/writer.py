@@ -963,7 +963,7 @@ def random_policy(env: Any, seed: int | None) -> Policy:
 
     def act(obs: np.ndarray, positions: np.ndarray) -> np.ndarray | dict[str, np.ndarray]:
         if env.mixed:
-            return _random_group_actions(env, rng)
+            return random_group_actions(env, rng)
         if env.config.discrete_actions:
             return rng.integers(0, env.action_space.n, size=shape)
         low, high = env.action_space.low, env.action_space.high
@@ -972,7 +972,7 @@ def random_policy(env: Any, seed: int | None) -> Policy:
     return act
 
 
-def _random_group_actions(env: Any, rng: np.random.Generator) -> dict[str, np.ndarray]:
+def random_group_actions(env: Any, rng: np.random.Generator) -> dict[str, np.ndarray]:
     """A mixed team's uniform random actions: group -> [num_envs, n_in_group, ...]."""
     out = {}
     for group, space in env.group_action_spaces.items():
