@@ -136,10 +136,11 @@ def agreement(
     num_envs: int = 8,
     steps: int = 40,
     seed: int = 3,
-) -> tuple[float, float]:
-    """(largest robot-position gap in m, share of equal contact counts) between the C and
-    Warp backends over ``steps`` control steps of the same random actions; ``robot`` a
-    built-in robot, or a mixed team ``{kind: count}``."""
+) -> tuple[float, float, float]:
+    """(largest robot-position gap in m, share of equal contact counts, largest lidar gap in
+    m) between the C and Warp backends: the first two over ``steps`` control steps of the
+    same random actions, the lidar cast by both in the C engine's state after them;
+    ``robot`` a built-in robot, or a mixed team ``{kind: count}``."""
     import swarm_mj
 
     team = {"robots": robot} if isinstance(robot, dict) else {"robot": robot}
@@ -156,7 +157,12 @@ def agreement(
         w.step(actions)
         gap = max(gap, float(np.abs(w.agent_positions() - c.agent_positions()).max()))
         same += int((w.sim.contact_counts() == c.sim.batch.bind("ncon")).sum())
-    return gap, same / (steps * num_envs)
+    w.set_state(c.get_state())  # the rays alone, not the trajectories' gap
+    pos = c.sim.agent_pos()
+    seen_c, seen_w = (
+        e.sim.lidar(pos, e._rays, e._lidar_mask, e.config.lidar_range) for e in (c, w)
+    )
+    return gap, same / (steps * num_envs), float(np.abs(seen_w - seen_c).max())
 
 
 def run_agreement(steps: int) -> None:
@@ -164,18 +170,18 @@ def run_agreement(steps: int) -> None:
     from swarm_mj.tasks import TASKS
 
     _say(f"\nAgreement, Warp (CPU device, float32) vs C (float64), {steps} control steps:")
-    _say("| task | robot | max position gap (m) | equal contact counts |")
-    _say("|---|---|---:|---:|")
+    _say("| task | robot | max position gap (m) | equal contact counts | lidar gap (m) |")
+    _say("|---|---|---:|---:|---:|")
     for task in sorted(TASKS):
         teams: list[str | dict[str, int]] = [*builtin_robots(), *MIXED_TEAMS]
         for robot in teams:
-            gap, same = agreement(task, robot, steps=steps)
+            gap, same, lidar = agreement(task, robot, steps=steps)
             name = (
                 robot
                 if isinstance(robot, str)
                 else " + ".join(f"{n} {k}" for k, n in robot.items())
             )
-            _say(f"| {task} | {name} | {gap:.1e} | {same:.1%} |")
+            _say(f"| {task} | {name} | {gap:.1e} | {same:.1%} | {lidar:.1e} |")
 
 
 def run_cpu(task: str, robot: str, sizes: list[int], seconds: float) -> None:

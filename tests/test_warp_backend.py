@@ -36,7 +36,7 @@ needs_warp = pytest.mark.skipif(
 TASK_NAMES = sorted(TASKS)
 ROBOTS = builtin_robots()
 HORIZON = 40
-"""Control steps (8 s simulated) of the agreement tests."""
+"""Control steps (4 s simulated: control_dt 0.1 s) of the agreement tests."""
 TOLERANCE = {"disc": 1e-4, "square": 1e-2, "diffdrive": 5e-2}
 """Metres: the largest robot-position gap allowed between the backends (module docstring)."""
 
@@ -224,6 +224,18 @@ def test_lidar_matches_the_c_engine(task):
         seen_w = w.sim.lidar(pos, w._rays, w._lidar_mask, w.config.lidar_range)
         assert (seen_c < c.config.lidar_range).any()  # something in range to agree on
         np.testing.assert_allclose(seen_w, seen_c, atol=1e-5)
+
+
+@needs_warp
+def test_the_agreement_command_measures_the_lidar_too():
+    """``warp_bench --agreement``'s lidar column (docs/warp.md's table): the same state's
+    rays on both backends, not the trajectories' drift."""
+    from swarm_mj import warp_bench
+
+    gap, same, lidar = warp_bench.agreement("pursuit", "diffdrive", num_envs=2, steps=20)
+    assert gap > 1e-4  # the wheeled robots drifted apart...
+    assert 0.0 <= lidar < 1e-5  # ...yet cast from one state, the rays agree
+    assert 0.0 < same <= 1.0
 
 
 def test_lidar_falls_back_to_general_rays_for_other_geoms():
