@@ -167,4 +167,7 @@ def test_wandb_offline_logs_the_rows(tmp_path, monkeypatch):
     train_cli.train(more, run, progress=False, resume=True, metric_sinks=[resumed])
     assert (run / "wandb-id").read_text().strip() == run_id  # the same W&B run goes on
     assert resumed.steps == [2 * ITERATION, 3 * ITERATION]  # no step twice
-    assert len(list((run / "wandb").glob(f"offline-run-*-{run_id}"))) == 2
+    # both runs' files kept: W&B names an offline folder by the second its run started, and
+    # a resume within the same second (a tiny run is that fast) gets the name with "-1"
+    both = list((run / "wandb").glob(f"offline-run-*-{run_id}*"))
+    assert len(both) == 2 and all(list(folder.glob("*.wandb")) for folder in both), both
